@@ -1,0 +1,123 @@
+"""Fixed camera model (eq. 30-33) and the synthetic 128x128 marker image.
+
+Image convention (OpenCV's): ``Xi = (x_i, y_i)`` = (column, row) in pixels; the pixel at row ``r``,
+column ``c`` has its centre at ``(c, r)`` and spans ``c ± 0.5``, ``r ± 0.5``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .rig import Rig
+
+__all__ = ['rotation', 'project', 'unproject', 'image_velocity', 'MarkerRenderer']
+
+
+def rotation(beta_rad: float) -> np.ndarray:
+    """R(beta) of eq. 32, shape (2, 2)."""
+    c, s = math.cos(beta_rad), math.sin(beta_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def project(rig: Rig, X) -> np.ndarray:
+    """Image position of the end effector, eq. 30: ``Xi = eta*h R(beta) (X - O) + C_i``.
+
+    Parameters
+    ----------
+    X : array_like, shape (2,) or (n, 2)
+        End-effector position in the robot frame [m].
+
+    Returns
+    -------
+    ndarray, same shape as ``X``: (column, row) [px].
+    """
+    X = np.asarray(X, dtype=float)
+    R = rotation(rig['camera.rotation_rad'])
+    O = np.asarray(rig['camera.optical_axis_m'])
+    Ci = np.asarray(rig['camera.image_centre_px'])
+    return rig['camera.scale_px_per_m'] * (X - O) @ R.T + Ci
+
+
+def unproject(rig: Rig, Xi) -> np.ndarray:
+    """Inverse of :func:`project`: robot-frame position [m] of image position(s) ``Xi`` [px]."""
+    Xi = np.asarray(Xi, dtype=float)
+    R = rotation(rig['camera.rotation_rad'])
+    O = np.asarray(rig['camera.optical_axis_m'])
+    Ci = np.asarray(rig['camera.image_centre_px'])
+    return (Xi - Ci) @ R / rig['camera.scale_px_per_m'] + O
+
+
+def image_velocity(rig: Rig, Xdot) -> np.ndarray:
+    """Eq. 33: image velocity [px/s] of an end-effector velocity ``Xdot`` [m/s]."""
+    return rig['camera.scale_px_per_m'] * np.asarray(Xdot, dtype=float) @ rotation(rig['camera.rotation_rad']).T
+
+
+class MarkerRenderer:
+    """Renders the mono8 camera image of the bright end-effector marker.
+
+    The marker is a disc of radius ``camera.marker_radius_px`` whose edge is anti-aliased over one
+    pixel (grey level proportional to the covered fraction along the radius), optionally blurred
+    by a Gaussian of ``camera.blur_sigma_px`` and corrupted by Gaussian noise of
+    ``camera.noise_std`` grey levels from a generator seeded with ``camera.seed`` (or ``seed``).
+    Only a patch around the marker is computed, so a frame costs tens of microseconds.
+    """
+
+    def __init__(self, rig: Rig, seed: int | None = None):
+        self.width = rig['camera.width_px']
+        self.height = rig['camera.height_px']
+        self.radius_px = rig['camera.marker_radius_px']
+        self.marker_level = rig['camera.marker_level']
+        self.background_level = rig['camera.background_level']
+        self.noise_std = rig['camera.noise_std']
+        self.blur_sigma_px = rig['camera.blur_sigma_px']
+        self._seed = rig['camera.seed'] if seed is None else seed
+        self._half = int(math.ceil(self.radius_px + 1.0 + 3.0 * self.blur_sigma_px)) + 1
+        self._image = np.empty((self.height, self.width), dtype=np.float64)
+        self._blur_matrix = None
+        if self.blur_sigma_px > 0.0:
+            # separable Gaussian as a (2n+1)^2 matrix: blurred = B @ patch @ B.T (zero outside)
+            i = np.arange(2 * self._half + 1, dtype=np.float64)
+            B = np.exp(-0.5 * ((i[:, None] - i[None, :]) / self.blur_sigma_px) ** 2)
+            self._blur_matrix = B / B.sum(axis=1, keepdims=True).max()
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Restart the noise sequence (from ``seed`` if given)."""
+        self._rng = np.random.default_rng(self._seed if seed is None else seed)
+
+    def render(self, Xi_px, out: np.ndarray | None = None) -> np.ndarray:
+        """Image of the marker centred at ``Xi_px`` = (column, row) [px].
+
+        Returns an array of shape (height, width), dtype uint8 (``out`` if given).  A marker
+        partly or wholly outside the field of view is clipped: the image shows what is visible.
+        """
+        h, w = self.height, self.width
+        img = self._image
+        img.fill(self.background_level)
+        cx, cy = float(Xi_px[0]), float(Xi_px[1])
+        if math.isfinite(cx) and math.isfinite(cy) and -self._half < cx < w + self._half \
+                and -self._half < cy < h + self._half:
+            ci, ri = int(round(cx)), int(round(cy))
+            n = self._half
+            offs = np.arange(-n, n + 1, dtype=np.float64)
+            cols = offs + (ci - cx)
+            rows = offs + (ri - cy)
+            dist = np.sqrt(rows[:, None] ** 2 + cols[None, :] ** 2)
+            cover = np.clip(self.radius_px + 0.5 - dist, 0.0, 1.0)
+            if self._blur_matrix is not None:
+                cover = self._blur_matrix @ cover @ self._blur_matrix.T
+            # blit the visible part of the (2n+1)^2 patch centred on pixel (ri, ci)
+            r0, r1 = max(ri - n, 0), min(ri + n + 1, h)
+            c0, c1 = max(ci - n, 0), min(ci + n + 1, w)
+            if r0 < r1 and c0 < c1:
+                img[r0:r1, c0:c1] += (self.marker_level - self.background_level) * \
+                    cover[r0 - (ri - n):r1 - (ri - n), c0 - (ci - n):c1 - (ci - n)]
+        if self.noise_std > 0.0:
+            img += self.noise_std * self._rng.standard_normal(size=img.shape)
+        if out is None:
+            out = np.empty((h, w), dtype=np.uint8)
+        np.clip(img, 0.0, 255.0, out=img)
+        np.rint(img, out=img)
+        out[...] = img
+        return out

@@ -1,0 +1,183 @@
+"""Parameter schemas and ROS parameter-file loading, without ROS.
+
+A parameter is described once by a :class:`ParamSpec` (name, kind, unit, range, description).
+The same specs validate the values read by the offline tools and are turned into
+``ParameterDescriptor`` objects by the nodes, so a bad value is refused with the same message
+everywhere.  Values themselves live only in the YAML files under ``config/``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+__all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
+           'merge_params_files', 'flatten']
+
+
+class ParameterError(ValueError):
+    """A parameter value is missing, of the wrong kind or out of its range.
+
+    The message always starts with the parameter's full name.
+    """
+
+    def __init__(self, name: str, message: str):
+        super().__init__(f'{name}: {message}')
+        self.name = name
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Description of one parameter.
+
+    Parameters
+    ----------
+    name : str
+        Dotted name, as in a ROS parameter file (``camera.scale_px_per_m``).
+    kind : str
+        ``'float'``, ``'int'``, ``'bool'``, ``'str'``, ``'float[]'`` or ``'int[]'``.
+    description : str
+        One line, ending with the unit in brackets, e.g. ``'link length [m]'``.
+    low, high : float, optional
+        Range of every element; ``low_open``/``high_open`` make the bound strict.
+    length : int, optional
+        Required length of an array parameter.
+    choices : tuple, optional
+        Allowed values (for ``str``, ``int`` or elements of ``int[]``).
+    """
+
+    name: str
+    kind: str
+    description: str
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    length: int | None = None
+    choices: tuple | None = None
+
+    def range_text(self) -> str:
+        lo = '(' if self.low_open else '['
+        hi = ')' if self.high_open else ']'
+        a = '-inf' if self.low is None else f'{self.low:g}'
+        b = 'inf' if self.high is None else f'{self.high:g}'
+        return f'{lo}{a}, {b}{hi}'
+
+    def validate(self, value: Any) -> Any:
+        """Return ``value`` converted to the spec's kind, or raise :class:`ParameterError`."""
+        if self.kind.endswith('[]'):
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) and not hasattr(value, 'tolist'):
+                raise ParameterError(self.name, f'expected a list, got {value!r}')
+            items = list(value.tolist() if hasattr(value, 'tolist') else value)
+            if self.length is not None and len(items) != self.length:
+                raise ParameterError(self.name, f'expected {self.length} values, got {len(items)}')
+            scalar = ParamSpec(self.name, self.kind[:-2], self.description, self.low, self.high,
+                               self.low_open, self.high_open, None, self.choices)
+            return tuple(scalar.validate(v) for v in items)
+        if self.kind == 'bool':
+            if not isinstance(value, bool):
+                raise ParameterError(self.name, f'expected true or false, got {value!r}')
+            return value
+        if self.kind == 'str':
+            if not isinstance(value, str):
+                raise ParameterError(self.name, f'expected a string, got {value!r}')
+            if self.choices is not None and value not in self.choices:
+                raise ParameterError(self.name, f'{value!r} is not one of {list(self.choices)}')
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(self.name, f'expected a number, got {value!r}')
+        if self.kind == 'int':
+            if isinstance(value, float):
+                if not value.is_integer():
+                    raise ParameterError(self.name, f'expected an integer, got {value!r}')
+                value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                raise ParameterError(self.name, f'must be finite, got {value!r}')
+        if self.choices is not None and value not in self.choices:
+            raise ParameterError(self.name, f'{value!r} is not one of {list(self.choices)}')
+        bad_low = self.low is not None and (value <= self.low if self.low_open else value < self.low)
+        bad_high = self.high is not None and (value >= self.high if self.high_open else value > self.high)
+        if bad_low or bad_high:
+            raise ParameterError(self.name, f'{value!r} is outside {self.range_text()} ({self.description})')
+        return value
+
+
+def validate_params(specs: Iterable[ParamSpec], values: Mapping[str, Any],
+                    allow_unknown: bool = False) -> dict[str, Any]:
+    """Validate a flat ``{name: value}`` mapping against ``specs``.
+
+    Every spec must have a value; unknown names are refused unless ``allow_unknown``.
+    Returns the converted values.
+    """
+    specs = list(specs)
+    known = {s.name for s in specs}
+    if not allow_unknown:
+        for name in values:
+            if name not in known:
+                raise ParameterError(name, 'unknown parameter')
+    out = {}
+    for spec in specs:
+        if spec.name not in values:
+            raise ParameterError(spec.name, 'missing (no value in the parameter files)')
+        out[spec.name] = spec.validate(values[spec.name])
+    return out
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Turn nested parameter dicts into dotted names, as ROS 2 does for parameter files."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def _node_matches(pattern: str, node: str, namespace: str) -> bool:
+    full = f'{namespace.rstrip("/")}/{node}'
+    if pattern in ('/**', '**'):
+        return True
+    pattern = pattern.rstrip('/')
+    if pattern.startswith('/**/'):
+        return pattern[4:] == node
+    if not pattern.startswith('/'):
+        return pattern == node
+    return pattern == full
+
+
+def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
+    """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
+
+    Sections whose key matches the node (``/**``, ``/**/node``, ``node`` or the fully qualified
+    name) are merged in file order, later sections winning, as rcl does.
+    """
+    import yaml  # local import: only the offline tools need it
+
+    path = Path(path)
+    try:
+        tree = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(str(path), f'cannot read parameter file: {exc}') from exc
+    if not isinstance(tree, Mapping):
+        raise ParameterError(str(path), 'a parameter file maps node names to ros__parameters')
+    out: dict[str, Any] = {}
+    for pattern, section in tree.items():
+        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
+            raise ParameterError(f'{path}:{pattern}', 'section without ros__parameters')
+        if _node_matches(str(pattern), node, namespace):
+            out.update(flatten(section['ros__parameters'] or {}))
+    return out
+
+
+def merge_params_files(paths: Iterable[str | Path], node: str,
+                       namespace: str = '/pprobot') -> dict[str, Any]:
+    """Merge several parameter files for one node, later files winning (like repeated --params-file)."""
+    out: dict[str, Any] = {}
+    for path in paths:
+        out.update(load_params_file(path, node, namespace))
+    return out

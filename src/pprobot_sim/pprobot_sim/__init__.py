@@ -1,0 +1,1 @@
+"""Real-time plant simulator node of the pprobot rig: dynamics, encoders and synthetic camera."""

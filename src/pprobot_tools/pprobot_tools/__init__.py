@@ -1,0 +1,1 @@
+"""The pprobot command: offline experiment, gain check, bag record/play/report."""
