@@ -1,10 +1,11 @@
 # The rig: every physical parameter of the simulated laboratory prototype, once.
 # ROS 2 parameter file of the plant node (ros2 run pprobot_sim plant_node --ros-args --params-file
-# config/rig.yaml); the offline model (pprobot_model.Rig) reads the same file.
+# config/rig.yaml); the offline model (pprobot_model.Rig) reads the same file. The section is /**
+# so other nodes read the few rig values they need (the controller: L and beta) from here too.
 # Each value: [unit] and provenance: "paper" (the chapter in shared/seed), "datasheet",
 # or "assumed" (the paper gives no masses, inertias or friction; this set reproduces Fig. 12-13
 # with the paper's gains, see shared/DESIGN.md section 5).
-/**/plant:
+/**:
   ros__parameters:
     geometry:
       base_side_m: 0.40          # [m] assumed (paper: a_i + b_i < d; Fig. 3 proportions)
@@ -28,7 +29,11 @@
       active_coulomb_nm: 0.01    # [N m] assumed
       coulomb_smoothing_rad_s: 0.01    # [rad/s] assumed: tanh smoothing of the Coulomb term
     load:
-      active_torque_nm: [0.06, -0.04, 0.03]   # [N m] assumed: the constant N_bar that makes K_I matter
+      # [N m] assumed: the constant N_bar that makes K_I matter. Not DESIGN.md's (0.06, -0.04, 0.03):
+      # with that vector N = S^T N_bar changes by 0.25 N between the corners (80,48) and (48,80) px,
+      # more than the integral (decay rate K_I/K_P = 0.8 1/s) removes in a 1.25 s segment (1.2 px
+      # left); this one changes by 0.11 N and still gives 3.2 px of error without K_I.
+      active_torque_nm: [0.05, 0.02, -0.05]
     camera:
       scale_px_per_m: 600.0      # [px/m] assumed: eta*h of eq. 30, 128 px over about 0.21 m
       optical_axis_m: [0.0, 0.02]      # [m] assumed: O of eq. 30

@@ -1,6 +1,6 @@
 """The rig's physical parameters: geometry, links, drives, friction, load, camera, encoders, timing.
 
-Every value lives in ``config/rig.yaml`` (section ``/**/plant``) with its unit and provenance;
+Every value lives in ``config/rig.yaml`` (section ``/**``, read by every node) with its unit and provenance;
 this module only describes and validates them (:data:`RIG_PARAMS`) and holds them in the frozen
 :class:`Rig`.  Conventions (shared/DESIGN.md §5): base joints on an equilateral triangle of side
 ``d`` centred at the origin, ``A_1`` at 90°, ``A_2`` at 210°, ``A_3`` at 330°.
@@ -83,6 +83,7 @@ class Rig:
     L: float = field(init=False)
     d: float = field(init=False)
     base: np.ndarray = field(init=False, repr=False)
+    base_xy: tuple = field(init=False, repr=False)
     mode: tuple[int, int, int] = field(init=False)
 
     def __post_init__(self):
@@ -102,7 +103,9 @@ class Rig:
         angles = np.radians([90.0, 210.0, 330.0])
         base = np.stack([circumradius * np.cos(angles), circumradius * np.sin(angles)], axis=1)
         base.setflags(write=False)
-        for name, value in (('L', L), ('d', d), ('base', base), ('mode', p['geometry.working_mode'])):
+        base_xy = tuple((float(bx), float(by)) for bx, by in base)
+        for name, value in (('L', L), ('d', d), ('base', base), ('base_xy', base_xy),
+                            ('mode', p['geometry.working_mode'])):
             object.__setattr__(self, name, value)
 
     # --- construction -------------------------------------------------------------------------

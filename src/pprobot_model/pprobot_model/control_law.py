@@ -1,0 +1,306 @@
+"""The visual PID law of eq. 42-44 and the saturating functions of Definition 1.
+
+    tau_a = (S^T)^+ [ K_P Y + K_I ∫ f(Y) dt - K_D Xdot ],   Y = R(beta)^T (Xi* - Xi),
+    Xdot = S^+ qdot_a,   (S^T)^+ = S (S^T S)^-1,   S^+ = (S^T S)^-1 S^T.
+
+Only image positions [px], the absolute joint angles (for S) and the active joint velocities
+enter: no forward kinematics, no camera calibration (``eta``, ``h``, ``O`` are not used; the
+camera rotation ``beta`` is).  Units: ``K_P`` [N/px], ``K_I`` [N/(px s)], ``K_D`` [N s/m], so
+``u`` is a force [N] and ``tau_a`` a torque [N m].
+
+The Gram matrix ``S^T S`` is 2x2 and symmetric; its conditioning is checked before it is solved,
+so a near-singular S raises :class:`~pprobot_model.kinematics.SingularityError` instead of
+producing huge torques.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from .kinematics import SingularityError
+from .params import ParameterError, ParamSpec, validate_params
+
+__all__ = ['SATURATIONS', 'saturation', 'class_f_margin', 'ControllerConfig', 'CONTROLLER_PARAMS',
+           'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
+           'gram_conditioning', 'pinv_transpose_apply', 'pinv_apply', 'rotated_error']
+
+CONTROLLER_NODE = 'controller'
+
+
+# --- saturating functions (Definition 1) --------------------------------------------------------
+def _tanh(x: float, eps: float) -> float:
+    return eps * math.tanh(x / eps)
+
+
+def _atan(x: float, eps: float) -> float:
+    return (2.0 * eps / math.pi) * math.atan(0.5 * math.pi * x / eps)
+
+
+SATURATIONS: dict[str, Callable[[float, float], float]] = {'tanh': _tanh, 'atan': _atan}
+"""Scalar saturating functions ``f(x, eps)``: ``eps tanh(x/eps)`` is in F(tanh 1, eps);
+``(2 eps/pi) atan(pi x / (2 eps))`` is in F(0.639, eps)."""
+
+
+def saturation(name: str) -> Callable[[float, float], float]:
+    """The scalar function ``f(x, eps)`` registered under ``name``."""
+    try:
+        return SATURATIONS[name]
+    except KeyError:
+        raise ValueError(f'unknown saturating function {name!r}; known: {sorted(SATURATIONS)}') from None
+
+
+def class_f_margin(f: Callable[[float], float], eps: float, span: float = 20.0, n: int = 40001) -> float:
+    """Largest ``m`` in (0, 1] for which a scalar ``f`` is in F(m, eps) on a sampled grid, or 0.
+
+    Checks Definition 1 numerically on ``n`` points of [-span*eps, span*eps]: f increasing with
+    ``0 <= f' <= 1``, ``m|x| <= |f(x)| <= |x|`` for ``|x| < eps`` and ``m eps <= |f(x)| <= eps``
+    otherwise.  Returns 0 when a bound without ``m`` fails (not in the class for any m).
+    """
+    x = np.linspace(-span * eps, span * eps, n)
+    fx = np.array([f(v) for v in x])
+    if not np.all(np.isfinite(fx)):
+        return 0.0
+    slope = np.diff(fx) / np.diff(x)
+    tol = 1e-9
+    if np.any(slope < -tol) or np.any(slope > 1.0 + 1e-6):
+        return 0.0
+    inner = np.abs(x) < eps
+    ax, af = np.abs(x), np.abs(fx)
+    if np.any(af[inner] > ax[inner] + tol) or np.any(af[~inner] > eps + tol):
+        return 0.0
+    nz = inner & (ax > 0)
+    m_inner = float(np.min(af[nz] / ax[nz])) if np.any(nz) else 1.0
+    m_outer = float(np.min(af[~inner]) / eps) if np.any(~inner) else 1.0
+    return max(0.0, min(1.0, m_inner, m_outer))
+
+
+# --- configuration ------------------------------------------------------------------------------
+_P = ParamSpec
+CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
+    _P('gains.kp', 'float[]', 'proportional gain K_P diagonal [N/px]', 0.0, None, True, length=2),
+    _P('gains.ki', 'float[]', 'integral gain K_I diagonal, 0 disables the integral [N/(px s)]', 0.0, length=2),
+    _P('gains.kd', 'float[]', 'derivative gain K_D diagonal [N s/m]', 0.0, None, True, length=2),
+    _P('saturation.function', 'str', 'saturating function f of the integral, class F(m, eps) [-]',
+       choices=tuple(SATURATIONS)),
+    _P('saturation.epsilon_px', 'float', 'saturation level eps of f [px]', 0.0, None, True),
+    _P('camera.rotation_rad', 'float', 'camera rotation beta about its optical axis [rad]', -math.pi, math.pi),
+    _P('geometry.link_length_m', 'float', 'link length L used to form S from the joint angles [m]', 0.0, None, True),
+    _P('limits.integral_clamp_px_s', 'float', 'bound on each component of the integral of f(Y), 0 = none [px s]', 0.0),
+    _P('limits.torque_limit_nm', 'float', 'clip of each commanded torque [N m]', 0.0, None, True),
+    _P('limits.min_jacobian_conditioning', 'float', 'smallest sigma_min/sigma_max of S accepted [-]', 0.0, 1.0, True, True),
+    _P('velocity.filter_cutoff_hz', 'float', 'first-order low-pass on the joint velocities, 0 = none [Hz]', 0.0),
+)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Validated gains, saturation and limits of the visual PID (one place, eq. 43-44)."""
+
+    kp: tuple[float, float]
+    ki: tuple[float, float]
+    kd: tuple[float, float]
+    saturation: str
+    epsilon_px: float
+    rotation_rad: float
+    link_length_m: float
+    integral_clamp_px_s: float
+    torque_limit_nm: float
+    min_jacobian_conditioning: float
+    filter_cutoff_hz: float
+
+    _FIELDS = {
+        'gains.kp': 'kp', 'gains.ki': 'ki', 'gains.kd': 'kd', 'saturation.function': 'saturation',
+        'saturation.epsilon_px': 'epsilon_px', 'camera.rotation_rad': 'rotation_rad',
+        'geometry.link_length_m': 'link_length_m', 'limits.integral_clamp_px_s': 'integral_clamp_px_s',
+        'limits.torque_limit_nm': 'torque_limit_nm',
+        'limits.min_jacobian_conditioning': 'min_jacobian_conditioning',
+        'velocity.filter_cutoff_hz': 'filter_cutoff_hz',
+    }
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, object]) -> 'ControllerConfig':
+        """Build from flat parameters (validated by :data:`CONTROLLER_PARAMS`)."""
+        values = validate_params(CONTROLLER_PARAMS, {k: v for k, v in params.items() if k in cls._FIELDS})
+        cfg = cls(**{cls._FIELDS[k]: v for k, v in values.items()})
+        cfg.validate()
+        return cfg
+
+    def to_params(self) -> dict[str, object]:
+        return {k: getattr(self, f) for k, f in self._FIELDS.items()}
+
+    def validate(self) -> None:
+        """Re-check invariants (for configurations built directly)."""
+        for name, value in self.to_params().items():
+            spec = next(s for s in CONTROLLER_PARAMS if s.name == name)
+            spec.validate(list(value) if isinstance(value, tuple) else value)
+
+    def replace(self, **changes) -> 'ControllerConfig':
+        params = self.to_params()
+        params.update({k.replace('__', '.'): v for k, v in changes.items()})
+        return ControllerConfig.from_params(params)
+
+
+# --- the law -----------------------------------------------------------------------------------
+def jacobian_from_angles(L: float, theta: Sequence[float], alpha: Sequence[float]) -> tuple:
+    """Rows of S (eq. 11) from absolute joint angles [rad]: ``((S11, S12), (S21, S22), (S31, S32))``.
+
+    Raises SingularityError when some ``sin alpha_i`` is zero.
+    """
+    rows = []
+    for t, a in zip(theta, alpha):
+        s = math.sin(a)
+        if s == 0.0:
+            raise SingularityError(f'sin(alpha) = 0 (alpha = {a!r}): S is undefined')
+        p = t + a
+        k = 1.0 / (L * s)
+        rows.append((math.cos(p) * k, math.sin(p) * k))
+    return tuple(rows)
+
+
+def _gram(S):
+    g11 = g12 = g22 = 0.0
+    for a, b in S:
+        g11 += a * a
+        g12 += a * b
+        g22 += b * b
+    return g11, g12, g22
+
+
+def gram_conditioning(S) -> float:
+    """``sigma_min(S) / sigma_max(S)`` in [0, 1] from the 2x2 Gram matrix ``S^T S``."""
+    g11, g12, g22 = _gram(S)
+    half_tr = 0.5 * (g11 + g22)
+    disc = math.sqrt(max(half_tr * half_tr - (g11 * g22 - g12 * g12), 0.0))
+    lmax, lmin = half_tr + disc, half_tr - disc
+    if not lmax > 0.0:
+        return 0.0
+    return math.sqrt(max(lmin, 0.0) / lmax)
+
+
+def _solve_gram(S, b1: float, b2: float, min_cond: float):
+    g11, g12, g22 = _gram(S)
+    cond = gram_conditioning(S)
+    if cond < min_cond:
+        raise SingularityError(f'S is near-singular: sigma_min/sigma_max = {cond:.3g} < {min_cond:g}')
+    det = g11 * g22 - g12 * g12
+    return (g22 * b1 - g12 * b2) / det, (g11 * b2 - g12 * b1) / det
+
+
+def pinv_transpose_apply(S, u, min_cond: float = 1e-6) -> tuple[float, float, float]:
+    """``(S^T)^+ u = S (S^T S)^-1 u`` (3,) for a force ``u`` (2,) [N] -> torques [N m]."""
+    z1, z2 = _solve_gram(S, u[0], u[1], min_cond)
+    return tuple(a * z1 + b * z2 for a, b in S)
+
+
+def pinv_apply(S, qdot, min_cond: float = 1e-6) -> tuple[float, float]:
+    """``S^+ qdot = (S^T S)^-1 S^T qdot`` (2,): end-effector velocity [m/s] of joint rates [rad/s]."""
+    b1 = sum(r[0] * q for r, q in zip(S, qdot))
+    b2 = sum(r[1] * q for r, q in zip(S, qdot))
+    return _solve_gram(S, b1, b2, min_cond)
+
+
+def rotated_error(reference_px, measured_px, rotation_rad: float) -> tuple[float, float]:
+    """``Y = R(beta)^T (Xi* - Xi)`` [px] (eq. 35 and the definition after eq. 44)."""
+    ex, ey = reference_px[0] - measured_px[0], reference_px[1] - measured_px[1]
+    c, s = math.cos(rotation_rad), math.sin(rotation_rad)
+    return c * ex + s * ey, -s * ex + c * ey
+
+
+class VelocityEstimator:
+    """Active joint velocities from incremental encoder positions: backward difference + low-pass.
+
+    ``update(theta, dt_s)`` returns ``qdot`` (3,) [rad/s]; the first call returns zeros.  The
+    difference is wrapped to (-pi, pi] so an encoder reading that wraps does not spike.  With
+    ``cutoff_hz > 0`` a first-order low-pass (exact discretisation for ``dt_s``) follows.
+    """
+
+    def __init__(self, cutoff_hz: float = 0.0, n: int = 3):
+        self.cutoff_hz = cutoff_hz
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        self._last = None
+        self.qdot = (0.0,) * self.n
+
+    def update(self, theta: Sequence[float], dt_s: float) -> tuple:
+        if not dt_s > 0.0:
+            raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
+        if self._last is None:
+            self._last = tuple(theta)
+            return self.qdot
+        raw = []
+        for t, t0 in zip(theta, self._last):
+            d = t - t0
+            if d > math.pi or d <= -math.pi:
+                d = (d + math.pi) % (2.0 * math.pi) - math.pi
+            raw.append(d / dt_s)
+        self._last = tuple(theta)
+        if self.cutoff_hz > 0.0:
+            a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
+            self.qdot = tuple(q + a * (r - q) for q, r in zip(self.qdot, raw))
+        else:
+            self.qdot = tuple(raw)
+        return self.qdot
+
+
+class VisualPID:
+    """Stateful visual PID of eq. 44: the integrator of f(Y) plus the law itself.
+
+    Call :meth:`step` once per control tick with the rotated error ``Y`` [px], the active joint
+    velocities [rad/s] and the rows of S (from the latest absolute encoders).  The integral is
+    advanced by forward Euler before the torque is formed; ``integrate=False`` freezes it (damping
+    mode).  ``step`` raises SingularityError when S is too ill-conditioned, and ValueError on
+    non-finite inputs or ``dt_s <= 0``, without changing its state.
+    """
+
+    def __init__(self, config: ControllerConfig):
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integral."""
+        self.integral = (0.0, 0.0)
+        self.last_u = (0.0, 0.0)
+
+    def set_config(self, config: ControllerConfig) -> None:
+        """Swap gains/limits; the integral state is kept (bumpless for K_P, K_D changes)."""
+        self.config = config
+
+    def step(self, Y_px, qdot_a, S, dt_s: float, integrate: bool = True) -> tuple[float, float, float]:
+        """Torques ``tau_a`` (3,) [N m] for one tick of ``dt_s`` [s]."""
+        cfg = self.config
+        if not dt_s > 0.0:
+            raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
+        y1, y2 = float(Y_px[0]), float(Y_px[1])
+        if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in qdot_a):
+            raise ValueError('non-finite error or joint velocity')
+        vx, vy = pinv_apply(S, qdot_a, cfg.min_jacobian_conditioning)
+        z1, z2 = self.integral
+        if integrate and (cfg.ki[0] or cfg.ki[1]):
+            f = SATURATIONS[cfg.saturation]
+            eps = cfg.epsilon_px
+            z1 += f(y1, eps) * dt_s
+            z2 += f(y2, eps) * dt_s
+            c = cfg.integral_clamp_px_s
+            if c > 0.0:
+                z1 = max(-c, min(c, z1))
+                z2 = max(-c, min(c, z2))
+        u = (cfg.kp[0] * y1 + cfg.ki[0] * z1 - cfg.kd[0] * vx,
+             cfg.kp[1] * y2 + cfg.ki[1] * z2 - cfg.kd[1] * vy)
+        tau = pinv_transpose_apply(S, u, cfg.min_jacobian_conditioning)
+        self.integral = (z1, z2)
+        self.last_u = u
+        m = cfg.torque_limit_nm
+        return tuple(max(-m, min(m, t)) for t in tau)
+
+    def damping(self, qdot_a, S) -> tuple[float, float, float]:
+        """Damping-only torques ``-(S^T)^+ K_D Xdot`` (3,) [N m]; the integral is untouched."""
+        cfg = self.config
+        vx, vy = pinv_apply(S, qdot_a, cfg.min_jacobian_conditioning)
+        tau = pinv_transpose_apply(S, (-cfg.kd[0] * vx, -cfg.kd[1] * vy), cfg.min_jacobian_conditioning)
+        m = cfg.torque_limit_nm
+        return tuple(max(-m, min(m, t)) for t in tau)

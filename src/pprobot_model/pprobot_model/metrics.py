@@ -1,0 +1,134 @@
+"""Response metrics of a run (shared/DESIGN.md §6), from time series in pixels.
+
+Segments are the intervals between consecutive changes of the reference ``Xi*``; the end of the
+data closes the last segment.  With ``e(t) = ||Xi*(t) - Xi(t)||`` [px]:
+
+- ``steady_state_error_px``: over the segments that begin at or after ``warmup_s``, the largest
+  mean of ``e`` over the last ``window_s`` (0.5 s) of the segment, from the true image position
+  (ground truth projected by the camera); ``steady_state_error_measured_px`` the same from the
+  tracker's measurements;
+- ``settling_time_s``: over the same segments, the largest time after the change until ``e``
+  stays below ``settle_band_px`` (2 px) to the end of the segment (``null`` if some segment
+  never settles);
+- ``overshoot_px``: the largest excursion past the new reference along each axis that stepped;
+- ``peak_torque_nm``: largest ``|tau_i|`` over the run;
+- ``rms_error_px``: RMS of ``e`` over the samples at or after ``warmup_s``;
+- ``duration_s``, ``segments`` (how many were scored) and ``per_segment`` details.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ['compute_metrics', 'reference_changes', 'hold_at']
+
+
+def hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Zero-order hold of samples ``values`` at times ``t_src`` evaluated at ``t`` (NaN before the first)."""
+    idx = np.searchsorted(t_src, t, side='right') - 1
+    out = values[np.clip(idx, 0, None)].astype(float)
+    out[idx < 0] = np.nan
+    return out
+
+
+def reference_changes(t_ref: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Indices of the reference samples where ``Xi*`` differs from the previous sample (and 0)."""
+    if len(t_ref) == 0:
+        return np.zeros(0, dtype=int)
+    diff = np.any(np.abs(np.diff(ref, axis=0)) > 1e-9, axis=1)
+    return np.concatenate([[0], np.nonzero(diff)[0] + 1])
+
+
+def _segment_stats(t, e, err_vec, step_dir, t0, t1, window_s, band):
+    m = (t >= t0) & (t < t1)
+    if not np.any(m):
+        return None
+    ts, es = t[m], e[m]
+    last = ts >= (t1 - window_s)
+    sse = float(np.mean(es[last])) if np.any(last) else math.nan
+    outside = np.nonzero(es >= band)[0]
+    if len(outside) == 0:
+        settle = 0.0
+    elif outside[-1] == len(es) - 1:
+        settle = None
+    else:
+        settle = float(ts[outside[-1] + 1] - t0)
+    # overshoot: measured minus reference along the step direction, past zero
+    past = -(err_vec[m] * step_dir[None, :])     # err = ref - meas, so -(err) * dir = (meas - ref) * dir
+    stepped = step_dir != 0
+    over = float(np.max(past[:, stepped])) if np.any(stepped) else 0.0
+    return {'start_s': float(t0), 'end_s': float(t1), 'steady_state_error_px': sse,
+            'settling_time_s': settle, 'overshoot_px': max(over, 0.0)}
+
+
+def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], true_px,
+                    t_meas: Sequence[float] | None = None, meas_px=None,
+                    t_tau: Sequence[float] | None = None, tau=None, warmup_s: float = 5.0,
+                    window_s: float = 0.5, settle_band_px: float = 2.0) -> dict:
+    """Metrics of DESIGN.md §6 from reference, true and (optionally) measured image positions.
+
+    Parameters
+    ----------
+    t_ref, ref_px : (k,), (k, 2)
+        Reference samples (held until the next one) [s], [px].
+    t_true, true_px : (n,), (n, 2)
+        True image positions [s], [px].
+    t_meas, meas_px : (m,), (m, 2), optional
+        Tracker measurements, stamped with their exposure time [s], [px].
+    t_tau, tau : (p,), (p, 3), optional
+        Commanded or applied torques [s], [N m].
+    """
+    t_ref = np.asarray(t_ref, dtype=float)
+    ref_px = np.asarray(ref_px, dtype=float).reshape(-1, 2)
+    t_true = np.asarray(t_true, dtype=float)
+    true_px = np.asarray(true_px, dtype=float).reshape(-1, 2)
+    if len(t_true) == 0 or len(t_ref) == 0:
+        raise ValueError('metrics need at least one reference and one position sample')
+    t_end = float(t_true[-1])
+    changes = reference_changes(t_ref, ref_px)
+    starts = t_ref[changes]
+    ends = np.append(starts[1:], np.nextafter(t_end, math.inf))
+    ref_at_true = hold_at(t_ref, ref_px, t_true)
+    err = ref_at_true - true_px
+    e = np.linalg.norm(err, axis=1)
+    meas = None
+    if t_meas is not None and meas_px is not None and len(t_meas):
+        t_meas = np.asarray(t_meas, dtype=float)
+        meas_px = np.asarray(meas_px, dtype=float).reshape(-1, 2)
+        err_m = hold_at(t_ref, ref_px, t_meas) - meas_px
+        meas = (t_meas, np.linalg.norm(err_m, axis=1), err_m)
+    segs = []
+    for j, (t0, t1) in enumerate(zip(starts, ends)):
+        if t0 < warmup_s:
+            continue
+        prev = ref_px[changes[j - 1]] if j > 0 else ref_px[changes[j]]
+        step_dir = np.sign(ref_px[changes[j]] - prev)
+        st = _segment_stats(t_true, e, err, step_dir, t0, t1, window_s, settle_band_px)
+        if st is None:
+            continue
+        if meas is not None:
+            sm = _segment_stats(meas[0], meas[1], meas[2], step_dir, t0, t1, window_s, settle_band_px)
+            st['steady_state_error_measured_px'] = sm['steady_state_error_px'] if sm else math.nan
+        segs.append(st)
+
+    def _max(key):
+        vals = [s[key] for s in segs if s.get(key) is not None and not math.isnan(s[key])]
+        return max(vals) if vals else None
+
+    settle_vals = [s['settling_time_s'] for s in segs]
+    after = t_true >= warmup_s
+    out = {
+        'steady_state_error_px': _max('steady_state_error_px'),
+        'steady_state_error_measured_px': _max('steady_state_error_measured_px') if meas is not None else None,
+        'settling_time_s': None if (not segs or any(v is None for v in settle_vals)) else max(settle_vals),
+        'overshoot_px': _max('overshoot_px'),
+        'peak_torque_nm': float(np.max(np.abs(np.asarray(tau)))) if tau is not None and len(tau) else None,
+        'rms_error_px': float(np.sqrt(np.nanmean(e[after] ** 2))) if np.any(after) else None,
+        'duration_s': t_end - float(t_true[0]),
+        'segments': len(segs),
+        'warmup_s': warmup_s,
+        'per_segment': segs,
+    }
+    return out

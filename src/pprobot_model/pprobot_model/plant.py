@@ -1,0 +1,156 @@
+"""The simulated rig, stepped tick by tick (ROS-free): dynamics, drives, encoders, camera.
+
+:class:`Plant` is what both the offline experiment and the real-time ``plant_node`` step, so
+the node's trajectory equals the experiment's for the same torque sequence.  Each
+:meth:`Plant.step` holds the torque for one control period (zero-order hold), saturates it at the
+actuator limits and integrates the dynamics with ``timing.substeps_per_tick`` RK4 steps.
+
+Mechanical stops: when a step would take a leg past ``limits.min_abs_sin_alpha`` (towards a
+singularity or the workspace boundary), or the integration fails, the end effector is held where
+it was with zero velocity (an inelastic stop) and the step reports it; the state never becomes
+NaN.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+from .camera import project
+from .dynamics import Dynamics
+from .kinematics import WorkspaceError, leg_geometry
+from .rig import Rig
+
+__all__ = ['Plant', 'StepInfo', 'quantise']
+
+
+def quantise(value: float, counts_per_rev: int) -> float:
+    """Angle [rad] as an encoder with ``counts_per_rev`` counts reports it (nearest count)."""
+    q = 2.0 * math.pi / counts_per_rev
+    return q * round(value / q)
+
+
+def _wrap(a: float) -> float:
+    w = math.fmod(a + math.pi, 2.0 * math.pi)
+    if w <= 0.0:
+        w += 2.0 * math.pi
+    return w - math.pi
+
+
+@dataclass
+class StepInfo:
+    """What happened during one tick."""
+
+    tau_applied: tuple      # torques after saturation [N m]
+    saturated: bool         # some torque was clipped
+    at_stop: bool           # the end effector hit a mechanical stop this tick
+
+
+class Plant:
+    """State ``(x, y, vx, vy)`` [m, m/s] of the rig and its sensors.
+
+    Parameters
+    ----------
+    rig : Rig
+    X0 : (2,) m, optional
+        Initial end-effector position (default ``initial.end_effector_m``), at rest.
+    """
+
+    def __init__(self, rig: Rig, X0: Sequence[float] | None = None):
+        self.rig = rig
+        self.dynamics = Dynamics(rig)
+        self.dt_s = rig['timing.control_period_s']
+        self.substeps = rig['timing.substeps_per_tick']
+        self.min_sin = rig['limits.min_abs_sin_alpha']
+        self.inc_counts = rig['encoders.incremental_counts_per_rev']
+        self.abs_counts = rig['encoders.absolute_counts_per_rev']
+        self._X0 = tuple(rig['initial.end_effector_m'] if X0 is None else (float(X0[0]), float(X0[1])))
+        self.reset()
+
+    def reset(self, X0: Sequence[float] | None = None) -> None:
+        """Back to rest at ``X0`` (or the initial position), time 0, counters zeroed."""
+        if X0 is not None:
+            self._X0 = (float(X0[0]), float(X0[1]))
+        g = self._geometry(*self._X0)
+        if g is None:
+            raise WorkspaceError(f'initial position X = {self._X0} m is outside the allowed workspace')
+        self.state = (self._X0[0], self._X0[1], 0.0, 0.0)
+        self.ticks = 0
+        self.stop_count = 0
+        self.saturation_count = 0
+        self._theta = [math.atan2(u[1], u[0]) for u in g.ut]
+        self._geom = g
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time [s] (ticks x control period)."""
+        return self.ticks * self.dt_s
+
+    def _geometry(self, x: float, y: float):
+        try:
+            g = leg_geometry(self.rig, x, y)
+        except WorkspaceError:
+            return None
+        if min(abs(s) for s in g.sa) < self.min_sin:
+            return None
+        return g
+
+    def step(self, tau: Sequence[float]) -> StepInfo:
+        """Advance one control period with ``tau`` (3,) [N m] held; returns a :class:`StepInfo`."""
+        tau_s = self.dynamics.saturate(tau)
+        saturated = any(a != b for a, b in zip(tau_s, tau))
+        if saturated:
+            self.saturation_count += 1
+        h = self.dt_s / self.substeps
+        s = self.state
+        at_stop = False
+        try:
+            for _ in range(self.substeps):
+                s = self.dynamics.rk4_step(s, tau_s, h)
+            ok = all(math.isfinite(v) for v in s)
+        except (WorkspaceError, ZeroDivisionError, OverflowError, ValueError):
+            ok = False
+        g = self._geometry(s[0], s[1]) if ok else None
+        if g is None:
+            at_stop = True
+            self.stop_count += 1
+            s = (self.state[0], self.state[1], 0.0, 0.0)
+            g = self._geom
+        self.state = s
+        self._geom = g
+        # continuous (unwrapped) active angles, as an incremental encoder counts them
+        for i, u in enumerate(g.ut):
+            a = math.atan2(u[1], u[0])
+            self._theta[i] = a + 2.0 * math.pi * round((self._theta[i] - a) / (2.0 * math.pi))
+        self.ticks += 1
+        return StepInfo(tau_s, saturated, at_stop)
+
+    # --- sensors -------------------------------------------------------------------------------
+    def theta(self) -> tuple[float, float, float]:
+        """True active joint angles, continuous across turns [rad]."""
+        return tuple(self._theta)
+
+    def alpha(self) -> tuple[float, float, float]:
+        """True passive joint angles, wrapped to (-pi, pi] [rad]."""
+        g = self._geom
+        return tuple(math.atan2(s, c) for s, c in zip(g.sa, g.ca))
+
+    def incremental_encoders(self) -> tuple[float, float, float]:
+        """Active joint angles as the incremental encoders report them (quantised) [rad]."""
+        n = self.inc_counts
+        return tuple(quantise(t, n) for t in self._theta)
+
+    def absolute_encoders(self) -> tuple[tuple, tuple]:
+        """``(theta, alpha)`` from the absolute encoders: quantised, wrapped to (-pi, pi] [rad]."""
+        n = self.abs_counts
+        return (tuple(_wrap(quantise(t, n)) for t in self._theta),
+                tuple(_wrap(quantise(a, n)) for a in self.alpha()))
+
+    def ground_truth(self) -> tuple[float, float]:
+        """True end-effector position [m] (evaluation only)."""
+        return self.state[0], self.state[1]
+
+    def image_px(self) -> tuple[float, float]:
+        """True image position of the marker (column, row) [px], eq. 30."""
+        xi = project(self.rig, self.state[:2])
+        return float(xi[0]), float(xi[1])

@@ -1,0 +1,82 @@
+"""Set-point generators of the experiments: the paper's square waves, a step, a constant.
+
+``Reference(config).at(t_s)`` gives the desired image position ``Xi*`` (column, row) [px] at a
+time [s] since the reference started.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from .params import ParamSpec, validate_params
+
+__all__ = ['REFERENCE_PARAMS', 'REFERENCE_NODE', 'ReferenceConfig', 'Reference']
+
+REFERENCE_NODE = 'reference'
+
+_P = ParamSpec
+REFERENCE_PARAMS: tuple[ParamSpec, ...] = (
+    _P('kind', 'str', 'reference shape: square, step or constant [-]', choices=('square', 'step', 'constant')),
+    _P('centre_px', 'float[]', 'centre (column, row) of the reference [px]', length=2),
+    _P('amplitude_px', 'float[]', 'amplitude of the square wave / size of the step per axis [px]', length=2),
+    _P('frequency_hz', 'float[]', 'square-wave frequency per axis, 0 holds the axis at centre + amplitude [Hz]', 0.0, 1000.0, length=2),
+    _P('step_time_s', 'float', 'time of the step (kind = step) [s]', 0.0),
+)
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Validated reference parameters."""
+
+    kind: str
+    centre_px: tuple[float, float]
+    amplitude_px: tuple[float, float]
+    frequency_hz: tuple[float, float]
+    step_time_s: float
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, object]) -> 'ReferenceConfig':
+        names = {s.name for s in REFERENCE_PARAMS}
+        v = validate_params(REFERENCE_PARAMS, {k: p for k, p in params.items() if k in names})
+        return cls(v['kind'], v['centre_px'], v['amplitude_px'], v['frequency_hz'], v['step_time_s'])
+
+
+def _square(u: float) -> float:
+    return 1.0 if (u - math.floor(u)) < 0.5 else -1.0
+
+
+class Reference:
+    """The desired image position as a function of time (pure: no state)."""
+
+    def __init__(self, config: ReferenceConfig):
+        self.config = config
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """``Xi*`` (column, row) [px] at ``t_s`` [s]."""
+        c = self.config
+        if c.kind == 'constant':
+            return c.centre_px
+        if c.kind == 'step':
+            k = 1.0 if t_s >= c.step_time_s else 0.0
+            return c.centre_px[0] + k * c.amplitude_px[0], c.centre_px[1] + k * c.amplitude_px[1]
+        out = []
+        for j in range(2):
+            f = c.frequency_hz[j]
+            s = _square(f * t_s) if f > 0.0 else 1.0
+            out.append(c.centre_px[j] + c.amplitude_px[j] * s)
+        return out[0], out[1]
+
+    def next_change_s(self, t_s: float) -> float:
+        """Time [s] of the first change strictly after ``t_s`` (``inf`` if none)."""
+        c = self.config
+        if c.kind == 'constant':
+            return math.inf
+        if c.kind == 'step':
+            return c.step_time_s if t_s < c.step_time_s else math.inf
+        best = math.inf
+        for f in c.frequency_hz:
+            if f > 0.0:
+                half = 0.5 / f
+                best = min(best, (math.floor(t_s / half + 1e-12) + 1) * half)
+        return best
