@@ -25,7 +25,7 @@ from .params import ParameterError, ParamSpec, validate_params
 
 __all__ = ['SATURATIONS', 'saturation', 'class_f_margin', 'ControllerConfig', 'CONTROLLER_PARAMS',
            'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
-           'gram_conditioning', 'pinv_transpose_apply', 'pinv_apply', 'rotated_error']
+           'gram_conditioning', 'PseudoInverses', 'pinv_transpose_apply', 'pinv_apply', 'rotated_error']
 
 CONTROLLER_NODE = 'controller'
 
@@ -180,26 +180,50 @@ def gram_conditioning(S) -> float:
     return math.sqrt(max(lmin, 0.0) / lmax)
 
 
-def _solve_gram(S, b1: float, b2: float, min_cond: float):
-    g11, g12, g22 = _gram(S)
-    cond = gram_conditioning(S)
-    if cond < min_cond:
-        raise SingularityError(f'S is near-singular: sigma_min/sigma_max = {cond:.3g} < {min_cond:g}')
-    det = g11 * g22 - g12 * g12
-    return (g22 * b1 - g12 * b2) / det, (g11 * b2 - g12 * b1) / det
+class PseudoInverses:
+    """``S^+`` (2x3) and ``(S^T)^+`` (3x2) of one S, formed once per absolute-encoder sample.
+
+    The conditioning ``sigma_min/sigma_max`` of S is checked first: below ``min_cond`` the
+    constructor raises SingularityError instead of inverting a near-singular ``S^T S``.
+    """
+
+    __slots__ = ('S', 'conditioning', 'S_pinv', 'ST_pinv')
+
+    def __init__(self, S, min_cond: float = 1e-6):
+        S = tuple((float(a), float(b)) for a, b in S)
+        cond = gram_conditioning(S)
+        if not cond >= min_cond:
+            raise SingularityError(f'S is near-singular: sigma_min/sigma_max = {cond:.3g} < {min_cond:g}')
+        g11, g12, g22 = _gram(S)
+        det = g11 * g22 - g12 * g12
+        i11, i12, i22 = g22 / det, -g12 / det, g11 / det          # (S^T S)^-1
+        self.S = S
+        self.conditioning = cond
+        # (S^T)^+ = S (S^T S)^-1, rows i: (a i11 + b i12, a i12 + b i22)
+        self.ST_pinv = tuple((a * i11 + b * i12, a * i12 + b * i22) for a, b in S)
+        # S^+ = (S^T S)^-1 S^T = ((S^T)^+)^T
+        self.S_pinv = (tuple(r[0] for r in self.ST_pinv), tuple(r[1] for r in self.ST_pinv))
+
+    def velocity(self, qdot) -> tuple[float, float]:
+        """``Xdot = S^+ qdot`` [m/s] for joint rates ``qdot`` (3,) [rad/s]."""
+        r1, r2 = self.S_pinv
+        q1, q2, q3 = qdot
+        return r1[0] * q1 + r1[1] * q2 + r1[2] * q3, r2[0] * q1 + r2[1] * q2 + r2[2] * q3
+
+    def torques(self, u) -> tuple[float, float, float]:
+        """``tau_a = (S^T)^+ u`` [N m] for a task-space force ``u`` (2,) [N]."""
+        u1, u2 = u
+        return tuple(a * u1 + b * u2 for a, b in self.ST_pinv)
 
 
 def pinv_transpose_apply(S, u, min_cond: float = 1e-6) -> tuple[float, float, float]:
     """``(S^T)^+ u = S (S^T S)^-1 u`` (3,) for a force ``u`` (2,) [N] -> torques [N m]."""
-    z1, z2 = _solve_gram(S, u[0], u[1], min_cond)
-    return tuple(a * z1 + b * z2 for a, b in S)
+    return PseudoInverses(S, min_cond).torques(u)
 
 
 def pinv_apply(S, qdot, min_cond: float = 1e-6) -> tuple[float, float]:
     """``S^+ qdot = (S^T S)^-1 S^T qdot`` (2,): end-effector velocity [m/s] of joint rates [rad/s]."""
-    b1 = sum(r[0] * q for r, q in zip(S, qdot))
-    b2 = sum(r[1] * q for r, q in zip(S, qdot))
-    return _solve_gram(S, b1, b2, min_cond)
+    return PseudoInverses(S, min_cond).velocity(qdot)
 
 
 def rotated_error(reference_px, measured_px, rotation_rad: float) -> tuple[float, float]:
@@ -251,10 +275,13 @@ class VisualPID:
     """Stateful visual PID of eq. 44: the integrator of f(Y) plus the law itself.
 
     Call :meth:`step` once per control tick with the rotated error ``Y`` [px], the active joint
-    velocities [rad/s] and the rows of S (from the latest absolute encoders).  The integral is
-    advanced by forward Euler before the torque is formed; ``integrate=False`` freezes it (damping
-    mode).  ``step`` raises SingularityError when S is too ill-conditioned, and ValueError on
-    non-finite inputs or ``dt_s <= 0``, without changing its state.
+    velocities [rad/s] and the :class:`PseudoInverses` of S (built when the absolute encoders
+    give new angles; its constructor refuses a near-singular S).  The integral is advanced by
+    forward Euler before the torque is formed; ``integrate=False`` freezes it (damping mode).
+    ``step`` raises ValueError on non-finite inputs or ``dt_s <= 0``, without changing its
+    state.  The integral is clamped to
+    ``limits.integral_clamp_px_s`` when that is positive; torques are clipped to
+    ``limits.torque_limit_nm``.
     """
 
     def __init__(self, config: ControllerConfig):
@@ -270,7 +297,8 @@ class VisualPID:
         """Swap gains/limits; the integral state is kept (bumpless for K_P, K_D changes)."""
         self.config = config
 
-    def step(self, Y_px, qdot_a, S, dt_s: float, integrate: bool = True) -> tuple[float, float, float]:
+    def step(self, Y_px, qdot_a, P: PseudoInverses, dt_s: float,
+             integrate: bool = True) -> tuple[float, float, float]:
         """Torques ``tau_a`` (3,) [N m] for one tick of ``dt_s`` [s]."""
         cfg = self.config
         if not dt_s > 0.0:
@@ -278,7 +306,7 @@ class VisualPID:
         y1, y2 = float(Y_px[0]), float(Y_px[1])
         if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in qdot_a):
             raise ValueError('non-finite error or joint velocity')
-        vx, vy = pinv_apply(S, qdot_a, cfg.min_jacobian_conditioning)
+        vx, vy = P.velocity(qdot_a)
         z1, z2 = self.integral
         if integrate and (cfg.ki[0] or cfg.ki[1]):
             f = SATURATIONS[cfg.saturation]
@@ -291,16 +319,16 @@ class VisualPID:
                 z2 = max(-c, min(c, z2))
         u = (cfg.kp[0] * y1 + cfg.ki[0] * z1 - cfg.kd[0] * vx,
              cfg.kp[1] * y2 + cfg.ki[1] * z2 - cfg.kd[1] * vy)
-        tau = pinv_transpose_apply(S, u, cfg.min_jacobian_conditioning)
+        tau = P.torques(u)
         self.integral = (z1, z2)
         self.last_u = u
         m = cfg.torque_limit_nm
         return tuple(max(-m, min(m, t)) for t in tau)
 
-    def damping(self, qdot_a, S) -> tuple[float, float, float]:
+    def damping(self, qdot_a, P: PseudoInverses) -> tuple[float, float, float]:
         """Damping-only torques ``-(S^T)^+ K_D Xdot`` (3,) [N m]; the integral is untouched."""
         cfg = self.config
-        vx, vy = pinv_apply(S, qdot_a, cfg.min_jacobian_conditioning)
-        tau = pinv_transpose_apply(S, (-cfg.kd[0] * vx, -cfg.kd[1] * vy), cfg.min_jacobian_conditioning)
+        vx, vy = P.velocity(qdot_a)
+        tau = P.torques((-cfg.kd[0] * vx, -cfg.kd[1] * vy))
         m = cfg.torque_limit_nm
         return tuple(max(-m, min(m, t)) for t in tau)

@@ -61,8 +61,9 @@ class Dynamics:
         self.v_c = p['friction.coulomb_smoothing_rad_s']
         self.n_bar = tuple(p['load.active_torque_nm'])
         self.tau_max = p['drive.torque_limit_nm']
-        self._base = rig.base_xy
-        self._sqrt_sign = tuple(float(m) for m in self.mode)
+        self._inv_L = 1.0 / self.L
+        self._legs = tuple((bx, by, float(sg), float(nb))
+                           for (bx, by), sg, nb in zip(rig.base_xy, self.mode, self.n_bar))
 
     def terms(self, x: float, y: float, vx: float, vy: float):
         """M (as m11, m12, m22), the velocity-dependent force ``C Xdot`` and the leg data.
@@ -122,42 +123,45 @@ class Dynamics:
         integrator's hot path).  The torque is applied as given (see :meth:`saturate`).
         Raises WorkspaceError when a leg cannot reach ``(x, y)``.
         """
-        L, lam, beta, gam = self.L, self.lam, self.beta, self.gam
+        L, iL, lam, beta, gam = self.L, self._inv_L, self.lam, self.beta, self.gam
         b_a, b_p, c_a, v_c = self.b_a, self.b_p, self.c_a, self.v_c
         m11 = m22 = self.m_ee
         m12 = fx = fy = 0.0
         L2 = L * L
-        for i in range(3):
-            bx, by = self._base[i]
+        tanh, sqrt = math.tanh, math.sqrt
+        i = 0
+        for bx, by, sign, nb in self._legs:
             dx = x - bx
             dy = y - by
             xi2 = dx * dx + dy * dy
             h2 = L2 - 0.25 * xi2
             if h2 <= 0.0 or xi2 == 0.0:
                 leg_geometry(self.rig, x, y, self.mode)   # raises WorkspaceError with the message
-            sg = self._sqrt_sign[i] * math.sqrt(h2 / xi2)
+            sg = sign * sqrt(h2 / xi2)
             px, py = 0.5 * dx - sg * dy, 0.5 * dy + sg * dx
-            utx, uty = px / L, py / L
-            upx, upy = (dx - px) / L, (dy - py) / L
+            utx, uty = px * iL, py * iL
+            upx, upy = (dx - px) * iL, (dy - py) * iL
             sa = utx * upy - uty * upx
             ca = utx * upx + uty * upy
-            k = 1.0 / (L * sa)
+            k = iL / sa
             s1, s2 = upx * k, upy * k
-            h1, h2_ = -(utx + upx) * k, -(uty + upy) * k
+            wx, wy = utx + upx, uty + upy
+            h1, h2_ = -wx * k, -wy * k
             td = s1 * vx + s2 * vy
             ad = h1 * vx + h2_ * vy
             pd = td + ad
             q = ca * ad * k / sa
-            tdd_v = (pd * (-upy) * k - upx * q) * vx + (pd * upx * k - upy * q) * vy
-            add_v = (-(td * (-uty) + pd * (-upy)) * k + (utx + upx) * q) * vx \
-                + (-(td * utx + pd * upx) * k + (uty + upy) * q) * vy
+            pk = pd * k
+            tdd_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
+            tk = td * k
+            add_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
             a11 = lam + 2.0 * beta * ca
             a12 = gam + beta * ca
             bs = beta * sa
-            # applied minus velocity forces, in the leg's joint space
-            ta = tau[i] - b_a * td - self.n_bar[i] - (a11 * tdd_v + a12 * add_v - bs * ad * td - bs * pd * ad)
+            # applied minus velocity-dependent forces in the leg's joint space (tau - Mbar Wdot Xdot - Cbar qdot)
+            ta = tau[i] - b_a * td - nb - (a11 * tdd_v + a12 * add_v - bs * ad * (td + pd))
             if c_a:
-                ta -= c_a * math.tanh(td / v_c)
+                ta -= c_a * tanh(td / v_c)
             tp = -b_p * ad - (a12 * tdd_v + gam * add_v + bs * td * td)
             fx += s1 * ta + h1 * tp
             fy += s2 * ta + h2_ * tp
@@ -165,6 +169,7 @@ class Dynamics:
             m11 += s1 * u1 + h1 * u2
             m12 += s2 * u1 + h2_ * u2
             m22 += s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)
+            i += 1
         det = m11 * m22 - m12 * m12
         return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det
 

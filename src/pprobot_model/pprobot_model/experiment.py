@@ -24,8 +24,8 @@ from typing import Mapping
 
 import numpy as np
 
-from .control_law import (CONTROLLER_NODE, ControllerConfig, VelocityEstimator, VisualPID,
-                          jacobian_from_angles, rotated_error)
+from .control_law import (CONTROLLER_NODE, ControllerConfig, PseudoInverses, VelocityEstimator,
+                          VisualPID, jacobian_from_angles, rotated_error)
 from .kinematics import SingularityError
 from .metrics import compute_metrics
 from .params import ParamSpec, merge_params_files, validate_params
@@ -119,7 +119,7 @@ class ExperimentResult:
     Xi_meas_px: np.ndarray      # (m, 2) measured image positions [px]
     min_abs_sin_alpha: float    # smallest |sin alpha_i| along the run [-]
     stops: int                  # ticks spent at a mechanical stop
-    faults: int                 # ticks with a near-singular S (zero torque)
+    faults: int                 # absolute-encoder samples giving a near-singular S (zero torque until the next)
     metrics: dict
 
     def as_dict(self) -> dict:
@@ -173,9 +173,10 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None) -> E
             th_abs, al_abs = plant.absolute_encoders()
             min_sin = min(min_sin, min(abs(math.sin(a)) for a in plant.alpha()))
             try:
-                S = jacobian_from_angles(L, th_abs, al_abs)
+                S = PseudoInverses(jacobian_from_angles(L, th_abs, al_abs), cfg.min_jacobian_conditioning)
             except SingularityError:
                 S = None
+                faults += 1
         if k % vision_every == 0:
             xi = project(plant.state[0], plant.state[1])
             if noise > 0.0:
@@ -188,12 +189,7 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None) -> E
             latest = pending.pop(0)[1]
         tau = zero
         if latest is not None and S is not None:
-            Y = rotated_error(xr, latest, beta)
-            try:
-                tau = pid.step(Y, qdot, S, T)
-            except SingularityError:
-                faults += 1
-                tau = zero
+            tau = pid.step(rotated_error(xr, latest, beta), qdot, S, T)
             Xi_used[k] = latest
         info = plant.step(tau)
         X[k] = plant.state[0], plant.state[1]   # state at the end of the tick
