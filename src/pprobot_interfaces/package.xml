@@ -3,7 +3,7 @@
 <package format="3">
   <name>pprobot_interfaces</name>
   <version>0.1.0</version>
-  <description>The pprobot graph contract: topic names, message types, QoS profiles, joint names, frame ids and message <-> numpy conversions (common_interfaces only).</description>
+  <description>The pprobot graph contract: topic names, message types, QoS profiles, joint names, frame ids and message-to-numpy conversions (common_interfaces only).</description>
   <maintainer email="pprobot@example.com">pprobot developers</maintainer>
   <license>Apache-2.0</license>
 

@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer='pprobot developers',
     maintainer_email='pprobot@example.com',
-    description='The pprobot graph contract: topic names, message types, QoS profiles, joint names, frame ids and message <-> numpy conversions (common_interfaces only).',
+    description='The pprobot graph contract: topic names, message types, QoS profiles, joint names, frame ids and message-to-numpy conversions (common_interfaces only).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
