@@ -176,7 +176,10 @@ class Dynamics:
     def saturate(self, tau: Sequence[float]) -> tuple[float, float, float]:
         """Actuator torque limits: each component clipped to ±``drive.torque_limit_nm``; NaN -> 0."""
         m = self.tau_max
-        return tuple(0.0 if t != t else (m if t > m else (-m if t < -m else float(t))) for t in tau)
+        t1, t2, t3 = tau
+        return (0.0 if t1 != t1 else (m if t1 > m else (-m if t1 < -m else float(t1))),
+                0.0 if t2 != t2 else (m if t2 > m else (-m if t2 < -m else float(t2))),
+                0.0 if t3 != t3 else (m if t3 > m else (-m if t3 < -m else float(t3))))
 
     def rk4_step(self, state: Sequence[float], tau: Sequence[float], dt_s: float):
         """One classical Runge-Kutta step of ``(x, y, vx, vy)`` [m, m/s] with ``tau`` held."""

@@ -148,11 +148,9 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None) -> E
     project = _fast_projector(rig)
 
     t = np.arange(n) * T
-    X = np.empty((n, 2))
-    Xi_ref = np.empty((n, 2))
-    Xi_used = np.full((n, 2), np.nan)
-    tau_log = np.empty((n, 3))
-    integ = np.empty((n, 2))
+    # per-tick logs as Python lists (a numpy row store costs ~1 us each in this loop)
+    X, Xi_ref, Xi_used, tau_log, integ = [], [], [], [], []
+    nan2 = (math.nan, math.nan)
     exposures, meas = [], []
     pending = []          # (deliver_tick, (x, y))
     latest = None
@@ -187,18 +185,24 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None) -> E
             pending.append((k + vision_delay, xi))
         while pending and pending[0][0] <= k:
             latest = pending.pop(0)[1]
-        tau = zero
         if latest is not None and S is not None:
             tau = pid.step(rotated_error(xr, latest, beta), qdot, S, T)
-            Xi_used[k] = latest
+            Xi_used.append(latest)
+        else:
+            tau = zero
+            Xi_used.append(nan2)
         info = plant.step(tau)
-        X[k] = plant.state[0], plant.state[1]   # state at the end of the tick
-        Xi_ref[k] = xr
-        tau_log[k] = info.tau_applied
-        integ[k] = pid.integral
+        state = plant.state
+        X.append((state[0], state[1]))          # state at the end of the tick
+        Xi_ref.append(xr)
+        tau_log.append(info.tau_applied)
+        integ.append(pid.integral)
     # positions logged at the end of each tick belong to time t + T
     t_state = t + T
-    Xi_true = np.array([project(x, y) for x, y in X]) if n else np.zeros((0, 2))
+    Xi_true = np.array([project(x, y) for x, y in X]).reshape(-1, 2)
+    X, Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (X, Xi_ref, Xi_used))
+    tau_log = np.array(tau_log, dtype=float).reshape(-1, 3)
+    integ = np.array(integ, dtype=float).reshape(-1, 2)
     metrics = compute_metrics(t, Xi_ref, t_state, Xi_true, np.array(exposures), np.array(meas).reshape(-1, 2),
                               t, tau_log, warmup_s=setup.warmup_s)
     return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ, np.array(exposures),

@@ -24,6 +24,9 @@ from .rig import Rig
 __all__ = ['Plant', 'StepInfo', 'quantise']
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def quantise(value: float, counts_per_rev: int) -> float:
     """Angle [rad] as an encoder with ``counts_per_rev`` counts reports it (nearest count)."""
     q = 2.0 * math.pi / counts_per_rev
@@ -37,7 +40,7 @@ def _wrap(a: float) -> float:
     return w - math.pi
 
 
-@dataclass
+@dataclass(slots=True)
 class StepInfo:
     """What happened during one tick."""
 
@@ -64,6 +67,7 @@ class Plant:
         self.min_sin = rig['limits.min_abs_sin_alpha']
         self.inc_counts = rig['encoders.incremental_counts_per_rev']
         self.abs_counts = rig['encoders.absolute_counts_per_rev']
+        self._inc_quantum = 2.0 * math.pi / self.inc_counts
         self._X0 = tuple(rig['initial.end_effector_m'] if X0 is None else (float(X0[0]), float(X0[1])))
         self.reset()
 
@@ -87,18 +91,21 @@ class Plant:
         return self.ticks * self.dt_s
 
     def _geometry(self, x: float, y: float):
+        """Leg geometry at (x, y), or None past a mechanical stop."""
         try:
             g = leg_geometry(self.rig, x, y)
         except WorkspaceError:
             return None
-        if min(abs(s) for s in g.sa) < self.min_sin:
+        sa = g.sa
+        lim = self.min_sin
+        if abs(sa[0]) < lim or abs(sa[1]) < lim or abs(sa[2]) < lim:
             return None
         return g
 
     def step(self, tau: Sequence[float]) -> StepInfo:
         """Advance one control period with ``tau`` (3,) [N m] held; returns a :class:`StepInfo`."""
         tau_s = self.dynamics.saturate(tau)
-        saturated = any(a != b for a, b in zip(tau_s, tau))
+        saturated = tau_s != tuple(tau)
         if saturated:
             self.saturation_count += 1
         h = self.dt_s / self.substeps
@@ -107,7 +114,7 @@ class Plant:
         try:
             for _ in range(self.substeps):
                 s = self.dynamics.rk4_step(s, tau_s, h)
-            ok = all(math.isfinite(v) for v in s)
+            ok = math.isfinite(s[0] + s[1] + s[2] + s[3])
         except (WorkspaceError, ZeroDivisionError, OverflowError, ValueError):
             ok = False
         g = self._geometry(s[0], s[1]) if ok else None
@@ -119,9 +126,13 @@ class Plant:
         self.state = s
         self._geom = g
         # continuous (unwrapped) active angles, as an incremental encoder counts them
+        th = self._theta
         for i, u in enumerate(g.ut):
             a = math.atan2(u[1], u[0])
-            self._theta[i] = a + 2.0 * math.pi * round((self._theta[i] - a) / (2.0 * math.pi))
+            d = th[i] - a
+            if d > math.pi or d < -math.pi:
+                a += _TWO_PI * round(d / _TWO_PI)
+            th[i] = a
         self.ticks += 1
         return StepInfo(tau_s, saturated, at_stop)
 
@@ -137,8 +148,9 @@ class Plant:
 
     def incremental_encoders(self) -> tuple[float, float, float]:
         """Active joint angles as the incremental encoders report them (quantised) [rad]."""
-        n = self.inc_counts
-        return tuple(quantise(t, n) for t in self._theta)
+        q = self._inc_quantum
+        t1, t2, t3 = self._theta
+        return q * round(t1 / q), q * round(t2 / q), q * round(t3 / q)
 
     def absolute_encoders(self) -> tuple[tuple, tuple]:
         """``(theta, alpha)`` from the absolute encoders: quantised, wrapped to (-pi, pi] [rad]."""
