@@ -1,0 +1,530 @@
+"""The real-time plant's schedule and stepping logic, without ROS.
+
+The rig runs on one master clock of period ``T = timing.control_period_s`` (0.5 ms).  Tick ``k``
+covers ``[k T, (k + 1) T)``; at its start
+
+1. the commands received since the previous tick are fed (:meth:`RigClock.feed`) and the
+   torque watchdog decides the torque held during the tick (:meth:`RigClock.begin_tick`);
+2. the sensors are sampled on the state at ``t_k = k T``: the incremental encoders and the ground
+   truth every tick, the absolute encoders every ``timing.absolute_period_s``, the camera exposes
+   every ``timing.vision_period_s`` (ticks ``k`` multiple of the period in ticks, ``k = 0``
+   included, as in :func:`pprobot_model.experiment.run_experiment`);
+3. the plant is stepped to ``t_{k+1}`` with that torque (zero-order hold) and a frame exposed
+   earlier is rendered (:meth:`RigClock.end_tick`);
+4. frames whose camera latency has elapsed are released (:meth:`RigClock.pop_released`).
+
+A :class:`RigClock` driven tick by tick with a torque sequence therefore follows exactly the
+trajectory of a bare :class:`~pprobot_model.plant.Plant` stepped with the same torques (the node
+adds only the transport and the wall-clock pacing of :class:`Pacer`).
+
+The image of an exposure is the marker at the exposure's true image position, rendered one tick
+after the exposure (or at the exposure tick for a latency under one tick) so that the
+~0.25 ms render never shares a tick with the absolute encoders, whose ticks are exposure ticks.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from pprobot_model.camera import MarkerRenderer
+from pprobot_model.params import ParamSpec, validate_params
+from pprobot_model.plant import Plant, StepInfo
+from pprobot_model.rig import Rig
+
+__all__ = ['PLANT_PARAMS', 'PLANT_DEFAULTS', 'PlantConfig', 'Schedule', 'Watchdog', 'WAITING',
+           'ACTIVE', 'TRIPPED', 'Frame', 'FrameSlot', 'RigClock', 'Pacer', 'ABSOLUTE', 'EXPOSURE',
+           'RENDER', 'RELEASE', 'DIAGNOSTICS']
+
+_P = ParamSpec
+PLANT_PARAMS: tuple[ParamSpec, ...] = (
+    _P('watchdog_timeout_s', 'float',
+       'no valid motor_torques for longer than this zeroes the torque until the next valid one [s]',
+       0.0, 10.0, True),
+    _P('camera_latency_s', 'float',
+       'delay from an exposure (the image stamp) to the image being published, rounded to ticks [s]',
+       0.0, 1.0),
+    _P('diagnostics_period_s', 'float', 'period of the /diagnostics status [s]', 0.1, 60.0),
+    _P('max_catchup_s', 'float',
+       'largest lateness made up by running the missed ticks back to back, all published; '
+       'beyond it the missed ticks are stepped without publishing [s]', 0.0, 10.0),
+    _P('busy_wait_s', 'float',
+       'last part of the wait for each tick deadline spent spinning instead of sleeping [s]',
+       0.0, 0.001),
+    _P('reject_warn_throttle_s', 'float',
+       'smallest interval between two warnings about rejected motor_torques of one reason [s]',
+       0.0, 3600.0),
+)
+"""Parameters of the plant node itself (the rig's are :data:`pprobot_model.rig.RIG_PARAMS`)."""
+
+PLANT_DEFAULTS: dict[str, Any] = {
+    'watchdog_timeout_s': 0.02,
+    # 4 ms + the image hop (~0.3-0.6 ms), the tracker (~0.1-1 ms) and the end_effector_px hop
+    # (~0.2-0.3 ms) put the measurement at the controller ~5 ms (timing.vision_delay_s) after
+    # the exposure
+    'camera_latency_s': 0.004,
+    'diagnostics_period_s': 1.0,
+    'max_catchup_s': 0.02,
+    'busy_wait_s': 0.0,
+    'reject_warn_throttle_s': 5.0,
+}
+"""Defaults of :data:`PLANT_PARAMS` (``config/plant.yaml`` repeats them with their rationale)."""
+
+# per-tick event flags returned by RigClock.begin_tick (plain ints: cheap at 2 kHz)
+ABSOLUTE = 1      #: the absolute encoders are sampled this tick
+EXPOSURE = 2      #: the camera exposes this tick
+RENDER = 4        #: a frame is rendered at the end of this tick
+RELEASE = 8       #: a frame is released at the end of this tick
+DIAGNOSTICS = 16  #: a diagnostics period starts this tick
+
+WAITING = 'waiting'   #: no valid command received yet: zero torque
+ACTIVE = 'active'     #: the last valid command is held
+TRIPPED = 'tripped'   #: the watchdog fired: zero torque until the next valid command
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Validated node parameters of the plant (see :data:`PLANT_PARAMS` for units and ranges)."""
+
+    watchdog_timeout_s: float = PLANT_DEFAULTS['watchdog_timeout_s']
+    camera_latency_s: float = PLANT_DEFAULTS['camera_latency_s']
+    diagnostics_period_s: float = PLANT_DEFAULTS['diagnostics_period_s']
+    max_catchup_s: float = PLANT_DEFAULTS['max_catchup_s']
+    busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s']
+    reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']
+
+    def __post_init__(self):
+        self.validate()
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> 'PlantConfig':
+        """From flat parameters; missing ones take :data:`PLANT_DEFAULTS`, others are ignored.
+
+        Raises
+        ------
+        ParameterError
+            Naming the first parameter out of its range.
+        """
+        names = {s.name for s in PLANT_PARAMS}
+        merged = dict(PLANT_DEFAULTS)
+        merged.update({k: v for k, v in params.items() if k in names})
+        return cls(**validate_params(PLANT_PARAMS, merged))
+
+    def to_params(self) -> dict[str, Any]:
+        """The configuration as ``{parameter name: value}``."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def validate(self) -> None:
+        """Check every field against its spec; raises :class:`ParameterError`."""
+        for spec in PLANT_PARAMS:
+            spec.validate(getattr(self, spec.name))
+
+
+def _ticks(duration_s: float, period_s: float) -> int:
+    return int(round(duration_s / period_s))
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Which event happens on which tick, in whole ticks of the master clock.
+
+    Attributes
+    ----------
+    period_s, period_ns : float, int
+        Master clock period ``T`` [s], [ns].
+    vision_every, absolute_every, diagnostics_every : int
+        Periods of the exposures, the absolute encoders and the diagnostics [ticks]
+        (each at least 1, rounded as the offline experiment rounds them).
+    latency_ticks : int
+        Exposure to release of an image [ticks] (``camera_latency_s`` rounded).
+    render_delay_ticks : int
+        Exposure to render [ticks]: 1, or 0 when the latency is under one tick.
+    watchdog_ticks : float
+        The watchdog fires when the last valid command is older than this [ticks].
+    """
+
+    period_s: float
+    period_ns: int
+    vision_every: int
+    absolute_every: int
+    diagnostics_every: int
+    latency_ticks: int
+    render_delay_ticks: int
+    watchdog_ticks: float
+
+    @classmethod
+    def from_rig(cls, rig: Rig, config: PlantConfig) -> 'Schedule':
+        """The schedule of ``rig``'s timing parameters and the node's ``config``."""
+        T = rig['timing.control_period_s']
+        latency = _ticks(config.camera_latency_s, T)
+        return cls(
+            period_s=T, period_ns=int(round(T * 1e9)),
+            vision_every=max(1, _ticks(rig['timing.vision_period_s'], T)),
+            absolute_every=max(1, _ticks(rig['timing.absolute_period_s'], T)),
+            diagnostics_every=max(1, _ticks(config.diagnostics_period_s, T)),
+            latency_ticks=latency, render_delay_ticks=min(1, latency),
+            watchdog_ticks=round(config.watchdog_timeout_s / T, 6))
+
+    def events(self, k: int) -> int:
+        """Event flags (:data:`ABSOLUTE`, :data:`EXPOSURE`, ...) of tick ``k`` >= 0."""
+        flags = 0
+        if k % self.absolute_every == 0:
+            flags |= ABSOLUTE
+        phase = k % self.vision_every
+        if phase == 0:
+            flags |= EXPOSURE
+        if k >= self.render_delay_ticks and (k - self.render_delay_ticks) % self.vision_every == 0:
+            flags |= RENDER
+        if k >= self.latency_ticks and (k - self.latency_ticks) % self.vision_every == 0:
+            flags |= RELEASE
+        if k % self.diagnostics_every == 0:
+            flags |= DIAGNOSTICS
+        return flags
+
+    def is_quiet(self, k: int) -> bool:
+        """True when tick ``k`` samples no absolute encoder and exposes, renders or releases no
+        frame: where the node does its slow housekeeping (diagnostics), one chunk per tick."""
+        return self.events(k) & (ABSOLUTE | EXPOSURE | RENDER | RELEASE) == 0
+
+    def slots_needed(self) -> int:
+        """Largest number of frames exposed but not yet released, plus one."""
+        return self.latency_ticks // self.vision_every + 2
+
+
+class Watchdog:
+    """Torque watchdog: zero torque when no valid command arrived for ``timeout_ticks``.
+
+    States: :data:`WAITING` (no command yet), :data:`ACTIVE`, :data:`TRIPPED` (fired; the next
+    valid command makes it active again, as a drive's amplifier enable would).
+
+    Parameters
+    ----------
+    timeout_ticks : float
+        Largest age of the last valid command [ticks] with which it is still applied.
+    """
+
+    def __init__(self, timeout_ticks: float):
+        self.timeout_ticks = timeout_ticks
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to :data:`WAITING`, no trips."""
+        self.state = WAITING
+        self.last_feed_tick = None
+        self.trips = 0
+
+    def feed(self, k: int) -> None:
+        """A valid command arrived before tick ``k`` started."""
+        self.last_feed_tick = k
+        self.state = ACTIVE
+
+    def update(self, k: int) -> bool:
+        """Advance to tick ``k``; True when the last valid command may be applied in it."""
+        if self.state == ACTIVE:
+            if k - self.last_feed_tick > self.timeout_ticks:
+                self.state = TRIPPED
+                self.trips += 1
+                return False
+            return True
+        return False
+
+    def age_ticks(self, k: int) -> int | None:
+        """Age of the last valid command at tick ``k`` [ticks], None before the first one."""
+        return None if self.last_feed_tick is None else k - self.last_feed_tick
+
+
+class FrameSlot:
+    """A buffer a frame is rendered into: ``pixels``, (height, width) uint8.
+
+    The node subclasses it (or sets attributes) to keep the image message that owns the memory.
+    """
+
+    def __init__(self, pixels: np.ndarray):
+        self.pixels = pixels
+
+
+@dataclass
+class Frame:
+    """One camera exposure on its way out.
+
+    Attributes
+    ----------
+    exposure_tick, render_tick, release_tick : int
+        Ticks of the exposure (the image stamp), of the render and of the release.
+    Xi_px : (2,) px
+        True image position of the marker at the exposure, (column, row).
+    slot : FrameSlot
+        Where it is (or will be) rendered.
+    rendered : bool
+    """
+
+    exposure_tick: int
+    render_tick: int
+    release_tick: int
+    Xi_px: tuple
+    slot: FrameSlot
+    rendered: bool = False
+
+
+class RigClock:
+    """The rig stepped tick by tick: plant, torque hold and watchdog, sensor schedule, camera.
+
+    Parameters
+    ----------
+    rig : Rig
+    config : PlantConfig, optional
+    new_slot : callable() -> FrameSlot, optional
+        Makes a frame buffer when every existing one is in flight (default: a plain array).
+
+    Attributes
+    ----------
+    plant : Plant
+        The dynamics and sensors; read the sensors between :meth:`begin_tick` and
+        :meth:`end_tick` to get the samples of tick :attr:`k`.
+    k : int
+        The current tick (simulated time ``k T`` at its start).
+    tau : (3,) N m
+        Torque held during the current tick (after :meth:`begin_tick`), before saturation.
+    tau_command : (3,) N m
+        Last valid command (what the watchdog holds while active).
+    events : int
+        Event flags of the current tick (from :meth:`begin_tick`).
+    last_step : StepInfo or None
+    step_time_s, render_time_s : float
+        Compute time of the last plant step and of the last render [s].
+    """
+
+    ZERO = (0.0, 0.0, 0.0)
+
+    def __init__(self, rig: Rig, config: PlantConfig | None = None,
+                 new_slot: Callable[[], FrameSlot] | None = None):
+        self.rig = rig
+        self.config = config or PlantConfig()
+        self.schedule = Schedule.from_rig(rig, self.config)
+        self.plant = Plant(rig)
+        self.renderer = MarkerRenderer(rig)
+        self.watchdog = Watchdog(self.schedule.watchdog_ticks)
+        h, w = rig['camera.height_px'], rig['camera.width_px']
+        self._new_slot = new_slot or (lambda: FrameSlot(np.zeros((h, w), dtype=np.uint8)))
+        self._free: list[FrameSlot] = [self._new_slot() for _ in range(self.schedule.slots_needed())]
+        self._pending: deque[Frame] = deque()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to tick 0: plant at rest at its initial position, watchdog waiting, no frame."""
+        self.plant.reset()
+        self.renderer.reset()
+        self.watchdog.reset()
+        self.k = 0
+        self.tau = self.ZERO
+        self.tau_command = self.ZERO
+        self.last_step: StepInfo | None = None
+        self.step_time_s = 0.0
+        self.render_time_s = 0.0
+        self.frames_exposed = 0
+        self.frames_skipped = 0
+        self.skipped_ticks = 0
+        self.events = 0
+        while self._pending:
+            self._free.append(self._pending.popleft().slot)
+
+    def configure(self, config: PlantConfig) -> None:
+        """Apply new node parameters between two ticks.
+
+        Frames already exposed keep their release tick; the watchdog keeps its state and uses
+        the new timeout from the next tick on.
+        """
+        self.config = config
+        self.schedule = Schedule.from_rig(self.rig, config)
+        self.watchdog.timeout_ticks = self.schedule.watchdog_ticks
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time at the start of the current tick [s]."""
+        return self.k * self.schedule.period_s
+
+    def feed(self, tau: Sequence[float]) -> None:
+        """A valid command ``tau`` (3,) [N m], finite, received before the current tick started.
+
+        Validation by name, length and finiteness is the caller's (the node's conversions).
+        """
+        self.tau_command = (float(tau[0]), float(tau[1]), float(tau[2]))
+        self.watchdog.feed(self.k)
+
+    def begin_tick(self) -> int:
+        """Start tick :attr:`k`: latch the torque, capture an exposure; return the event flags.
+
+        The torque held during the tick is the last valid command while the watchdog is
+        active, zero otherwise.
+        """
+        k = self.k
+        self.tau = self.tau_command if self.watchdog.update(k) else self.ZERO
+        flags = self.schedule.events(k)
+        if flags & EXPOSURE:
+            self._expose(k)
+        self.events = flags
+        return flags
+
+    def _expose(self, k: int) -> None:
+        s = self.schedule
+        slot = self._free.pop() if self._free else self._new_slot()
+        self._pending.append(Frame(k, k + s.render_delay_ticks, k + s.latency_ticks,
+                                   self.plant.image_px(), slot))
+        self.frames_exposed += 1
+
+    def end_tick(self) -> StepInfo:
+        """Step the plant through the tick with the latched torque, render a due frame, k += 1."""
+        t0 = time.perf_counter()
+        info = self.plant.step(self.tau)
+        t1 = time.perf_counter()
+        self.step_time_s = t1 - t0
+        self.last_step = info
+        k = self.k
+        for frame in self._pending:
+            if not frame.rendered and frame.render_tick <= k:
+                self.renderer.render(frame.Xi_px, out=frame.slot.pixels)
+                frame.rendered = True
+                self.render_time_s = time.perf_counter() - t1
+        self.k = k + 1
+        return info
+
+    def skip_tick(self) -> StepInfo:
+        """Run tick :attr:`k` without sensors: watchdog, torque hold and plant step only.
+
+        Used to fast-forward after a stall longer than ``max_catchup_s``: the plant keeps
+        moving with wall time as the real rig would; its exposures are not taken.
+        """
+        k = self.k
+        self.tau = self.tau_command if self.watchdog.update(k) else self.ZERO
+        if self.schedule.events(k) & EXPOSURE:
+            self.frames_skipped += 1
+        t0 = time.perf_counter()
+        info = self.plant.step(self.tau)
+        self.step_time_s = time.perf_counter() - t0
+        self.last_step = info
+        self.skipped_ticks += 1
+        self.k = k + 1
+        return info
+
+    def pop_released(self) -> Frame | None:
+        """The oldest frame due for release by the end of the last tick, or None.
+
+        Give its slot back with :meth:`recycle` once it has been published.  A frame not yet
+        rendered (it was due during skipped ticks) is rendered now.
+        """
+        if not self._pending or self._pending[0].release_tick >= self.k:
+            return None
+        frame = self._pending.popleft()
+        if not frame.rendered:
+            self.renderer.render(frame.Xi_px, out=frame.slot.pixels)
+            frame.rendered = True
+        return frame
+
+    def recycle(self, frame: Frame) -> None:
+        """Return a released frame's buffer for a later exposure."""
+        self._free.append(frame.slot)
+
+    @property
+    def frames_pending(self) -> int:
+        """Frames exposed and not yet released."""
+        return len(self._pending)
+
+
+class Pacer:
+    """Absolute-deadline pacing of the master clock, with an explicit catch-up policy.
+
+    Tick ``j`` is due at ``start + j T`` on a monotonic clock.  :meth:`wait` sleeps to the next
+    deadline (the last ``busy_wait_s`` spinning), or returns at once when it has passed:
+
+    - lateness under ``max_catchup_s``: the tick runs now and the following ones back to back
+      until the loop is on time again (each missed tick is run and published: an overrun only
+      delays messages, never the simulated time);
+    - lateness beyond it (a stall): :meth:`wait` returns the number of whole ticks missed; the
+      caller steps them without publishing (:meth:`RigClock.skip_tick`) and the run resumes
+      on time.  Either way simulated time stays ``j T`` since start.
+
+    Parameters
+    ----------
+    period_ns : int
+        Master clock period [ns].
+    max_catchup_s, busy_wait_s : float
+        See :data:`PLANT_PARAMS`.
+    clock : callable() -> int, optional
+        Monotonic clock [ns] (default ``time.monotonic_ns``); injectable for tests.
+    sleep : callable(float), optional
+        Sleeps for seconds (default ``time.sleep``).
+
+    Attributes
+    ----------
+    overruns : int
+        Ticks that started one period or more after their deadline (run back to back).
+    stalls : int
+        Times the lateness exceeded ``max_catchup_s``; ``skipped`` ticks in total.
+    lateness_ns : int
+        Start of the last tick minus its deadline [ns].
+    """
+
+    def __init__(self, period_ns: int, max_catchup_s: float = PLANT_DEFAULTS['max_catchup_s'],
+                 busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s'],
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep):
+        if period_ns <= 0:
+            raise ValueError(f'period_ns must be > 0, got {period_ns}')
+        self.period_ns = int(period_ns)
+        self._clock = clock
+        self._sleep = sleep
+        self.set_policy(max_catchup_s, busy_wait_s)
+        self.start_ns = 0
+        self.deadline_ns = 0
+        self.overruns = 0
+        self.stalls = 0
+        self.skipped = 0
+        self.lateness_ns = 0
+
+    def set_policy(self, max_catchup_s: float, busy_wait_s: float) -> None:
+        """Change the catch-up limit and the busy-wait tail [s] (between ticks)."""
+        self.max_catchup_ns = int(round(max_catchup_s * 1e9))
+        self.busy_wait_ns = int(round(busy_wait_s * 1e9))
+
+    def start(self, now_ns: int | None = None) -> int:
+        """Tick 0 is due now (or at ``now_ns``); returns its deadline [ns]."""
+        self.start_ns = self._clock() if now_ns is None else int(now_ns)
+        self.deadline_ns = self.start_ns
+        return self.start_ns
+
+    def wait(self) -> int:
+        """Wait for the deadline of the next tick; return the number of ticks to skip first.
+
+        Returns 0 normally.  After a stall it returns ``n`` > 0: the caller runs ``n`` ticks
+        silently and calls :meth:`skip` with ``n``, then runs the due tick.
+        """
+        deadline = self.deadline_ns
+        now = self._clock()
+        remaining = deadline - now
+        if remaining > 0:
+            sleep_ns = remaining - self.busy_wait_ns
+            if sleep_ns > 0:
+                self._sleep(sleep_ns * 1e-9)
+            now = self._clock()
+            while now < deadline:
+                now = self._clock()
+        late = now - deadline
+        self.lateness_ns = late
+        if late >= self.period_ns:
+            if late > self.max_catchup_ns:
+                self.stalls += 1
+                return late // self.period_ns
+            self.overruns += 1
+        return 0
+
+    def skip(self, n: int) -> None:
+        """``n`` ticks were run silently: move the deadline on by ``n`` periods."""
+        self.skipped += n
+        self.deadline_ns += n * self.period_ns
+
+    def done(self) -> None:
+        """The current tick is finished: the next one is due one period after it."""
+        self.deadline_ns += self.period_ns
