@@ -1,11 +1,20 @@
 """The ``pprobot`` command.
 
-Sub-commands (offline, no ROS needed):
+Sub-commands, offline (no ROS needed):
 
 - ``pprobot experiment --config config/experiments/paper.yaml --duration 20 --out DIR``: the
   offline closed loop; writes ``DIR/metrics.json`` and Fig. 12/13-style PNG plots, prints the
   metrics.
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
+- ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
+  statistics of a recorded bag (:mod:`pprobot_tools.report`).
+
+On the graph (ROS 2):
+
+- ``pprobot record OUT``: record every /pprobot topic and /diagnostics raw into a rosbag2 bag
+  (:mod:`pprobot_tools.recorder`).
+- ``pprobot play BAG``: republish a bag with its recorded timing (:mod:`pprobot_tools.player`).
+- ``pprobot health``: wait until the nodes publish their streams (:mod:`pprobot_tools.health`).
 
 Exit status: 0 on success, 2 on bad arguments or configuration (the message names the
 parameter), 1 on other failures.
@@ -137,6 +146,20 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--config-dir', default=None)
     g.add_argument('--json', action='store_true', help='print the figures as JSON')
     g.set_defaults(func=cmd_check_gains)
+
+    from . import health, player, recorder, report
+    r = sub.add_parser('record', help='record the graph\'s topics into a rosbag2 bag')
+    recorder.add_arguments(r)
+    r.set_defaults(func=recorder.cmd_record)
+    p = sub.add_parser('play', help='republish a bag with its recorded timing')
+    player.add_arguments(p)
+    p.set_defaults(func=player.cmd_play)
+    rp = sub.add_parser('report', help='metrics, plots and loop statistics of a recorded bag')
+    report.add_arguments(rp, cfg_dir / 'rig.yaml')
+    rp.set_defaults(func=lambda a: report.cmd_report(a, _summary_lines))
+    h = sub.add_parser('health', help='wait until the graph\'s nodes publish their streams')
+    health.add_arguments(h)
+    h.set_defaults(func=health.cmd_health)
     return ap
 
 
@@ -147,7 +170,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         return a.func(a)
-    except (ParameterError, FileNotFoundError, ValueError) as exc:
+    except (ParameterError, FileNotFoundError, FileExistsError, ValueError) as exc:
         print(f'pprobot {a.command}: {exc}', file=sys.stderr)
         return 2
 

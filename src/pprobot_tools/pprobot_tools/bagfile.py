@@ -1,0 +1,452 @@
+"""rosbag2 directories written and read through the ``rosbags`` library, safe against SIGKILL.
+
+:class:`CheckpointWriter` is :class:`rosbags.rosbag2.Writer` with one more method,
+:meth:`~CheckpointWriter.checkpoint`, that makes everything written so far durable *and readable*
+without closing the bag:
+
+- mcap: the pending chunk is closed and written, followed by a complete summary section and
+  footer, with one ``pwrite`` at the end of the data section; the next checkpoint overwrites that
+  summary with the new chunks and a new summary.  Between checkpoints the file on disk is always a
+  finished MCAP file (readable by rosbags, by the ``mcap`` library's seeking reader, by
+  ``ros2 bag``), the messages since the last checkpoint are in memory only.
+- sqlite3: the open transaction is committed (``synchronous=OFF``: durable against a killed
+  process, not against a power cut).
+- both: ``metadata.yaml`` is rewritten atomically (temporary file + rename) with the counts so far
+  and ``custom_data`` ``pprobot.state: recording`` (``closed`` after :meth:`close`).
+
+After a SIGKILL the bag therefore holds everything up to the last checkpoint.  The one unsafe
+instant is a kill during the checkpoint's ``pwrite`` itself (about a millisecond every
+checkpoint): the mcap file may then end in a torn chunk.  :func:`repair` (called by
+:func:`open_reader`) cuts such a file after its last intact chunk and gives it a footer, and rolls
+back a hot sqlite journal, so the bag reads up to the checkpoint before.
+
+Helpers: QoS conversion between rclpy and rosbags (:func:`qos_to_bag`, :func:`qos_from_bag`), ROS
+type names (:func:`msgtype_of`, :func:`msg_class_of`) and message definitions from the rosbags
+Jazzy type store (:func:`msgdef_of`).
+"""
+from __future__ import annotations
+
+import importlib
+import io
+import os
+import sqlite3
+import struct
+from collections import defaultdict
+from pathlib import Path
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
+    QosTime
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+
+__all__ = [
+    'STATE_KEY', 'STATE_RECORDING', 'STATE_CLOSED', 'CheckpointWriter', 'storage_plugin',
+    'qos_to_bag', 'qos_from_bag', 'msgtype_of', 'msg_class_of', 'msgdef_of', 'storage_files',
+    'repair', 'open_reader', 'bag_state',
+]
+
+STATE_KEY = 'pprobot.state'
+"""``custom_data`` key of ``metadata.yaml`` saying whether the recorder closed the bag."""
+STATE_RECORDING = 'recording'
+STATE_CLOSED = 'closed'
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
+_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_DATA_END = 0x06, 0x07, 0x0F
+
+
+class _OffsetBuffer(io.BytesIO):
+    """In-memory bytes that will land at file offset ``base``: ``tell()`` is the file offset."""
+
+    def __init__(self, base: int):
+        super().__init__()
+        self.base = base
+        self.value = b''
+
+    def tell(self) -> int:
+        return self.base + super().tell()
+
+    def close(self) -> None:
+        # McapWriter.close() closes its stream last: keep what was written
+        self.value = self.getvalue()
+        super().close()
+
+
+def _pwrite_all(fd: int, data: bytes, offset: int) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.pwrite(fd, view, offset)
+        view, offset = view[n:], offset + n
+
+
+class _McapCheckpointStorage(McapWriter):
+    """rosbags' MCAP storage whose file is a complete MCAP file after every checkpoint."""
+
+    def __init__(self, path: Path, compression):
+        super().__init__(path, compression)
+        self._file = self.bio
+        self._file.flush()
+        self._fd = self._file.fileno()
+        self._data_end = self._file.tell()    # end of the chunks written to the file
+        self._file_end = self._data_end
+        self.bio = _OffsetBuffer(self._data_end)
+        self.checkpointing = False
+
+    def _sync(self, version: int, metadata: str, final: bool) -> None:
+        if self.chunk.msgs:
+            self.close_chunk()                 # into self.bio, i.e. memory
+        body = self.bio.getvalue()
+        tail = _OffsetBuffer(self._data_end + len(body))
+        self.bio = tail
+        pending = self.chunk
+        if not final:
+            # a chunk holding only schema/channel records stays pending (the summary lists the
+            # channels); on the final close McapWriter.close() writes it into the tail
+            self.chunk = type(pending)(2**63 - 1, 0, io.BytesIO(), defaultdict(list))
+        McapWriter.close(self, version, metadata)  # DataEnd, summary, footer, magic -> tail
+        self.chunk = pending
+        data = body + tail.value
+        _pwrite_all(self._fd, data, self._data_end)
+        end = self._data_end + len(data)
+        if end < self._file_end:
+            os.ftruncate(self._fd, end)
+        self._file_end = end
+        self._data_end += len(body)
+        if final:
+            self._file.close()
+        else:
+            self.bio = _OffsetBuffer(self._data_end)
+
+    def close(self, version: int, metadata: str) -> None:
+        """Write the pending chunk and the summary; close the file unless checkpointing."""
+        self._sync(version, metadata, final=not self.checkpointing)
+
+    def abort(self) -> None:
+        """Close the file as it is (the last checkpoint stays readable)."""
+        self._file.close()
+
+
+class _Sqlite3CheckpointStorage(Sqlite3Writer):
+    """rosbags' sqlite3 storage committing at every checkpoint."""
+
+    def __init__(self, path: Path, compression):
+        super().__init__(path, compression)
+        self.conn.execute('PRAGMA synchronous=OFF')  # durable against a kill, not a power cut
+        self.checkpointing = False
+
+    def close(self, version: int, metadata: str) -> None:
+        """Commit; write the metadata row and close only when not checkpointing."""
+        if self.checkpointing:
+            self.conn.commit()
+        else:
+            super().close(version, metadata)
+
+
+_PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+
+
+def storage_plugin(name: str) -> StoragePlugin:
+    """The rosbags storage plugin called ``name`` (``'mcap'`` or ``'sqlite3'``)."""
+    try:
+        return _PLUGINS[name]
+    except KeyError:
+        raise ValueError(f'storage {name!r} not in {sorted(_PLUGINS)}') from None
+
+
+class CheckpointWriter(Writer):
+    """A rosbags rosbag2 writer (format version 9) whose bag is readable after every checkpoint.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory; must not exist (the writer never overwrites).
+    storage : {'mcap', 'sqlite3'}
+        Storage plugin.
+
+    Raises
+    ------
+    rosbags.rosbag2.WriterError
+        If ``path`` exists.
+    """
+
+    STORAGE_PLUGINS = {
+        StoragePlugin.SQLITE3: _Sqlite3CheckpointStorage,
+        StoragePlugin.MCAP: _McapCheckpointStorage,
+    }
+
+    def __init__(self, path, storage: str = 'mcap'):
+        super().__init__(path, version=9, storage_plugin=storage_plugin(storage))
+
+    def open(self) -> None:
+        """Create the bag directory and storage file, and write a first (empty) checkpoint."""
+        super().open()
+        self.set_custom_data(STATE_KEY, STATE_RECORDING)
+        self.checkpoint()
+
+    def checkpoint(self) -> None:
+        """Make every message written so far durable and readable; the bag stays open."""
+        storage = self.storage
+        if storage is None:
+            raise RuntimeError(f'bag {self.path} is not open')
+        storage.checkpointing = True
+        try:
+            super().close()                    # storage checkpoint, then metadata.yaml (atomic)
+        finally:
+            storage.checkpointing = False
+            self.storage = storage
+
+    def close(self) -> None:
+        """Write everything, mark the bag closed and close it."""
+        self.set_custom_data(STATE_KEY, STATE_CLOSED)
+        super().close()
+
+
+# --- QoS and types ----------------------------------------------------------------------------
+
+def _time_to_bag(duration) -> QosTime:
+    ns = int(duration.nanoseconds)
+    sec, nsec = divmod(ns, 1_000_000_000)
+    return QosTime(sec, nsec)
+
+
+def qos_to_bag(profile) -> Qos:
+    """The rosbags :class:`~rosbags.interfaces.Qos` of an rclpy ``QoSProfile``.
+
+    The enum values of rclpy and rosbags are both rmw's, so they map by value.
+    """
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=_time_to_bag(profile.deadline),
+        lifespan=_time_to_bag(profile.lifespan),
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=_time_to_bag(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def qos_from_bag(qos: Qos, min_depth: int = 1):
+    """An rclpy ``QoSProfile`` from a recorded offered profile (history, depth, reliability,
+    durability; deadline, lifespan and liveliness are left at their defaults, as ``ros2 bag play``
+    does).  Unknown or system-default policies fall back to keep-last / reliable / volatile."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    history = HistoryPolicy.KEEP_ALL if qos.history == QosHistory.KEEP_ALL \
+        else HistoryPolicy.KEEP_LAST
+    reliability = ReliabilityPolicy.BEST_EFFORT if qos.reliability == QosReliability.BEST_EFFORT \
+        else ReliabilityPolicy.RELIABLE
+    durability = DurabilityPolicy.TRANSIENT_LOCAL \
+        if qos.durability == QosDurability.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE
+    return QoSProfile(history=history, depth=max(int(qos.depth), min_depth),
+                      reliability=reliability, durability=durability)
+
+
+def msgtype_of(msg_class) -> str:
+    """``'sensor_msgs/msg/Image'`` for ``sensor_msgs.msg.Image``."""
+    package = msg_class.__module__.split('.')[0]
+    return f'{package}/msg/{msg_class.__name__}'
+
+
+def msg_class_of(msgtype: str):
+    """The rclpy message class of ``'pkg/msg/Name'``.
+
+    Raises
+    ------
+    ValueError
+        If the name is malformed or the package is not importable.
+    """
+    parts = msgtype.split('/')
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'not a ROS 2 type name: {msgtype!r} (expected pkg/msg/Name)')
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f'message type {msgtype} is not importable: {exc}') from None
+
+
+_typestore = None
+
+
+def msgdef_of(msgtype: str) -> tuple[str, str]:
+    """``(message definition text, RIHS01 hash)`` of ``msgtype`` from rosbags' Jazzy type store.
+
+    Raises
+    ------
+    ValueError
+        If the type store does not know the type.
+    """
+    global _typestore
+    from rosbags.typesys import Stores, get_typestore
+
+    if _typestore is None:
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        msgdef, _ = _typestore.generate_msgdef(msgtype, ros_version=2)
+        return msgdef, _typestore.hash_rihs01(msgtype)
+    except Exception as exc:  # rosbags raises KeyError/TypesysError for unknown types
+        raise ValueError(f'message type {msgtype} unknown to the rosbags Jazzy type store: '
+                         f'{exc}') from None
+
+
+# --- reading, repair --------------------------------------------------------------------------
+
+def storage_files(path) -> list[Path]:
+    """The storage files (``*.mcap``, ``*.db3``) of bag directory ``path``."""
+    path = Path(path)
+    return sorted(p for p in path.iterdir() if p.suffix in ('.mcap', '.db3'))
+
+
+def bag_state(path) -> str | None:
+    """``custom_data['pprobot.state']`` of the bag's ``metadata.yaml`` (None if absent)."""
+    from ruamel.yaml import YAML
+
+    meta = Path(path) / 'metadata.yaml'
+    if not meta.is_file():
+        return None
+    info = YAML(typ='safe').load(meta.read_text()).get('rosbag2_bagfile_information', {})
+    return (info.get('custom_data') or {}).get(STATE_KEY)
+
+
+def _u64(b: bytes, at: int) -> int:
+    return struct.unpack_from('<Q', b, at)[0]
+
+
+def _u32(b: bytes, at: int) -> int:
+    return struct.unpack_from('<I', b, at)[0]
+
+
+def _chunk_ok(rec: bytes) -> bool:
+    """True if an uncompressed chunk record body parses exactly into schema/channel/message
+    records (a torn or overwritten chunk does not)."""
+    if len(rec) < 40:
+        return False
+    uncompressed = _u64(rec, 16)
+    n = _u32(rec, 28)
+    at = 32 + n
+    if n != 0 or len(rec) < at + 8:           # rosbags writes no compression for our bags
+        return False
+    size = _u64(rec, at)
+    at += 8
+    if size != uncompressed or at + size != len(rec):
+        return False
+    end = at + size
+    while at < end:
+        if at + 9 > end or rec[at] not in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+            return False
+        at += 9 + _u64(rec, at + 1)
+    return at == end
+
+
+def _mcap_intact_end(data: bytes) -> int:
+    """Offset after the last intact record of the data section (header, chunks, indexes)."""
+    if not data.startswith(_MCAP_MAGIC) or len(data) < 17 or data[8] != _OP_HEADER:
+        raise ValueError('not an MCAP file (bad magic or header)')
+    at = 8
+    good = None
+    while at + 9 <= len(data):
+        op, length = data[at], _u64(data, at + 1)
+        end = at + 9 + length
+        if end > len(data):
+            break
+        if op == _OP_HEADER and at == 8:
+            pass
+        elif op == _OP_CHUNK:
+            if not _chunk_ok(data[at + 9:end]):
+                break
+        elif op == _OP_MESSAGE_INDEX:
+            if length < 6 or 6 + _u32(data, at + 11) != length:
+                break
+        elif op not in (_OP_SCHEMA, _OP_CHANNEL):
+            break
+        good = end
+        at = end
+    if good is None:
+        raise ValueError('MCAP file has no intact header')
+    return good
+
+
+def _mcap_footer_ok(path: Path) -> bool:
+    with path.open('rb') as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        if size < 8 + 37:
+            return False
+        f.seek(size - 37)
+        tail = f.read(37)
+        if tail[-8:] != _MCAP_MAGIC or tail[0] != _OP_FOOTER:
+            return False
+        summary_start = _u64(tail, 9)
+        if summary_start == 0:
+            return True
+        if summary_start >= size - 37:
+            return False
+        f.seek(summary_start)
+        return f.read(1)[0] in (_OP_SCHEMA, _OP_CHANNEL, 0x08, 0x0D, 0x0B, 0x0E, _OP_FOOTER)
+
+
+def _repair_mcap(path: Path) -> bool:
+    if _mcap_footer_ok(path):
+        return False
+    data = path.read_bytes()
+    good = _mcap_intact_end(data)
+    # no summary: readers scan the data section (summary_start = 0 in the footer)
+    data_end = bytes([_OP_DATA_END]) + struct.pack('<QI', 4, 0)
+    footer = bytes([_OP_FOOTER]) + struct.pack('<QQQI', 20, 0, 0, 0)
+    with path.open('r+b') as f:
+        f.seek(good)
+        f.write(data_end + footer + _MCAP_MAGIC)
+        f.truncate()
+    return True
+
+
+def _repair_sqlite(path: Path) -> bool:
+    journal = path.with_name(path.name + '-journal')
+    if not journal.exists():
+        return False
+    conn = sqlite3.connect(str(path))          # read-write: rolls the hot journal back
+    try:
+        conn.execute('SELECT count(*) FROM messages').fetchone()
+    finally:
+        conn.close()
+    return True
+
+
+def repair(path) -> list[str]:
+    """Make an unclosed bag (recorder killed) readable; no-op on a closed or intact bag.
+
+    An mcap file whose footer or summary is torn is cut after its last intact chunk and given a
+    footer without summary (readers then scan it); a hot sqlite journal is rolled back.
+
+    Returns
+    -------
+    list of str
+        Names of the files repaired.
+    """
+    repaired = []
+    for f in storage_files(path):
+        fixed = _repair_mcap(f) if f.suffix == '.mcap' else _repair_sqlite(f)
+        if fixed:
+            repaired.append(f.name)
+    return repaired
+
+
+def open_reader(path) -> Reader:
+    """An open :class:`rosbags.rosbag2.Reader` of bag directory ``path``, after :func:`repair`.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` or its ``metadata.yaml`` does not exist.
+    """
+    path = Path(path)
+    if not (path / 'metadata.yaml').is_file():
+        raise FileNotFoundError(f'{path}: not a rosbag2 directory (no metadata.yaml)')
+    if bag_state(path) != STATE_CLOSED:
+        repair(path)
+    reader = Reader(path)
+    reader.open()
+    return reader

@@ -1,0 +1,200 @@
+"""``pprobot play BAG``: republish a bag's messages, raw, with their recorded timing.
+
+Messages are read with rosbags (the CDR bytes as recorded, never deserialised) in timestamp
+order and published with ``publish(bytes)`` when ``wall start + (t - t_first) / rate`` comes; the
+loop sleeps to those absolute deadlines (no executor).  Publishers use the first recorded offered
+QoS profile of each topic (transient-local ``reference_px`` stays latched for late joiners).
+``--topics`` / ``--exclude`` select topics (relative names are under ``/pprobot``), e.g.
+``--topics camera/image_raw`` feeds recorded images to a live tracker.  ``--delay`` leaves time
+for discovery before the first message; ``--loop`` starts over at the end.  SIGINT stops.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+from .bagfile import msg_class_of, open_reader, qos_from_bag
+from .recorder import resolve_topics
+
+__all__ = ['PlayStats', 'Player', 'add_arguments', 'cmd_play']
+
+
+@dataclass
+class PlayStats:
+    """What one :meth:`Player.run` published.
+
+    Attributes
+    ----------
+    published : dict of str to int
+        Messages per topic.
+    late_p50_us, late_p99_us : float
+        Lateness of the publications behind their deadlines (median, 99th percentile), µs.
+    passes : int
+        Passes over the bag (more than one with ``loop``).
+    """
+
+    published: dict
+    late_p50_us: float
+    late_p99_us: float
+    passes: int
+
+
+class Player:
+    """Republishes a bag; :meth:`run` until its end (or :meth:`stop`).
+
+    Parameters
+    ----------
+    bag : str or Path
+        Bag directory.
+    rate : float
+        Playback speed factor (2.0: twice as fast).
+    start_offset_s : float
+        Skip this much of the bag's beginning, s.
+    loop : bool
+        Start over at the end, until stopped.
+    topics, exclude : list of str, optional
+        Topics to play / not to play (default: all).
+    delay_s : float
+        Wait this long after creating the publishers before the first message, s.
+    domain_id : int, optional
+        ROS domain (default: ``ROS_DOMAIN_ID``).
+    """
+
+    def __init__(self, bag, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
+                 topics=None, exclude=None, delay_s: float = 1.0, domain_id: int | None = None):
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        if not rate > 0:
+            raise ValueError(f'--rate must be > 0, got {rate}')
+        if not start_offset_s >= 0:
+            raise ValueError(f'--start-offset must be >= 0 s, got {start_offset_s}')
+        if not delay_s >= 0:
+            raise ValueError(f'--delay must be >= 0 s, got {delay_s}')
+        self.rate = float(rate)
+        self.loop = loop
+        self.delay_s = float(delay_s)
+        self._stop = False
+        self.reader = open_reader(bag)
+        available = {c.topic for c in self.reader.connections}
+        selected = resolve_topics(topics) if topics else sorted(available)
+        missing = [t for t in selected if t not in available]
+        if missing:
+            self.reader.close()
+            raise ValueError(f'not in the bag: {", ".join(missing)} '
+                             f'(it has {", ".join(sorted(available))})')
+        dropped = set(resolve_topics(exclude or []))
+        self.connections = [c for c in self.reader.connections
+                            if c.topic in selected and c.topic not in dropped]
+        if not self.connections:
+            self.reader.close()
+            raise ValueError('no topic left to play')
+        self.start_ns = self.reader.start_time + int(start_offset_s * 1e9)
+        self.context = rclpy.Context()
+        kwargs = {} if domain_id is None else {'domain_id': int(domain_id)}
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
+        self.node = rclpy.create_node('player', namespace='/pprobot', context=self.context,
+                                      start_parameter_services=False)
+        self.publishers = {}
+        for c in self.connections:
+            if c.topic in self.publishers:
+                continue
+            offered = c.ext.offered_qos_profiles
+            if offered:
+                qos = qos_from_bag(offered[0], min_depth=10)
+            else:
+                from rclpy.qos import QoSProfile
+                qos = QoSProfile(depth=10)
+            self.publishers[c.topic] = self.node.create_publisher(msg_class_of(c.msgtype),
+                                                                  c.topic, qos)
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return after the current message (safe in a signal handler)."""
+        self._stop = True
+
+    def run(self) -> PlayStats:
+        """Play (all passes); returns what was published.  Closes the bag and the node."""
+        import numpy as np
+
+        published = {t: 0 for t in self.publishers}
+        late_ns = []
+        passes = 0
+        self._tight_timer_slack()
+        try:
+            self._sleep_until(time.monotonic() + self.delay_s)
+            while not self._stop:
+                passes += 1
+                wall0 = time.monotonic_ns()
+                for conn, t_ns, data in self.reader.messages(self.connections, start=self.start_ns):
+                    deadline = wall0 + int((t_ns - self.start_ns) / self.rate)
+                    self._sleep_until(deadline / 1e9)
+                    if self._stop:
+                        break
+                    late_ns.append(time.monotonic_ns() - deadline)
+                    self.publishers[conn.topic].publish(data)
+                    published[conn.topic] += 1
+                if not self.loop:
+                    break
+        finally:
+            self.close()
+        late = np.asarray(late_ns, dtype=float) / 1e3
+        return PlayStats(published,
+                         float(np.percentile(late, 50)) if late.size else float('nan'),
+                         float(np.percentile(late, 99)) if late.size else float('nan'), passes)
+
+    @staticmethod
+    def _tight_timer_slack() -> None:
+        """Timer slack 1 µs (Linux default 50 µs): sleeps end closer to the deadlines."""
+        try:
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
+        except (OSError, AttributeError):
+            pass
+
+    def _sleep_until(self, t_s: float) -> None:
+        while not self._stop:
+            remaining = t_s - time.monotonic()
+            if remaining <= 0:
+                return
+            time.sleep(min(remaining, 0.1))
+
+    def close(self) -> None:
+        """Close the bag, destroy the node, shut the context down (idempotent)."""
+        if self.context is None:
+            return
+        self.reader.close()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self.context = None
+
+
+def add_arguments(p) -> None:
+    """The ``pprobot play`` options."""
+    p.add_argument('bag', help='bag directory')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1.0)')
+    p.add_argument('--start-offset', type=float, default=0.0,
+                   help='skip this many seconds of the bag (default 0)')
+    p.add_argument('--loop', action='store_true', help='start over at the end, until Ctrl-C')
+    p.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
+                   help='topics to play (relative names are under /pprobot; default: all)')
+    p.add_argument('--exclude', nargs='+', default=None, metavar='TOPIC',
+                   help='topics not to play')
+    p.add_argument('--delay', type=float, default=1.0,
+                   help='seconds between creating the publishers and the first message, for '
+                        'discovery (default 1.0)')
+
+
+def cmd_play(a) -> int:
+    """Run ``pprobot play``; 0 at the end of the bag or on SIGINT, 2 on bad options."""
+    player = Player(a.bag, a.rate, a.start_offset, a.loop, a.topics, a.exclude, a.delay)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: player.stop())
+    stats = player.run()
+    total = sum(stats.published.values())
+    print(f'play: {total} messages in {stats.passes} pass(es), lateness p50 '
+          f'{stats.late_p50_us:.0f} us, p99 {stats.late_p99_us:.0f} us', file=sys.stdout)
+    for topic, n in stats.published.items():
+        print(f'  {topic:40s} {n:9d}')
+    return 0
