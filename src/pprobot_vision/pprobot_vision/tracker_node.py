@@ -1,0 +1,243 @@
+"""tracker_node: the vision computer of the rig, camera images in, marker pixels out.
+
+Subscribes ``camera/image_raw`` (mono8, 128 x 128) and publishes ``end_effector_px``
+(PointStamped, x = column, y = row, px, ``header.stamp`` copied from the image) for every frame
+in which :class:`~pprobot_vision.tracker.MarkerTracker` is confident; a lost frame publishes
+nothing.  Images of the wrong size, encoding, step or length, or with an unset stamp, are
+dropped and counted by reason, with a warning at most every ``warn_throttle_s`` per reason.
+``/diagnostics`` at ``diagnostics_period_s``: processing time p50/p99, image age at receipt,
+lost frames by reason, re-acquisitions, rejected images by reason.
+
+Run: ``ros2 run pprobot_vision tracker_node --ros-args --params-file config/vision.yaml``.
+A bad parameter prints ``tracker: <parameter>: <why>`` on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from pprobot_interfaces.contract import (
+    CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, END_EFFECTOR_PX, NAMESPACE, TRACKER_NODE,
+    diagnostics_qos, sensor_qos,
+)
+from pprobot_interfaces.conversions import (
+    MessageRejected, RejectCounter, check_stamp, diagnostic_name, fill_point, image_to_array,
+    make_diagnostic_array, make_diagnostic_status,
+)
+from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.timing import LoopStats
+
+from .tracker import LOST_REASONS, TRACKER_PARAMS, MarkerTracker, TrackerConfig
+
+__all__ = ['TrackerNode', 'NODE_PARAMS', 'EXECUTORS', 'main']
+
+EXECUTORS = ('events', 'single_threaded')
+"""Values of the ``executor`` parameter."""
+
+NODE_PARAMS: tuple[ParamSpec, ...] = TRACKER_PARAMS + (
+    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
+              0.0, 3600.0, True, False),
+    ParamSpec('warn_throttle_s', 'float',
+              'smallest interval between two warnings of the same kind [s]', 0.0, 3600.0),
+    ParamSpec('executor', 'str',
+              'executor spinning the node: events (rclpy.experimental.EventsExecutor) or '
+              'single_threaded (SingleThreadedExecutor) [-]', choices=EXECUTORS),
+)
+"""Every parameter of the node: the tracker's, then the node's own."""
+
+_READ_ONLY = ('diagnostics_period_s', 'executor')
+_DEFAULTS = {**TrackerConfig().as_params(), 'diagnostics_period_s': 1.0,
+             'warn_throttle_s': 5.0, 'executor': 'events'}
+_SPIN_TIMEOUT_S = 0.5
+"""Longest wait of one ``spin_once`` [s] (the loop re-checks ``rclpy.ok()`` after it)."""
+_STATS_WINDOW = 1000
+"""Images over which the processing-time and image-age percentiles are taken."""
+
+
+class TrackerNode(Node):
+    """Tracks the end-effector marker in ``camera/image_raw`` and publishes its pixels.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides`` ...).
+
+    Raises
+    ------
+    ParameterError
+        If a parameter is missing, of the wrong kind or out of its range; the message starts
+        with the parameter's name.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(TRACKER_NODE, namespace=NAMESPACE, **kwargs)
+        values = declare_and_read(self, NODE_PARAMS, _DEFAULTS, read_only=_READ_ONLY)
+        self.executor_kind: str = values['executor']
+        self._tracker = MarkerTracker(TrackerConfig.from_params(values))
+        self._rejects = RejectCounter(throttle_s=values['warn_throttle_s'])
+        self._lost = RejectCounter(throttle_s=values['warn_throttle_s'])
+        self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
+        self._processing = LoopStats(_STATS_WINDOW)
+        self._age = LoopStats(_STATS_WINDOW)
+        self._frames = 0
+        self._fixes = 0
+        self._reacquisitions = 0
+        self._last_reason = ''
+        self._frames_at_report = 0
+        self._rejects_at_report = 0
+        self._clock = self.get_clock()
+        self._point = PointStamped()
+        self._point.header.frame_id = CAMERA_FRAME
+        self._publisher = self.create_publisher(PointStamped, END_EFFECTOR_PX, sensor_qos())
+        self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+        self._subscription = self.create_subscription(Image, CAMERA_IMAGE, self._on_image,
+                                                      sensor_qos())
+        self._timer = self.create_timer(values['diagnostics_period_s'],
+                                        self._publish_diagnostics)
+        self.get_logger().info(
+            f'tracking {self._subscription.topic_name} -> {self._publisher.topic_name} '
+            f'({self.executor_kind} executor)')
+
+    # --- parameters -------------------------------------------------------------------------------
+    @staticmethod
+    def _build(values: dict) -> tuple[TrackerConfig, float]:
+        return TrackerConfig.from_params(values), values['warn_throttle_s']
+
+    def _apply(self, built: tuple[TrackerConfig, float]) -> None:
+        # parameter callbacks run on the executor's thread, between two image callbacks
+        self._tracker.config, throttle_s = built
+        self._rejects.throttle_s = self._lost.throttle_s = throttle_s
+
+    # --- images -----------------------------------------------------------------------------------
+    def _on_image(self, msg: Image) -> None:
+        start = time.perf_counter()
+        try:
+            pixels = image_to_array(msg)
+            stamp_ns = check_stamp(msg.header.stamp)
+        except MessageRejected as exc:
+            if self._rejects.record(exc):
+                self.get_logger().warning(
+                    f'dropped {CAMERA_IMAGE}: {exc} '
+                    f'({self._rejects.count(exc.reason)} so far)')
+            return
+        self._frames += 1
+        result = self._tracker.update(pixels)
+        if result.found:
+            fill_point(self._point, (result.x_px, result.y_px), msg.header.stamp)
+            self._publisher.publish(self._point)
+            self._fixes += 1
+            self._last_reason = ''
+            if result.reacquired:
+                self._reacquisitions += 1
+        else:
+            self._last_reason = result.reason
+            if self._lost.record(result.reason):
+                self.get_logger().warning(
+                    f'marker lost: {result.reason} '
+                    f'({self._lost.count(result.reason)} frames so far)')
+        self._processing.add(time.perf_counter() - start)
+        self._age.add((self._clock.now().nanoseconds - stamp_ns) * 1e-9)
+
+    # --- diagnostics ------------------------------------------------------------------------------
+    def diagnostic_values(self) -> dict[str, object]:
+        """Counters and timing as a flat dict (the /diagnostics key/values, in order).
+
+        Times: ``processing_*_us`` [µs] from the image callback's start to the publication;
+        ``image_age_*_ms`` [ms] from the image's stamp (the exposure) to the end of its
+        processing, on the node's ROS clock (meaningful when the camera stamps with the same
+        clock, as the plant does).
+        """
+        processing = self._processing.summary()
+        age = self._age.summary()
+        values: dict[str, object] = {
+            'frames': self._frames,
+            'fixes_published': self._fixes,
+            'lost_frames': self._lost.total,
+        }
+        values.update((f'lost_{reason}', self._lost.count(reason)) for reason in LOST_REASONS)
+        values.update({
+            'reacquisitions': self._reacquisitions,
+            'tracking': self._tracker.tracking,
+            'processing_p50_us': processing['p50_s'] * 1e6,
+            'processing_p99_us': processing['p99_s'] * 1e6,
+            'processing_max_us': self._processing.max_s * 1e6,
+            'image_age_p50_ms': age['p50_s'] * 1e3,
+            'image_age_p99_ms': age['p99_s'] * 1e3,
+        })
+        values.update(self._rejects.as_diagnostic_values('rejected'))
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostic_values()
+        new_frames = self._frames - self._frames_at_report
+        new_rejects = self._rejects.total - self._rejects_at_report
+        self._frames_at_report = self._frames
+        self._rejects_at_report = self._rejects.total
+        level, message = 'OK', 'tracking'
+        if new_rejects:
+            level, message = 'WARN', f'{new_rejects} images rejected since the last report'
+        elif new_frames == 0:
+            level, message = 'WARN', f'no images on {self._subscription.topic_name}'
+        elif self._last_reason:
+            level, message = 'WARN', f'marker lost ({self._last_reason})'
+        status = make_diagnostic_status(diagnostic_name(TRACKER_NODE, 'tracking'), level,
+                                        values, message)
+        self._diagnostics.publish(make_diagnostic_array(self.get_clock().now(), [status]))
+
+
+def _make_executor(kind: str):
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(args=None) -> int:
+    """Entry point of ``tracker_node``; returns the exit code.
+
+    Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM or an external
+    ``rclpy.shutdown``); 2 when the arguments or a parameter are bad (unreadable parameter
+    file, value of the wrong kind or out of range), with ``tracker: <why>`` on stderr.
+    """
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as exc:  # e.g. a parameter file that does not parse
+        print(f'{TRACKER_NODE}: cannot start: {exc}', file=sys.stderr)
+        return 2
+    node = executor = None
+    code = 0
+    try:
+        node = TrackerNode()
+        executor = _make_executor(node.executor_kind)
+        executor.add_node(node)
+        # not executor.spin(): with the rclpy 7.1.6 wheels EventsExecutor.spin() busy-loops
+        # at 100 % CPU without running any callback, while spin_once(timeout) works; the same
+        # loop serves both executors (SingleThreadedExecutor.spin() is this loop)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
+    except (ParameterError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        print(f'{TRACKER_NODE}: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
