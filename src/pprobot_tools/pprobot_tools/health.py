@@ -84,7 +84,8 @@ def check_health(nodes, timeout_s: float = 5.0, min_messages: int = 3,
                     rates = []
                     for s in specs:
                         dt = time.monotonic() - first[s.full_name]
-                        rate = (counts[s.full_name] - 1) / dt if s.rate_hz and dt > 0 else None
+                        rate = (counts[s.full_name] - 1) / dt if s.rate_hz and dt > 0.05 \
+                            else None
                         rates.append(f'{s.name} {rate:.0f} Hz' if rate else s.name)
                     print(f'healthy: {node} ({", ".join(rates)}) after '
                           f'{time.monotonic() - t_start:.1f} s', file=out, flush=True)

@@ -6,7 +6,10 @@ loop sleeps to those absolute deadlines (no executor).  Publishers use the first
 QoS profile of each topic (transient-local ``reference_px`` stays latched for late joiners).
 ``--topics`` / ``--exclude`` select topics (relative names are under ``/pprobot``), e.g.
 ``--topics camera/image_raw`` feeds recorded images to a live tracker.  ``--delay`` leaves time
-for discovery before the first message; ``--loop`` starts over at the end.  SIGINT stops.
+before the first message, then the player waits (up to ``--wait``) until some subscriber has
+matched (DDS discovery between two fresh processes can take a second or two on a loaded
+machine; endpoints of one participant match together); ``--loop`` starts over at the end.
+SIGINT stops.
 """
 from __future__ import annotations
 
@@ -58,12 +61,15 @@ class Player:
         Topics to play / not to play (default: all).
     delay_s : float
         Wait this long after creating the publishers before the first message, s.
+    wait_s : float
+        Then wait up to this long until a publisher has a matched subscriber, s.
     domain_id : int, optional
         ROS domain (default: ``ROS_DOMAIN_ID``).
     """
 
     def __init__(self, bag, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False,
-                 topics=None, exclude=None, delay_s: float = 1.0, domain_id: int | None = None):
+                 topics=None, exclude=None, delay_s: float = 0.5, wait_s: float = 5.0,
+                 domain_id: int | None = None):
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
@@ -76,6 +82,7 @@ class Player:
         self.rate = float(rate)
         self.loop = loop
         self.delay_s = float(delay_s)
+        self.wait_s = float(wait_s)
         self._stop = False
         self.reader = open_reader(bag)
         available = {c.topic for c in self.reader.connections}
@@ -124,6 +131,10 @@ class Player:
         self._tight_timer_slack()
         try:
             self._sleep_until(time.monotonic() + self.delay_s)
+            deadline = time.monotonic() + self.wait_s
+            while not self._stop and time.monotonic() < deadline and not any(
+                    p.get_subscription_count() for p in self.publishers.values()):
+                time.sleep(0.01)
             while not self._stop:
                 passes += 1
                 wall0 = time.monotonic_ns()
@@ -181,14 +192,17 @@ def add_arguments(p) -> None:
                    help='topics to play (relative names are under /pprobot; default: all)')
     p.add_argument('--exclude', nargs='+', default=None, metavar='TOPIC',
                    help='topics not to play')
-    p.add_argument('--delay', type=float, default=1.0,
-                   help='seconds between creating the publishers and the first message, for '
-                        'discovery (default 1.0)')
+    p.add_argument('--delay', type=float, default=0.5,
+                   help='seconds between creating the publishers and the first message '
+                        '(default 0.5)')
+    p.add_argument('--wait', type=float, default=5.0,
+                   help='then wait up to this many seconds for a subscriber to match '
+                        '(default 5)')
 
 
 def cmd_play(a) -> int:
     """Run ``pprobot play``; 0 at the end of the bag or on SIGINT, 2 on bad options."""
-    player = Player(a.bag, a.rate, a.start_offset, a.loop, a.topics, a.exclude, a.delay)
+    player = Player(a.bag, a.rate, a.start_offset, a.loop, a.topics, a.exclude, a.delay, a.wait)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: player.stop())
     stats = player.run()

@@ -1,0 +1,301 @@
+#!/usr/bin/env bash
+# Starts the pprobot graph without launch files: plant_node, tracker_node, controller_node and
+# reference_node (or a subset), each with the parameter files of a configuration directory
+# (rig.yaml, plant.yaml, controller.yaml, reference.yaml, vision.yaml, those present, in that order) and an optional
+# experiment overlay applied last; optionally records a bag (pprobot record). Runs for --duration
+# seconds or until Ctrl-C / SIGTERM, then stops every process it started, by id, newest first:
+# SIGINT, then SIGTERM, then SIGKILL after grace periods.
+#
+# Each node runs through `ros2 run <pkg> <exe>` when a ROS 2 installation is sourced (ros2 on
+# PATH), else through the executable of the virtual environment (.venv/bin, or --venv). One log
+# file per process in the log directory, plus `pids` (name and process id of every process
+# started) and `env.sh` (the ROS environment of the run, to source in another shell).
+#
+# Health check: within --health-timeout seconds every node started must publish its streams
+# (pprobot health); otherwise everything is stopped and the failing node is named. During the
+# run, a process that exits ends the run: everything is stopped and the script exits non-zero
+# naming it.
+#
+# Needs: bash, GNU coreutils >= 8.31 (setsid, env --default-signal), a set-up .venv (scripts/setup.sh) or a sourced ROS 2 Jazzy with the pprobot
+# packages built (colcon). Exit: 0 ok; 1 a node failed the health check or died during the run;
+# 2 bad usage; 3 a process had to be terminated or killed at the stop.
+#
+# Usage: scripts/run_graph.sh [options]
+#   --config-dir DIR       parameter files (default: config/ of this repository)
+#   --experiment FILE|NAME overlay applied last (NAME: DIR/experiments/NAME.yaml), e.g. paper
+#   --duration S           run for S seconds (default: until Ctrl-C)
+#   --record BAG           record every /pprobot topic and /diagnostics into BAG (must not exist)
+#   --storage mcap|sqlite3 storage of the bag (default mcap)
+#   --log-dir DIR          log files (default: log/run_graph/<date-time>)
+#   --no-plant --no-tracker --no-controller --no-reference
+#                          do not start that node (a real rig or `pprobot play` provides its topics)
+#   --domain-id N|auto     ROS_DOMAIN_ID of the run (default 42; auto: derived from the process id)
+#   --network              discover over the network (default: this host only)
+#   --health-timeout S     seconds for every node to publish (default 10)
+#   --venv DIR             virtual environment whose executables to use (default .venv)
+#   --ros-arg ARG          extra argument for every node after --ros-args (repeatable)
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+
+config_dir=$root/config
+experiment=
+duration=
+record=
+storage=mcap
+log_dir=
+domain_id=42
+network=0
+health_timeout=10
+venv=$root/.venv
+extra_ros_args=()
+declare -A enabled=([plant]=1 [tracker]=1 [controller]=1 [reference]=1)
+
+die_usage() { echo "run_graph: $*" >&2; exit 2; }
+need_value() { [[ $# -ge 2 && -n $2 ]] || die_usage "$1 needs a value"; }
+
+while [[ $# -gt 0 ]]; do
+    case $1 in
+        --config-dir) need_value "$@"; config_dir=$2; shift 2 ;;
+        --experiment) need_value "$@"; experiment=$2; shift 2 ;;
+        --duration) need_value "$@"; duration=$2; shift 2 ;;
+        --record) need_value "$@"; record=$2; shift 2 ;;
+        --storage) need_value "$@"; storage=$2; shift 2 ;;
+        --log-dir) need_value "$@"; log_dir=$2; shift 2 ;;
+        --no-plant|--no-tracker|--no-controller|--no-reference) enabled[${1#--no-}]=0; shift ;;
+        --domain-id) need_value "$@"; domain_id=$2; shift 2 ;;
+        --network) network=1; shift ;;
+        --health-timeout) need_value "$@"; health_timeout=$2; shift 2 ;;
+        --venv) need_value "$@"; venv=$2; shift 2 ;;
+        --ros-arg) need_value "$@"; extra_ros_args+=("$2"); shift 2 ;;
+        -h|--help) sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
+        *) die_usage "unknown option $1 (see --help)" ;;
+    esac
+done
+
+is_number() { [[ $1 =~ ^[0-9]+([.][0-9]+)?$ ]]; }
+[[ -z $duration ]] || is_number "$duration" || die_usage "--duration must be a number of seconds"
+is_number "$health_timeout" || die_usage "--health-timeout must be a number of seconds"
+[[ $storage == mcap || $storage == sqlite3 ]] || die_usage "--storage must be mcap or sqlite3"
+[[ -d $config_dir ]] || die_usage "no configuration directory $config_dir"
+config_dir=$(cd "$config_dir" && pwd)
+if [[ $domain_id == auto ]]; then domain_id=$(( 1 + $$ % 100 )); fi
+[[ $domain_id =~ ^[0-9]+$ && $domain_id -le 232 ]] || die_usage "--domain-id must be 0..232 or auto"
+params=()
+for f in rig.yaml plant.yaml controller.yaml reference.yaml vision.yaml; do
+    [[ -f $config_dir/$f ]] && params+=(--params-file "$config_dir/$f")
+done
+[[ ${#params[@]} -gt 0 ]] || die_usage "no parameter files in $config_dir"
+if [[ -n $experiment ]]; then
+    [[ -f $experiment ]] || experiment=$config_dir/experiments/${experiment%.yaml}.yaml
+    [[ -f $experiment ]] || die_usage "no experiment file $experiment"
+    params+=(--params-file "$(cd "$(dirname "$experiment")" && pwd)/$(basename "$experiment")")
+fi
+if [[ -n $record && -e $record ]]; then die_usage "$record exists: not overwriting it"; fi
+log_dir=${log_dir:-$root/log/run_graph/$(date +%Y%m%d-%H%M%S)}
+mkdir -p "$log_dir"
+log_dir=$(cd "$log_dir" && pwd)
+
+# --- environment of every process: own domain, local-host discovery unless --network --------
+export ROS_DOMAIN_ID=$domain_id
+unset ROS_LOCALHOST_ONLY
+if [[ $network == 1 ]]; then export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
+else export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; fi
+export PYTHONUNBUFFERED=1
+printf 'export ROS_DOMAIN_ID=%s\nexport ROS_AUTOMATIC_DISCOVERY_RANGE=%s\n' \
+    "$ROS_DOMAIN_ID" "$ROS_AUTOMATIC_DISCOVERY_RANGE" > "$log_dir/env.sh"
+
+declare -A package=([plant]=pprobot_sim [tracker]=pprobot_vision [controller]=pprobot_control
+                    [reference]=pprobot_control)
+command_of() {  # command_of NAME EXE -> the array `cmd`
+    if command -v ros2 > /dev/null 2>&1; then
+        cmd=(ros2 run "${package[$1]}" "$2")
+    elif [[ -x $venv/bin/$2 ]]; then
+        cmd=("$venv/bin/$2")
+    else
+        echo "run_graph: $2 not found (no ros2 on PATH, not in $venv/bin)" >&2; return 1
+    fi
+}
+pprobot_cmd() {
+    if [[ -x $venv/bin/pprobot ]]; then cmd=("$venv/bin/pprobot")
+    elif command -v ros2 > /dev/null 2>&1; then cmd=(ros2 run pprobot_tools pprobot)
+    else echo "run_graph: pprobot not found" >&2; return 1; fi
+}
+
+# --- process bookkeeping ----------------------------------------------------------------------
+names=()          # in start order
+declare -A pid_of=() status_of=()
+stopping=0
+
+alive() {  # alive PID: running (not exited, not a zombie)
+    local state
+    state=$(awk '{print $3}' "/proc/$1/stat" 2> /dev/null) || return 1
+    [[ -n $state && $state != Z ]]
+}
+
+# A background command of a non-interactive shell starts with SIGINT ignored (POSIX); Python then
+# installs no KeyboardInterrupt handler. `env --default-signal=INT` (coreutils >= 8.31) restores it.
+start() {  # start NAME COMMAND...: own process group (setsid), log file, recorded id
+    local name=$1; shift
+    setsid env --default-signal=INT "$@" > "$log_dir/$name.log" 2>&1 < /dev/null &
+    pid_of[$name]=$!
+    names+=("$name")
+    echo "$name ${pid_of[$name]}" >> "$log_dir/pids"
+    echo "run_graph: started $name (pid ${pid_of[$name]}): $*"
+}
+
+reap() {  # reap NAME: collect the exit status of an exited process (once)
+    local name=$1 rc=0
+    [[ -n ${status_of[$name]:-} ]] && return 0
+    wait "${pid_of[$name]}" 2> /dev/null || rc=$?
+    status_of[$name]=$rc
+}
+
+signal_group() {  # signal_group SIG NAME: only while the group's leader is ours and unreaped
+    local pid=${pid_of[$2]}
+    [[ -z ${status_of[$2]:-} ]] || return 0
+    kill -s "$1" -- "-$pid" 2> /dev/null || kill -s "$1" "$pid" 2> /dev/null || true
+}
+
+wait_gone() {  # wait_gone SECONDS NAME...: true once none is alive
+    local deadline=$(( $(date +%s%N) + ${1%.*} * 1000000000 )) n
+    shift
+    while :; do
+        local any=0
+        for n in "$@"; do alive "${pid_of[$n]}" && any=1; done
+        [[ $any == 0 ]] && return 0
+        [[ $(date +%s%N) -lt $deadline ]] || return 1
+        sleep 0.1
+    done
+}
+
+escalated=()
+stop_all() {  # newest first: SIGINT, 5 s, SIGTERM, 3 s, SIGKILL (the recorder last: started first)
+    [[ $stopping == 1 ]] && return 0
+    stopping=1
+    local i n sig grace running
+    for (( i=${#names[@]}-1; i>=0; i-- )); do
+        n=${names[$i]}
+        alive "${pid_of[$n]}" || { reap "$n"; continue; }
+        for sig in INT TERM KILL; do
+            signal_group "$sig" "$n"
+            case $sig in INT) grace=5 ;; TERM) grace=3 ;; KILL) grace=2 ;; esac
+            if wait_gone "$grace" "$n"; then break; fi
+            [[ $sig == KILL ]] || { echo "run_graph: $n ignored SIG$sig" >&2; escalated+=("$n"); }
+        done
+        reap "$n"
+        echo "run_graph: stopped $n (exit ${status_of[$n]})"
+    done
+    # anything left in the groups (children of ros2 run) goes too
+    for n in "${names[@]}"; do kill -s KILL -- "-${pid_of[$n]}" 2> /dev/null || true; done
+}
+
+interrupted=0
+trap 'interrupted=1' INT TERM
+trap 'stop_all' EXIT
+
+died() {  # died: names of started processes that are no longer alive
+    local n out=()
+    for n in "${names[@]}"; do alive "${pid_of[$n]}" || out+=("$n"); done
+    echo "${out[*]:-}"
+}
+
+report_dead() {  # report_dead NAME...: reap them and print their exit codes and logs
+    local n
+    for n in "$@"; do
+        reap "$n"
+        echo "run_graph: $n exited with code ${status_of[$n]}; log: $log_dir/$n.log" >&2
+        tail -n 5 "$log_dir/$n.log" | sed "s/^/run_graph:   $n: /" >&2
+    done
+}
+
+fail() {  # fail MESSAGE...: stop everything, print, exit 1
+    stop_all
+    echo "run_graph: FAILED: $*" >&2
+    exit 1
+}
+
+# --- start ------------------------------------------------------------------------------------
+echo "run_graph: ROS_DOMAIN_ID=$ROS_DOMAIN_ID discovery=$ROS_AUTOMATIC_DISCOVERY_RANGE logs=$log_dir"
+if [[ -n $record ]]; then
+    pprobot_cmd
+    start recorder "${cmd[@]}" record "$record" --storage "$storage"
+    # the recorder subscribes before the first node publishes
+    for _ in $(seq 50); do
+        grep -q 'topics subscribed' "$log_dir/recorder.log" 2> /dev/null && break
+        alive "${pid_of[recorder]}" || break
+        sleep 0.1
+    done
+    alive "${pid_of[recorder]}" || { report_dead recorder; fail "recorder exited at start"; }
+fi
+ros_args=(--ros-args "${params[@]}" "${extra_ros_args[@]}")
+nodes=()
+for n in plant tracker controller reference; do
+    [[ ${enabled[$n]} == 1 ]] || continue
+    command_of "$n" "${n}_node" || fail "cannot start $n"
+    start "$n" "${cmd[@]}" "${ros_args[@]}"
+    nodes+=("$n")
+done
+
+# --- health check -----------------------------------------------------------------------------
+if [[ ${#nodes[@]} -gt 0 ]]; then
+    pprobot_cmd
+    health_out=$log_dir/health.log
+    setsid env --default-signal=INT "${cmd[@]}" health --nodes "${nodes[@]}" --timeout "$health_timeout" \
+        > "$health_out" 2>&1 < /dev/null &
+    health_pid=$!
+    while alive "$health_pid"; do
+        gone=$(died)
+        if [[ -n $gone || $interrupted == 1 ]]; then
+            kill -s TERM -- "-$health_pid" 2> /dev/null || true
+            wait "$health_pid" 2> /dev/null || true
+            cat "$health_out"
+            if [[ -n $gone ]]; then
+                # shellcheck disable=SC2086
+                report_dead $gone
+                fail "$gone exited during start-up"
+            fi
+            echo "run_graph: interrupted during the health check"
+            exit 0   # EXIT trap stops everything
+        fi
+        sleep 0.1
+    done
+    health_rc=0
+    wait "$health_pid" || health_rc=$?
+    cat "$health_out"
+    if [[ $health_rc != 0 ]]; then
+        bad=$(sed -n 's/^unhealthy: \([a-z]*\):.*/\1/p' "$health_out" | tr '\n' ' ')
+        gone=$(died)
+        # shellcheck disable=SC2086
+        [[ -z $gone ]] || report_dead $gone
+        fail "health check failed: ${gone:+exited: $gone; }not publishing: ${bad:-unknown}"
+    fi
+fi
+echo "run_graph: all up: ${names[*]}${duration:+ (running ${duration} s)}"
+
+# --- run (the duration counts from here) ------------------------------------------------------
+t_start=$(date +%s%N)
+if [[ -n $duration ]]; then
+    end_ns=$(( t_start + $(awk -v d="$duration" 'BEGIN{printf "%d", d * 1e9}') ))
+fi
+while [[ $interrupted == 0 ]]; do
+    gone=$(died)
+    if [[ -n $gone ]]; then
+        # shellcheck disable=SC2086
+        report_dead $gone
+        fail "$gone died during the run"
+    fi
+    if [[ -n $duration && $(date +%s%N) -ge $end_ns ]]; then break; fi
+    sleep 0.2
+done
+stop_all
+for n in "${names[@]}"; do
+    if [[ ${status_of[$n]} != 0 && ${status_of[$n]} != 130 ]]; then
+        echo "run_graph: $n exited with code ${status_of[$n]} at the stop; log: $log_dir/$n.log" >&2
+    fi
+done
+[[ -n $record ]] && echo "run_graph: bag: $record"
+if [[ ${#escalated[@]} -gt 0 ]]; then
+    echo "run_graph: did not stop on SIGINT: ${escalated[*]}" >&2
+    exit 3
+fi
+echo "run_graph: done"
