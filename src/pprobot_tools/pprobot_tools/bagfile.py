@@ -10,15 +10,16 @@ without closing the bag:
   finished MCAP file (readable by rosbags, by the ``mcap`` library's seeking reader, by
   ``ros2 bag``), the messages since the last checkpoint are in memory only.
 - sqlite3: the open transaction is committed (``synchronous=OFF``: durable against a killed
-  process, not against a power cut).
+  process, not against a power cut); dirty pages are never spilled to the database file between
+  commits, so a read-only reader sees the last commit.
 - both: ``metadata.yaml`` is rewritten atomically (temporary file + rename) with the counts so far
   and ``custom_data`` ``pprobot.state: recording`` (``closed`` after :meth:`close`).
 
 After a SIGKILL the bag therefore holds everything up to the last checkpoint.  The one unsafe
-instant is a kill during the checkpoint's ``pwrite`` itself (about a millisecond every
-checkpoint): the mcap file may then end in a torn chunk.  :func:`repair` (called by
-:func:`open_reader`) cuts such a file after its last intact chunk and gives it a footer, and rolls
-back a hot sqlite journal, so the bag reads up to the checkpoint before.
+instant is a kill during the checkpoint's write itself (about a millisecond every checkpoint): the
+mcap file may then end in a torn chunk, the sqlite file hold half a commit.  :func:`repair`
+(called by :func:`open_reader`) cuts such an mcap file after its last intact chunk and gives it a
+footer, and rolls back a hot sqlite journal, so the bag reads up to the checkpoint before.
 
 Helpers: QoS conversion between rclpy and rosbags (:func:`qos_to_bag`, :func:`qos_from_bag`), ROS
 type names (:func:`msgtype_of`, :func:`msg_class_of`) and message definitions from the rosbags
@@ -133,6 +134,10 @@ class _Sqlite3CheckpointStorage(Sqlite3Writer):
     def __init__(self, path: Path, compression):
         super().__init__(path, compression)
         self.conn.execute('PRAGMA synchronous=OFF')  # durable against a kill, not a power cut
+        # the database file changes only at a commit (no dirty pages spilled in between), so a
+        # reader opening it read-only (rosbags: immutable=1) after a kill sees the last commit
+        self.conn.execute('PRAGMA cache_spill=OFF')
+        self.conn.execute('PRAGMA cache_size=-262144')   # KiB: 256 MiB, far above a checkpoint
         self.checkpointing = False
 
     def close(self, version: int, metadata: str) -> None:
