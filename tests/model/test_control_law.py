@@ -180,9 +180,6 @@ def test_given_bad_inputs_then_step_raises_value_error_and_keeps_its_state(Y, qd
     assert (pid.integral, pid.last_u) == state
 
 
-@pytest.mark.xfail(strict=True, reason='VisualPID.step accepts dt_s = inf: the integral becomes inf/NaN '
-                   'and the torques saturate, although the docstring promises ValueError on non-finite '
-                   'inputs without a state change (the check is "not dt_s > 0")')
 def test_given_an_infinite_dt_then_step_raises_value_error_and_keeps_its_state():
     pid = VisualPID(PAPER)
     P = pinv_at()

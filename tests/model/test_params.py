@@ -233,9 +233,6 @@ def test_given_a_bare_node_name_then_it_matches_the_node_in_the_root_namespace(t
     assert load_params_file(path, 'plant', namespace='/') == {'x': 1}
 
 
-@pytest.mark.xfail(strict=True, reason='load_params_file applies a bare "plant:" section to /pprobot/plant; '
-                   'rcl/rclpy prefix a bare name with "/" (rclcpp parameter_map.cpp, checked with the venv '
-                   'rclpy), so the real node in /pprobot ignores it: offline tools and nodes diverge')
 def test_given_a_bare_node_name_then_like_rcl_it_does_not_match_a_namespaced_node(tmp_path):
     path = write(tmp_path, 'p.yaml', '''
         plant:

@@ -64,10 +64,6 @@ def test_given_the_change_times_over_20_s_then_there_are_16_segments():
     np.testing.assert_allclose(changes, np.arange(1, 16) * 1.25)
 
 
-@pytest.mark.xfail(strict=True, reason='next_change_s adds 1e-12 before floor(t / half): for t within '
-                   '~1e-12 * half below a change it skips that change (2.5 - 1e-13 -> 3.75; at() does change '
-                   'at 2.5), and for some frequencies at(next_change_s(t)) still returns the old value '
-                   '(f = 0.7 Hz: 0.7 * 2.142857142857143 = 1.4999999999999998)')
 @pytest.mark.parametrize('frequency, t', [((0.2, 0.4), 2.5 - 1e-13), ((0.7, 0.0), 1.5)],
                          ids=['just-before-a-change', 'f-0.7Hz'])
 def test_given_a_time_just_before_a_change_then_next_change_is_that_change_and_the_value_differs_there(frequency, t):
@@ -91,17 +87,12 @@ def follow_on_the_tick_grid(ref, duration_s=20.0, period_s=0.0005):
     return stale
 
 
-SKIPPED_SEGMENT = ('at(12.5) for 1.16 Hz is still the old value (1.16 * 12.5 = 14.499999999999998) while '
-                   'next_change_s(12.5) = 12.93: a consumer on the 0.5 ms grid (run_experiment) holds the old '
-                   'reference for the whole 0.43 s segment')
-ONE_TICK_LATE = ('for 1.25 Hz next_change_s(1.0) = 3 * 0.4 = 1.2000000000000002 while at(1.2) has already changed: '
-                 'the tick at t = 1.2 keeps the old value, the change comes a tick late')
 
 
 @pytest.mark.parametrize('frequency', [
     (0.2, 0.4), (0.5, 0.25), (0.1, 1.0),
-    pytest.param((1.16, 0.0), marks=pytest.mark.xfail(strict=True, reason=SKIPPED_SEGMENT), id='1.16Hz'),
-    pytest.param((1.25, 0.0), marks=pytest.mark.xfail(strict=True, reason=ONE_TICK_LATE), id='1.25Hz'),
+    pytest.param((1.16, 0.0), id='1.16Hz'),   # was: the old value held for a whole segment
+    pytest.param((1.25, 0.0), id='1.25Hz'),   # was: a change one tick late
 ])
 def test_given_a_consumer_on_the_control_tick_grid_then_it_never_holds_a_stale_reference(frequency):
     assert follow_on_the_tick_grid(Reference(config(frequency=frequency))) == []

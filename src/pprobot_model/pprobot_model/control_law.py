@@ -251,7 +251,7 @@ class VelocityEstimator:
         self.qdot = (0.0,) * self.n
 
     def update(self, theta: Sequence[float], dt_s: float) -> tuple:
-        if not dt_s > 0.0:
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
         if self._last is None:
             self._last = tuple(theta)
@@ -260,7 +260,7 @@ class VelocityEstimator:
         for t, t0 in zip(theta, self._last):
             d = t - t0
             if d > math.pi or d <= -math.pi:
-                d = (d + math.pi) % (2.0 * math.pi) - math.pi
+                d = math.pi - (math.pi - d) % (2.0 * math.pi)      # into (-pi, pi]
             raw.append(d / dt_s)
         self._last = tuple(theta)
         if self.cutoff_hz > 0.0:
@@ -301,8 +301,8 @@ class VisualPID:
              integrate: bool = True) -> tuple[float, float, float]:
         """Torques ``tau_a`` (3,) [N m] for one tick of ``dt_s`` [s]."""
         cfg = self.config
-        if not dt_s > 0.0:
-            raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
         y1, y2 = float(Y_px[0]), float(Y_px[1])
         if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in qdot_a):
             raise ValueError('non-finite error or joint velocity')

@@ -66,6 +66,8 @@ class ParamSpec:
 
     def validate(self, value: Any) -> Any:
         """Return ``value`` converted to the spec's kind, or raise :class:`ParameterError`."""
+        if hasattr(value, 'item') and getattr(value, 'shape', None) == ():
+            value = value.item()          # numpy scalar -> Python scalar
         if self.kind.endswith('[]'):
             if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) and not hasattr(value, 'tolist'):
                 raise ParameterError(self.name, f'expected a list, got {value!r}')
@@ -139,14 +141,19 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 
 
 def _node_matches(pattern: str, node: str, namespace: str) -> bool:
+    """rcl's rule for the node keys of a parameter file (wildcards ``/**`` and ``/**/name``).
+
+    A key without a leading slash is taken as absolute (``plant`` means ``/plant``), as rcl does,
+    so it does not reach ``/pprobot/plant``.
+    """
     full = f'{namespace.rstrip("/")}/{node}'
     if pattern in ('/**', '**'):
         return True
     pattern = pattern.rstrip('/')
+    if not pattern.startswith('/'):
+        pattern = '/' + pattern
     if pattern.startswith('/**/'):
         return pattern[4:] == node
-    if not pattern.startswith('/'):
-        return pattern == node
     return pattern == full
 
 

@@ -42,8 +42,17 @@ class ReferenceConfig:
         return cls(v['kind'], v['centre_px'], v['amplitude_px'], v['frequency_hz'], v['step_time_s'])
 
 
-def _square(u: float) -> float:
-    return 1.0 if (u - math.floor(u)) < 0.5 else -1.0
+_TOL = 1e-9
+
+
+def _half_period_index(f_hz: float, t_s: float) -> int:
+    """Index of the half period of a square wave of ``f_hz`` that contains ``t_s``.
+
+    :meth:`Reference.at` and :meth:`Reference.next_change_s` both use it, so a change happens
+    exactly at the time ``next_change_s`` announces (a tolerance of 1e-9 half periods absorbs
+    the rounding of ``2 f t``).
+    """
+    return math.floor(2.0 * f_hz * t_s + _TOL)
 
 
 class Reference:
@@ -63,7 +72,7 @@ class Reference:
         out = []
         for j in range(2):
             f = c.frequency_hz[j]
-            s = _square(f * t_s) if f > 0.0 else 1.0
+            s = (1.0 if _half_period_index(f, t_s) % 2 == 0 else -1.0) if f > 0.0 else 1.0
             out.append(c.centre_px[j] + c.amplitude_px[j] * s)
         return out[0], out[1]
 
@@ -77,6 +86,5 @@ class Reference:
         best = math.inf
         for f in c.frequency_hz:
             if f > 0.0:
-                half = 0.5 / f
-                best = min(best, (math.floor(t_s / half + 1e-12) + 1) * half)
+                best = min(best, (_half_period_index(f, t_s) + 1) / (2.0 * f))
         return best
