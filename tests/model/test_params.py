@@ -312,3 +312,22 @@ def test_given_an_empty_file_then_no_parameters(tmp_path):
     path = tmp_path / 'empty.yaml'
     path.write_text('')
     assert load_params_file(path, 'plant') == {}
+
+
+@pytest.mark.parametrize('section, body, name', [
+    ('/**', 'camera:\n      rotaton_rad: 0.25', 'camera.rotaton_rad'),
+    ('/**/controller', 'gains:\n      kii: [0.0, 0.0]', 'gains.kii'),
+    ('/**/experiment', 'durration_s: 3.0', 'durration_s'),
+], ids=['rig-group', 'controller-group', 'experiment'])
+def test_given_a_misspelt_name_in_an_experiment_then_loading_refuses_it_by_name(tmp_path, section, body, name):
+    from pprobot_model.experiment import load_experiment
+
+    root = Path(__file__).resolve().parents[2] / 'config'
+    for f in ('rig.yaml', 'controller.yaml', 'reference.yaml'):
+        (tmp_path / f).write_text((root / f).read_text())
+    (tmp_path / 'experiments').mkdir()
+    exp = tmp_path / 'experiments' / 'x.yaml'
+    exp.write_text(f'{section}:\n  ros__parameters:\n    {body}\n')
+    with pytest.raises(ParameterError, match=name.replace('.', r'\.')) as info:
+        load_experiment(exp)
+    assert 'unknown parameter' in str(info.value)

@@ -21,7 +21,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from .kinematics import SingularityError
-from .params import ParameterError, ParamSpec, validate_params
+from .params import ParameterError, ParamSpec, check_owned_groups, validate_params
 
 __all__ = ['SATURATIONS', 'saturation', 'class_f_margin', 'ControllerConfig', 'CONTROLLER_PARAMS',
            'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
@@ -122,7 +122,12 @@ class ControllerConfig:
 
     @classmethod
     def from_params(cls, params: Mapping[str, object]) -> 'ControllerConfig':
-        """Build from flat parameters (validated by :data:`CONTROLLER_PARAMS`)."""
+        """Build from flat parameters (validated by :data:`CONTROLLER_PARAMS`).
+
+        Unknown names in the controller's own groups (``gains.*``, ``saturation.*``,
+        ``velocity.*``) are refused as misspellings.
+        """
+        check_owned_groups(params, CONTROLLER_PARAMS, ('gains', 'saturation', 'velocity'))
         values = validate_params(CONTROLLER_PARAMS, {k: v for k, v in params.items() if k in cls._FIELDS})
         cfg = cls(**{cls._FIELDS[k]: v for k, v in values.items()})
         cfg.validate()

@@ -31,7 +31,7 @@ from .metrics import compute_metrics
 from .params import ParamSpec, merge_params_files, validate_params
 from .plant import Plant
 from .reference import REFERENCE_NODE, Reference, ReferenceConfig
-from .rig import RIG_NODE, Rig
+from .rig import RIG_PARAMS, Rig
 
 __all__ = ['EXPERIMENT_PARAMS', 'EXPERIMENT_NODE', 'ExperimentSetup', 'ExperimentResult',
            'load_experiment', 'run_experiment', 'experiment_files']
@@ -87,21 +87,18 @@ def experiment_files(path: str | Path, config_dir: str | Path | None = None) -> 
 def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> ExperimentSetup:
     """Read an experiment file and its base files; raises ParameterError naming a bad parameter."""
     files = experiment_files(path, config_dir)
-    rig_params = merge_params_files(files, RIG_NODE)
-    rig = Rig.from_params({k: v for k, v in rig_params.items() if k in {s.name for s in _rig_specs()}})
+    rig = Rig.from_file(*files)
     controller = ControllerConfig.from_params(merge_params_files(files, CONTROLLER_NODE))
     reference = ReferenceConfig.from_params(merge_params_files(files, REFERENCE_NODE))
     exp = dict(_EXPERIMENT_DEFAULTS)
-    exp.update(merge_params_files(files, EXPERIMENT_NODE))
-    names = {s.name for s in EXPERIMENT_PARAMS}
-    v = validate_params(EXPERIMENT_PARAMS, {k: x for k, x in exp.items() if k in names})
+    # the /** section of rig.yaml reaches every node name, this one too: leave the rig's names out
+    exp.update({k: x for k, x in merge_params_files(files, EXPERIMENT_NODE).items() if k not in _RIG_NAMES})
+    v = validate_params(EXPERIMENT_PARAMS, exp)
     return ExperimentSetup(rig, controller, reference, v['duration_s'], v['warmup_s'], v['seed'],
                            v['vision_noise_px'], tuple(str(f) for f in files))
 
 
-def _rig_specs():
-    from .rig import RIG_PARAMS
-    return RIG_PARAMS
+_RIG_NAMES = frozenset(s.name for s in RIG_PARAMS)
 
 
 @dataclass

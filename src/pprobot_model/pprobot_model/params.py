@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 __all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
-           'merge_params_files', 'flatten']
+           'merge_params_files', 'flatten', 'check_owned_groups']
 
 
 class ParameterError(ValueError):
@@ -126,6 +126,19 @@ def validate_params(specs: Iterable[ParamSpec], values: Mapping[str, Any],
             raise ParameterError(spec.name, 'missing (no value in the parameter files)')
         out[spec.name] = spec.validate(values[spec.name])
     return out
+
+
+def check_owned_groups(values: Mapping[str, Any], specs: Iterable[ParamSpec],
+                       groups: Iterable[str]) -> None:
+    """Refuse misspelt names: every name under one of ``groups`` (``'camera'`` owns
+    ``camera.*``) must be one of ``specs``; a ROS node would silently ignore it otherwise."""
+    known = {s.name for s in specs}
+    prefixes = tuple(g + '.' for g in groups)
+    for name in values:
+        if name.startswith(prefixes) and name not in known:
+            group = name.split('.', 1)[0]
+            close = sorted(k for k in known if k.startswith(group + '.'))
+            raise ParameterError(name, f'unknown parameter (the {group}.* parameters are {close})')
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
