@@ -1,0 +1,126 @@
+"""pprobot report: on a bag of a known run (the offline experiment written as the graph would
+publish it), the metrics equal the experiment's own, the plots and loop statistics are written,
+and the independent mcap reader agrees."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+
+from pprobot_interfaces.contract import ACTIVE_JOINTS, CONTROLLER_NODE, DIAGNOSTICS, \
+    END_EFFECTOR_PX, GROUND_TRUTH, MOTOR_TORQUES, REFERENCE_PX, TOPICS
+from pprobot_interfaces.conversions import diagnostic_name, make_diagnostic_array, \
+    make_diagnostic_status, make_joint_state, pixel_to_point, position_to_point
+from pprobot_model.metrics import reference_changes
+from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
+from pprobot_tools.report import make_report
+
+PPROBOT = str(Path(sys.executable).parent / 'pprobot')
+ROOT = Path(__file__).resolve().parents[2]
+T0_NS = 1_750_000_000 * 10**9
+DURATION_S = 11.0
+
+
+@pytest.fixture(scope='module')
+def run_bag(tmp_path_factory):
+    """(bag path, experiment result): the paper's experiment, 11 s, written as a bag."""
+    from pprobot_model.experiment import load_experiment, run_experiment
+
+    setup = load_experiment(ROOT / 'config' / 'experiments' / 'paper.yaml')
+    result = run_experiment(setup, DURATION_S)
+    bag = tmp_path_factory.mktemp('report') / 'bag'
+    writer = CheckpointWriter(bag, 'mcap')
+    writer.open()
+    conns = {}
+    for name in (GROUND_TRUTH, END_EFFECTOR_PX, REFERENCE_PX, MOTOR_TORQUES, DIAGNOSTICS):
+        spec = TOPICS[name]
+        msgtype = msgtype_of(spec.msg_type)
+        msgdef, digest = msgdef_of(msgtype)
+        conns[name] = writer.add_connection(spec.full_name, msgtype, msgdef=msgdef, rihs01=digest,
+                                            offered_qos_profiles=[qos_to_bag(spec.qos)])
+
+    def ns(t_s):
+        return T0_NS + int(round(t_s * 1e9))
+
+    T = setup.rig['timing.control_period_s']
+    t_tick = result.t_s - T
+    rows = []
+    for i in reference_changes(t_tick, result.Xi_ref_px):
+        rows.append((ns(t_tick[i]), REFERENCE_PX, pixel_to_point(result.Xi_ref_px[i], ns(t_tick[i]))))
+    for t, X in zip(result.t_s, result.X_m):
+        rows.append((ns(t), GROUND_TRUTH, position_to_point(X, ns(t))))
+    for t, tau in zip(t_tick, result.tau_nm):
+        rows.append((ns(t), MOTOR_TORQUES, make_joint_state(ns(t), ACTIVE_JOINTS, effort=tau)))
+    for t, xi in zip(result.t_exposure_s, result.Xi_meas_px):
+        rows.append((ns(t + 0.005), END_EFFECTOR_PX, pixel_to_point(xi, ns(t))))
+    for k in range(1, int(DURATION_S)):
+        status = make_diagnostic_status(diagnostic_name(CONTROLLER_NODE, 'loop'), 'OK',
+                                        {'rate_hz': 2000.0 - k, 'deadline_misses': k,
+                                         'mode': 'running'})
+        rows.append((ns(k), DIAGNOSTICS, make_diagnostic_array(ns(k), [status])))
+    rows.sort(key=lambda r: r[0])
+    for t, name, msg in rows:
+        writer.write(conns[name], t, serialize_message(msg))
+    writer.close()
+    return bag, result
+
+
+def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(run_bag, tmp_path):
+    bag, result = run_bag
+    metrics, plots = make_report(bag, tmp_path / 'out', [ROOT / 'config' / 'rig.yaml'],
+                                 warmup_s=5.0, verify_mcap=True)
+    expected = result.metrics
+    assert metrics['segments'] == expected['segments'] >= 3
+    for key in ('steady_state_error_px', 'steady_state_error_measured_px', 'settling_time_s',
+                'overshoot_px', 'peak_torque_nm', 'rms_error_px'):
+        assert metrics[key] == pytest.approx(expected[key], abs=1e-6), key
+    assert metrics['time_origin'] == 'first reference_px stamp'
+    assert metrics['bag_check']['agrees_with_rosbags'] is True
+    written = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
+    assert written['steady_state_error_px'] == pytest.approx(expected['steady_state_error_px'])
+    streams = written['streams']
+    assert streams['/pprobot/ground_truth']['count'] == len(result.t_s)
+    assert streams['/pprobot/ground_truth']['fraction_of_nominal'] == pytest.approx(1.0, abs=1e-3)
+    loop = written['controller_loop']['pprobot/controller: loop']
+    assert loop['messages'] == int(DURATION_S) - 1
+    assert loop['values']['rate_hz'] == {'last': 2000.0 - 10, 'min': 1990.0,
+                                         'median': 1994.5, 'max': 1999.0}
+    assert loop['values']['mode'] == {'last': 'running'}
+    assert loop['levels'] == {'OK': 10}
+    assert {p.name for p in plots} == {'positions.png', 'errors.png', 'errors_true.png',
+                                       'torques.png'}
+    assert all(p.stat().st_size > 10_000 for p in plots)
+
+
+def test_given_the_cli_when_reporting_then_it_prints_the_metrics_and_paths(run_bag, tmp_path):
+    bag, result = run_bag
+    out = tmp_path / 'cli'
+    proc = subprocess.run([PPROBOT, 'report', str(bag), '--out', str(out), '--warmup', '5'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert 'steady_state_error_px' in proc.stdout
+    assert str(out / 'metrics.json') in proc.stdout
+    assert str(out / 'positions.png') in proc.stdout
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['steady_state_error_px'] == pytest.approx(
+        result.metrics['steady_state_error_px'], abs=1e-6)
+
+
+def test_given_a_bag_without_ground_truth_when_reported_then_exit_2_naming_it(tmp_path):
+    writer = CheckpointWriter(tmp_path / 'bag', 'mcap')
+    writer.open()
+    spec = TOPICS[REFERENCE_PX]
+    msgtype = msgtype_of(spec.msg_type)
+    msgdef, digest = msgdef_of(msgtype)
+    conn = writer.add_connection(spec.full_name, msgtype, msgdef=msgdef, rihs01=digest)
+    writer.write(conn, T0_NS, serialize_message(pixel_to_point(np.array([64.0, 64.0]), T0_NS)))
+    writer.close()
+    proc = subprocess.run([PPROBOT, 'report', str(tmp_path / 'bag'), '--out',
+                           str(tmp_path / 'out')], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert 'ground_truth' in proc.stderr
