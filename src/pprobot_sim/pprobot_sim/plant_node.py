@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import os
 import signal
 import struct
 import sys
@@ -82,6 +83,21 @@ def _set_timer_slack(ns: int) -> bool:
         return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def _set_realtime(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` (0: normal scheduling) for the calling thread; None or why not.
+
+    Threads started later inherit it: call it from the loop thread once the others exist.
+    """
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+    return None
 
 
 class PolledCallbackGroup(CallbackGroup):
@@ -237,7 +253,14 @@ class PlantNode(Node):
         self.clock.configure(config)
         self.pacer.set_policy(config.max_catchup_s, config.busy_wait_s)
         self.rejects.throttle_s = config.reject_warn_throttle_s
+        self._apply_realtime(config.realtime_priority)
         self.get_logger().info(f'node parameters changed: {config}')
+
+    def _apply_realtime(self, priority: int) -> None:
+        error = _set_realtime(priority)
+        if error is not None:
+            self.get_logger().warning(f'realtime_priority {priority} refused ({error}): '
+                                      'the loop keeps its scheduling')
 
     # --- commands -------------------------------------------------------------------------------
     def on_torque(self, msg: JointState) -> None:
@@ -267,6 +290,8 @@ class PlantNode(Node):
     def run(self) -> None:
         """Run the master clock until shutdown (or :meth:`stop`)."""
         _set_timer_slack(1)
+        if self.config.realtime_priority > 0:
+            self._apply_realtime(self.config.realtime_priority)
         gc.collect()
         gc.freeze()       # start-up objects leave the collector: no ~8 ms full collection later
         pacer, clock = self.pacer, self.clock

@@ -57,6 +57,9 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _P('reject_warn_throttle_s', 'float',
        'smallest interval between two warnings about rejected motor_torques of one reason [s]',
        0.0, 3600.0),
+    _P('realtime_priority', 'int',
+       'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
+       0, 99),
 )
 """Parameters of the plant node itself (the rig's are :data:`pprobot_model.rig.RIG_PARAMS`)."""
 
@@ -70,6 +73,7 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'max_catchup_s': 0.02,
     'busy_wait_s': 0.0,
     'reject_warn_throttle_s': 5.0,
+    'realtime_priority': 0,
 }
 """Defaults of :data:`PLANT_PARAMS` (``config/plant.yaml`` repeats them with their rationale)."""
 
@@ -95,6 +99,7 @@ class PlantConfig:
     max_catchup_s: float = PLANT_DEFAULTS['max_catchup_s']
     busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s']
     reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']
+    realtime_priority: int = PLANT_DEFAULTS['realtime_priority']
 
     def __post_init__(self):
         self.validate()

@@ -1,0 +1,29 @@
+# Node parameters of the real-time plant (pprobot_sim plant_node), not of the rig: every rig value
+# lives only in config/rig.yaml.  Use both:
+#   ros2 run pprobot_sim plant_node --ros-args --params-file config/rig.yaml --params-file config/plant.yaml
+# These are the defaults (pprobot_sim.rig_clock.PLANT_DEFAULTS); all can be changed at runtime
+# (ros2 param set /pprobot/plant camera_latency_s 0.003), the rig parameters cannot.
+/**/plant:
+  ros__parameters:
+    # [s] no valid motor_torques for longer than this -> zero torque (drive disabled) until the
+    # next valid command; 40 control periods
+    watchdog_timeout_s: 0.02
+    # [s] exposure (the image stamp) to publication, rounded to 0.5 ms ticks.  4 ms + the image
+    # hop (~0.3-0.6 ms) + the tracker (~0.1-1 ms) + the end_effector_px hop (~0.2-0.3 ms) puts the
+    # measurement at the controller about timing.vision_delay_s = 5 ms after the exposure
+    camera_latency_s: 0.004
+    # [s] period of /diagnostics
+    diagnostics_period_s: 1.0
+    # [s] lateness made up by running the missed ticks back to back (all published); after a
+    # longer stall the missed ticks are stepped without publishing, so simulated time always
+    # equals wall time since the start
+    max_catchup_s: 0.02
+    # [s] last part of the wait for each tick spent spinning instead of sleeping (0 = sleep only;
+    # with the 1 ns timer slack the node sets, sleeping alone wakes ~40 us late at the median)
+    busy_wait_s: 0.0
+    # [s] smallest interval between two warnings about rejected motor_torques of one reason
+    reject_warn_throttle_s: 5.0
+    # [-] SCHED_FIFO priority of the loop thread (1-99), 0 = normal scheduling.  Needs
+    # CAP_SYS_NICE (or root); refused with a warning otherwise.  Keeps the 2 kHz loop on time when
+    # the rest of the graph loads both cores
+    realtime_priority: 0
