@@ -1,0 +1,504 @@
+"""controller_node: the control computer of the rig, eq. 44 on the 0.5 ms master clock.
+
+``ros2 run pprobot_control controller_node --ros-args --params-file config/rig.yaml
+--params-file config/controller.yaml [--params-file config/experiments/<x>.yaml]``
+
+Subscribes (namespace ``/pprobot``, DESIGN.md §3) to ``joint_states`` (incremental encoders,
+2 kHz), ``joint_states_absolute`` (theta and alpha, 15 ms), ``end_effector_px`` (the tracker,
+200 Hz) and ``reference_px`` (transient-local); publishes ``motor_torques`` (JointState effort
+``theta1..3`` [N m], stamped at the tick) every tick once every input has arrived, and
+``/diagnostics`` every ``diagnostics_period_s``.  The law and the modes (waiting, running,
+damping, fault) are :class:`~pprobot_control.controller_core.ControllerCore`'s; this module only
+moves samples and parameters in and torques out.
+
+The loop (DESIGN.md §7): no executor on the hot path.  The main thread sleeps to absolute
+deadlines (:class:`~pprobot_control.pacing.DeadlineClock`, timer slack 1 µs; a tick woken a
+period late skips the missed ticks), takes every queued sample of the four subscriptions with
+``take_message`` at the start of the tick, runs the core and publishes a preallocated message.
+The diagnostics summaries are cut into chunks, one per tick after the torque is out, so no
+other Python thread competes for the GIL during a tick.  A single-threaded executor in a daemon
+thread serves only the parameter services: the subscriptions belong to a callback group that is
+never executable.  A runtime parameter change is validated by a
+:class:`~pprobot_interfaces.parameters.ParameterGuard` and handed over as one new frozen
+configuration, which the loop swaps in between two ticks.
+
+Before the loop starts the node logs the Proposition 2 verdict (eq. 47-48) for its gains on the
+rig of its parameter files (about 3 s: the workspace is scanned; ``check_gains_at_start:=false``
+skips it).  Parameters: :data:`NODE_PARAMS` (the law's from ``config/controller.yaml``, L, beta
+and the timing from ``config/rig.yaml``, the mode machine's and the node's with
+:data:`NODE_DEFAULTS`); the timing, ``diagnostics_period_s`` and ``check_gains_at_start`` are
+read-only, every other one is changeable at runtime.  A bad parameter at start
+prints ``controller: <parameter>: <reason>`` on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import gc
+import math
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rclpy.callback_groups import CallbackGroup
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+
+from pprobot_interfaces import (
+    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CONTROLLER_NODE, DIAGNOSTICS, END_EFFECTOR_PX,
+    JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, REFERENCE_PX,
+    MessageRejected, RejectCounter, check_stamp, command_qos, diagnostic_name, diagnostics_qos,
+    fill_joint_state, joint_state_to_array, latched_qos, make_diagnostic_array,
+    make_diagnostic_status, make_joint_state, point_to_pixel, sensor_qos,
+)
+from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.timing import LoopStats
+
+from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
+                              WAITING, ControllerCore, CoreConfig)
+from .pacing import DeadlineClock, set_timer_slack_ns
+
+__all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup',
+           'gain_check_report', 'main']
+
+NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
+    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
+              0.0, 3600.0, True),
+    ParamSpec('reject_warn_throttle_s', 'float',
+              'smallest interval between two warnings about rejected messages of one reason [s]',
+              0.0, 3600.0),
+    ParamSpec('busy_wait_s', 'float',
+              'last part of the wait for each tick deadline spent spinning instead of sleeping [s]',
+              0.0, 0.0004),
+    ParamSpec('check_gains_at_start', 'bool',
+              'evaluate and log Proposition 2 (eq. 47-48) before the loop starts, ~3 s [-]'),
+)
+"""Every parameter of the node: the law's, the mode machine's, the rig's timing, the node's own."""
+
+NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
+                                 'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
+                                 'check_gains_at_start': True}
+"""Defaults of the parameters the files may omit (the law's have none: config/controller.yaml)."""
+
+_READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'diagnostics_period_s',
+              'check_gains_at_start')
+_INPUTS = {'joint_states': JOINT_STATES, 'absolute': JOINT_STATES_ABSOLUTE,
+           'vision': END_EFFECTOR_PX, 'reference': REFERENCE_PX}
+_LEVELS = {RUNNING: 'OK', WAITING: 'WARN', DAMPING: 'WARN', FAULT: 'ERROR'}
+_MESSAGES = {RUNNING: 'running: eq. 44',
+             WAITING: 'waiting for every input: publishing nothing',
+             DAMPING: 'damping: vision stale, tau = -(S^T)^+ K_D Xdot, integral frozen',
+             FAULT: 'fault: zero torque'}
+
+
+class PolledCallbackGroup(CallbackGroup):
+    """Callback group of the subscriptions the loop polls itself: an executor never takes them."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+def gain_check_report(check, config) -> str:
+    """One log line with both conditions of Proposition 2 and their numbers.
+
+    Parameters
+    ----------
+    check : pprobot_model.stability.GainCheck
+    config : pprobot_model.control_law.ControllerConfig
+    """
+    b = check.bounds
+    verdict = lambda ok: 'holds' if ok else 'FAILS'   # noqa: E731
+    text = (f'Proposition 2 for K_P = {config.kp}, K_I = {config.ki}, K_D = {config.kd} over '
+            f'{b.points} points of the field of view (|sin alpha| >= {b.min_abs_sin_alpha:g}): '
+            f'eq. 47 lambda_min(K_D) = {check.cond47_lhs:.4g} > lambda_max(M) + k_C2 = '
+            f'{b.lambda_max_M:.4g} + {check.k_C2:.4g} = {check.cond47_rhs:.4g} kg: '
+            f'{verdict(check.cond47_holds)}; eq. 48 lambda_min(K_P) = {check.cond48_lhs:.4g} > '
+            f'lambda_max(K_I) + 2 lambda_max(M)/(eta h) = {max(config.ki):.4g} + '
+            f'{check.cond48_rhs - max(config.ki):.4g} = {check.cond48_rhs:.4g}: '
+            f'{verdict(check.cond48_holds)}')
+    if check.notes:
+        text += ' (' + ' '.join(check.notes) + ')'
+    return text
+
+
+class _Stream:
+    """One polled subscription: its handle, its message type and its reject counter."""
+
+    __slots__ = ('name', 'topic', 'sub', 'msg_type', 'rejects', 'taken')
+
+    def __init__(self, name, topic, sub, msg_type, throttle_s):
+        self.name, self.topic, self.sub, self.msg_type = name, topic, sub, msg_type
+        self.rejects = RejectCounter(throttle_s=throttle_s)
+        self.taken = 0
+
+
+class ControllerNode(Node):
+    """The visual PID controller node ``/pprobot/controller`` (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides`` ...).
+
+    Raises
+    ------
+    ParameterError
+        At construction, naming the first missing or bad parameter.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(CONTROLLER_NODE, namespace=NAMESPACE, **kwargs)
+        values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS, read_only=_READ_ONLY)
+        built = self._build(values)
+        self.core = ControllerCore(built[0])
+        self._config_next = built             # replaced by the parameter thread, read per tick
+        self._config_used = built
+        self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
+        self.period_ns = int(round(values['timing.control_period_s'] * 1e9))
+        self.diagnostics_period_s = values['diagnostics_period_s']
+        self.check_gains_at_start = values['check_gains_at_start']
+        self.pacer = DeadlineClock(self.period_ns, int(round(values['busy_wait_s'] * 1e9)))
+
+        polled = PolledCallbackGroup()
+        throttle = values['reject_warn_throttle_s']
+        self._streams = {}
+        for name, topic, msg_type, qos in (
+                ('joint_states', JOINT_STATES, JointState, sensor_qos()),
+                ('absolute', JOINT_STATES_ABSOLUTE, JointState, sensor_qos()),
+                ('vision', END_EFFECTOR_PX, PointStamped, sensor_qos()),
+                ('reference', REFERENCE_PX, PointStamped, latched_qos())):
+            sub = self.create_subscription(msg_type, topic, lambda msg: None, qos,
+                                           callback_group=polled)
+            self._streams[name] = _Stream(name, topic, sub, msg_type, throttle)
+        self._torque_msg = make_joint_state(0, ACTIVE_JOINTS, effort=(0.0, 0.0, 0.0))
+        self._pub_torque = self.create_publisher(JointState, MOTOR_TORQUES, command_qos())
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+
+        window = max(16, int(round(self.diagnostics_period_s * 1e9 / self.period_ns)))
+        self.period_dev = LoopStats(window)   # |tick start - previous tick start - T| [s]
+        self.lateness = LoopStats(window)     # tick start - its deadline [s]
+        self.compute = LoopStats(window)      # tick start to torque published [s]
+        self.ticks = 0
+        self.overruns = 0                     # tick periods longer than 2 T (1 ms)
+        self.published = 0
+        self.gain_check: str = 'not evaluated yet'
+        self._stop = threading.Event()
+        self._diag_job = None
+        self._diag_window = None
+        self.tick_now_ns = 0
+        self.get_logger().info(
+            f'controller ready: T = {self.period_ns * 1e-6:g} ms, {JOINT_STATES}, '
+            f'{JOINT_STATES_ABSOLUTE}, {END_EFFECTOR_PX}, {REFERENCE_PX} -> '
+            f'{self._pub_torque.topic_name}; vision timeout '
+            f'{built[0].vision_timeout_s * 1e3:g} ms, encoder timeouts '
+            f'{built[0].joint_state_timeout_s * 1e3:g} / {built[0].absolute_timeout_s * 1e3:g} ms')
+
+    # --- parameters -----------------------------------------------------------------------------
+    @staticmethod
+    def _build(values: dict) -> tuple[CoreConfig, float, int]:
+        return (CoreConfig.from_params(values), values['reject_warn_throttle_s'],
+                int(round(values['busy_wait_s'] * 1e9)))
+
+    def _apply(self, built: tuple[CoreConfig, float, int]) -> None:
+        # the parameter thread: one reference swap; the loop takes it between two ticks
+        self._config_next = built
+        law = built[0].law
+        self.get_logger().info(f'parameters changed: K_P = {law.kp}, K_I = {law.ki}, '
+                               f'K_D = {law.kd}; applied from the next tick')
+
+    def _take_config(self, built) -> None:
+        self._config_used = built
+        core_config, throttle_s, busy_wait_ns = built
+        self.core.configure(core_config)
+        for stream in self._streams.values():
+            stream.rejects.throttle_s = throttle_s
+        self.pacer.busy_wait_ns = busy_wait_ns
+
+    @property
+    def refused_changes(self) -> int:
+        """Runtime parameter changes refused so far."""
+        return self._guard.refused
+
+    def rig_for_gain_check(self):
+        """The rig of this node's parameter files (their ``/**`` section), for Proposition 2.
+
+        The controller declares only the rig values it uses (L, beta, timing); the others
+        reach it as undeclared overrides, read here.  Values absent from the files default to
+        the packaged ``rig.yaml``, as the plant does.
+        """
+        from pprobot_model.rig import RIG_PARAMS, Rig
+        names = {s.name for s in RIG_PARAMS}
+        # rclpy has no public accessor for overrides that were not declared
+        overrides = {n: p.value for n, p in self._parameter_overrides.items() if n in names}
+        params = dict(Rig.default().params)
+        params.update(overrides)
+        params['geometry.link_length_m'] = self.core.config.law.link_length_m
+        params['camera.rotation_rad'] = self.core.config.law.rotation_rad
+        return Rig.from_params(params)
+
+    def log_gain_check(self) -> str:
+        """Evaluate eq. 47-48 for the start-up gains and log the verdict (takes ~3 s)."""
+        from pprobot_model.stability import check_gains
+        try:
+            law = self.core.config.law
+            check = check_gains(self.rig_for_gain_check(), law)
+            self.gain_check = gain_check_report(check, law)
+            if check.cond47_holds and check.cond48_holds:
+                self.get_logger().info(self.gain_check)
+            else:
+                self.get_logger().warning(self.gain_check)
+        except (ParameterError, ValueError) as exc:
+            self.gain_check = f'Proposition 2 not evaluated: {exc}'
+            self.get_logger().warning(self.gain_check)
+        return self.gain_check
+
+    # --- the loop -------------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask :meth:`run` to return after the current tick (thread-safe, signal-safe)."""
+        self._stop.set()
+
+    def run(self) -> None:
+        """Run the 2 kHz loop until :meth:`stop` or the context's shutdown."""
+        set_timer_slack_ns(1000)
+        gc.collect()
+        gc.freeze()          # start-up objects leave the collector: no long collection later
+        core, pacer, ctx = self.core, self.pacer, self.context
+        clock = self.get_clock()
+        period_ns = self.period_ns
+        T_s = period_ns * 1e-9
+        two_periods = 2 * period_ns
+        pub, msg = self._pub_torque, self._torque_msg
+        period_dev, lateness, compute = self.period_dev, self.lateness, self.compute
+        diag_period_ns = int(round(self.diagnostics_period_s * 1e9))
+        start = pacer.start()
+        last_start = None
+        next_diag = start + diag_period_ns
+        self._diag_window = (start, time.process_time(), 0, 0, 0)
+        while not self._stop.is_set() and ctx.ok():
+            advance = pacer.wait()
+            t_start = time.monotonic_ns()
+            now_ns = clock.now().nanoseconds
+            self.tick_now_ns = now_ns
+            built = self._config_next
+            if built is not self._config_used:
+                self._take_config(built)
+            self._poll(now_ns)
+            tau = core.tick(now_ns, advance * T_s)
+            if tau is not None:
+                fill_joint_state(msg, now_ns, effort=tau)
+                pub.publish(msg)
+                self.published += 1
+            t_end = time.monotonic_ns()
+            compute.add((t_end - t_start) * 1e-9)
+            lateness.add(pacer.lateness_ns * 1e-9)
+            if last_start is not None:
+                period = t_start - last_start
+                period_dev.add(abs(period - period_ns) * 1e-9)
+                if period > two_periods:
+                    self.overruns += 1
+            last_start = t_start
+            self.ticks += 1
+            # housekeeping after the torque is out: one diagnostics chunk per tick
+            if self._diag_job is None and t_start >= next_diag:
+                next_diag += diag_period_ns * max(1, (t_start - next_diag) // diag_period_ns + 1)
+                self._diag_job = self._diagnostics_job(t_start)
+            if self._diag_job is not None:
+                try:
+                    next(self._diag_job)
+                except StopIteration:
+                    self._diag_job = None
+
+    def _reject(self, stream: _Stream, exc: MessageRejected) -> None:
+        if stream.rejects.record(exc):
+            self.get_logger().warning(
+                f'dropped {stream.topic}: {exc} ({stream.rejects.count(exc.reason)} so far)')
+
+    def _poll(self, now_ns: int) -> None:
+        """Take every queued sample of the four inputs and feed the core (oldest first)."""
+        core = self.core
+        s = self._streams['joint_states']
+        handle = s.sub.handle
+        with handle:
+            while (taken := handle.take_message(JointState, False)) is not None:
+                m = taken[0]
+                s.taken += 1
+                try:
+                    theta = joint_state_to_array(m, ACTIVE_JOINTS).tolist()
+                    stamp = check_stamp(m.header.stamp)
+                except MessageRejected as exc:
+                    self._reject(s, exc)
+                    continue
+                core.joint_state(theta, stamp, now_ns)
+        s = self._streams['absolute']
+        latest = None
+        handle = s.sub.handle
+        with handle:
+            while (taken := handle.take_message(JointState, False)) is not None:
+                m = taken[0]
+                s.taken += 1
+                try:
+                    angles = joint_state_to_array(m, ALL_JOINTS).tolist()
+                    latest = (angles[:3], angles[3:], check_stamp(m.header.stamp))
+                except MessageRejected as exc:
+                    self._reject(s, exc)
+        if latest is not None:        # S is rebuilt once, from the newest sample
+            core.absolute(latest[0], latest[1], latest[2], now_ns)
+        for name, feed in (('vision', core.vision), ('reference', core.reference)):
+            s = self._streams[name]
+            latest = None
+            handle = s.sub.handle
+            with handle:
+                while (taken := handle.take_message(PointStamped, False)) is not None:
+                    m = taken[0]
+                    s.taken += 1
+                    try:
+                        latest = (point_to_pixel(m, CAMERA_FRAME).tolist(),
+                                  check_stamp(m.header.stamp))
+                    except MessageRejected as exc:
+                        self._reject(s, exc)
+            if latest is not None:
+                feed(latest[0], latest[1], now_ns)
+
+    # --- diagnostics ----------------------------------------------------------------------------
+    def _diagnostics_job(self, mono_ns: int):
+        """Generator publishing one /diagnostics message, one summary per tick.
+
+        The ages and the stamp are those of the tick that builds the message.
+        """
+        cpu_s = time.process_time()
+        then_ns, then_cpu, then_ticks, then_overruns, then_skipped = self._diag_window
+        self._diag_window = (mono_ns, cpu_s, self.ticks, self.overruns, self.pacer.skipped)
+        elapsed_s = max((mono_ns - then_ns) * 1e-9, 1e-9)
+        window = {'rate_hz': (self.ticks - then_ticks) / elapsed_s,
+                  'overruns': self.overruns - then_overruns,
+                  'skipped': self.pacer.skipped - then_skipped,
+                  'cpu_percent': 100.0 * (cpu_s - then_cpu) / elapsed_s}
+        summaries = {}
+        for name in ('period_dev', 'lateness', 'compute'):
+            summaries[name] = getattr(self, name).summary((50.0, 99.0, 99.9))
+            yield
+        msg = self._diagnostics_message(self.tick_now_ns, window, summaries)
+        yield
+        self._pub_diag.publish(msg)
+
+    def diagnostic_values(self, now_ns: int) -> dict[str, object]:
+        """The control status's key/values: mode, ages [ms], transitions, counters, rejects."""
+        core = self.core
+        law = core.config.law
+        values: dict[str, object] = {'mode': core.mode}
+        for name in _INPUTS:
+            age = core.age_s(name, now_ns)
+            values[f'{name}_age_ms'] = -1.0 if math.isnan(age) else age * 1e3
+        values.update({
+            'jacobian_conditioning': core.conditioning,
+            'integral_x_px_s': core.pid.integral[0], 'integral_y_px_s': core.pid.integral[1],
+            'tau1_nm': core.tau[0], 'tau2_nm': core.tau[1], 'tau3_nm': core.tau[2],
+            'kp': list(law.kp), 'ki': list(law.ki), 'kd': list(law.kd),
+            'refused_parameter_changes': self._guard.refused,
+        })
+        values.update((f'transitions_{k}', v) for k, v in core.transitions.items())
+        values.update(core.counters)
+        if core.singular_reason:
+            values['singular_reason'] = core.singular_reason
+        for stream in self._streams.values():
+            counts = stream.rejects.counts
+            values[f'{stream.name}_taken'] = stream.taken
+            values[f'rejected_{stream.name}_total'] = sum(counts.values())
+            values.update((f'rejected_{stream.name}_{r}', n) for r, n in sorted(counts.items()))
+        values['gain_check'] = self.gain_check
+        return values
+
+    def _diagnostics_message(self, now_ns: int, window: dict, s: dict) -> DiagnosticArray:
+        us = 1e6
+        dev, late, comp = s['period_dev'], s['lateness'], s['compute']
+        nominal_hz = 1e9 / self.period_ns
+        slow = window['rate_hz'] < 0.99 * nominal_hz
+        loop = make_diagnostic_status(
+            diagnostic_name(CONTROLLER_NODE, 'loop'), 'WARN' if slow or window['overruns'] else 'OK', {
+                'rate_hz': window['rate_hz'], 'nominal_rate_hz': nominal_hz,
+                'period_dev_p50_us': dev['p50_s'] * us, 'period_dev_p99_us': dev['p99_s'] * us,
+                'period_dev_p99_9_us': dev['p99_9_s'] * us, 'period_dev_max_us': dev['max_s'] * us,
+                'lateness_p50_us': late['p50_s'] * us, 'lateness_p99_us': late['p99_s'] * us,
+                'compute_p50_us': comp['p50_s'] * us, 'compute_p99_us': comp['p99_s'] * us,
+                'compute_max_us': comp['max_s'] * us,
+                'overruns': window['overruns'], 'overruns_total': self.overruns,
+                'skipped_ticks': window['skipped'], 'skipped_ticks_total': self.pacer.skipped,
+                'ticks_total': self.ticks, 'torques_published_total': self.published,
+                'cpu_percent': window['cpu_percent'],
+            }, message=f'{window["rate_hz"]:.1f} Hz')
+        mode = self.core.mode
+        control = make_diagnostic_status(
+            diagnostic_name(CONTROLLER_NODE, 'control'), _LEVELS[mode],
+            self.diagnostic_values(now_ns), message=_MESSAGES[mode])
+        for stat in (self.period_dev, self.lateness, self.compute):
+            stat.reset()
+        return make_diagnostic_array(now_ns, (loop, control))
+
+
+def _spin_services(executor: SingleThreadedExecutor) -> None:
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+
+
+def main(args=None) -> int:
+    """Entry point of ``controller_node``; returns the exit code.
+
+    Exit codes: 0 after a normal shutdown (SIGINT, SIGTERM, Ctrl-C); 2 when the arguments or a
+    parameter are bad, with ``controller: <why>`` on stderr.  SIGINT and SIGTERM stop the loop
+    at a tick boundary (rclpy's own handlers would shut the context down in mid-tick).
+    """
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as exc:    # e.g. a parameter file that does not parse
+        print(f'{CONTROLLER_NODE}: cannot start: {exc}', file=sys.stderr)
+        return 2
+    node = executor = spinner = None
+    try:
+        try:
+            node = ControllerNode()
+        except ParameterError as exc:
+            print(f'{CONTROLLER_NODE}: {exc}', file=sys.stderr)
+            return 2
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop())
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=_spin_services, args=(executor,),
+                                   name='controller-parameters', daemon=True)
+        spinner.start()
+        if node.check_gains_at_start:
+            node.log_gain_check()
+        else:
+            node.gain_check = 'not evaluated (check_gains_at_start is false)'
+        if not node._stop.is_set():
+            node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,281 @@
+"""controller_node in its own process, driven by fake inputs published from the test.
+
+Modes through waiting -> running -> damping -> running -> fault -> running, observed on
+``motor_torques`` and ``/diagnostics``; a refused runtime parameter change leaves the old gains
+in force; bad messages are rejected and counted by reason; a bad parameter exits with code 2.
+"""
+import math
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from sensor_msgs.msg import JointState
+
+from pprobot_interfaces import (
+    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
+    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, command_qos, diagnostics_qos,
+    latched_qos, make_joint_state, pixel_to_point, sensor_qos,
+)
+from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
+
+pytestmark = pytest.mark.node
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / 'config'
+THETA = (-2.0, 0.1, 2.1)          # rad, a regular configuration (S well conditioned)
+ALPHA = (-1.2, -1.3, -1.1)
+XI = (60.0, 70.0)                 # px, measured
+REF = (64.0, 64.0)                # px, reference
+L = 0.15
+
+
+def controller_argv(*extra_files, fast=True, **params):
+    argv = ['controller_node', '--ros-args', '--params-file', CONFIG / 'rig.yaml',
+            '--params-file', CONFIG / 'controller.yaml']
+    for f in extra_files:
+        argv += ['--params-file', f]
+    params = {'diagnostics_period_s': 0.2, **({'check_gains_at_start': False} if fast else {}),
+              **params}
+    for k, v in params.items():
+        argv += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
+    return argv
+
+
+def expected_torque(kp):
+    """tau = (S^T)^+ K_P Y for constant inputs (zero velocity, K_I = 0)."""
+    P = PseudoInverses(jacobian_from_angles(L, THETA, ALPHA))
+    Y = rotated_error(REF, XI, 0.0)
+    return P.torques((kp[0] * Y[0], kp[1] * Y[1]))
+
+
+class Feeder:
+    """Publishes the controller's inputs from a thread, each stream switchable on and off.
+
+    joint_states every 2 ms (the controller's timeout is 10 ms), joint_states_absolute every
+    15 ms, end_effector_px every 5 ms; stamps from the system clock, as the plant's.
+    """
+
+    def __init__(self, probe):
+        self.pub = {
+            'joint_states': probe.publisher(JointState, JOINT_STATES, sensor_qos()),
+            'absolute': probe.publisher(JointState, JOINT_STATES_ABSOLUTE, sensor_qos()),
+            'vision': probe.publisher(PointStamped, END_EFFECTOR_PX, sensor_qos()),
+        }
+        self.periods_s = {'joint_states': 0.002, 'absolute': 0.015, 'vision': 0.005}
+        self.on = {name: False for name in self.pub}
+        self.theta = THETA
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def message(self, name, stamp_ns):
+        if name == 'joint_states':
+            return make_joint_state(stamp_ns, ACTIVE_JOINTS, position=self.theta)
+        if name == 'absolute':
+            return make_joint_state(stamp_ns, ALL_JOINTS, position=self.theta + ALPHA)
+        return pixel_to_point(XI, stamp_ns, CAMERA_FRAME)
+
+    def _run(self):
+        due = {name: 0.0 for name in self.pub}
+        while not self._stop.is_set():
+            now = time.monotonic()
+            for name, pub in self.pub.items():
+                if self.on[name] and now >= due[name]:
+                    pub.publish(self.message(name, time.time_ns()))
+                    due[name] = now + self.periods_s[name]
+            time.sleep(0.0005)
+
+    def start(self, **on):
+        self.on.update(on)
+        self._thread.start()
+        return self
+
+    def stop(self):
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+@pytest.fixture
+def rig(ros_probe):
+    """The probe, a started feeder, and collectors of torques and controller diagnostics."""
+    probe = ros_probe()
+    feeder = Feeder(probe)
+    torques = probe.collect(JointState, MOTOR_TORQUES, command_qos())
+    diags = probe.collect(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+    ref_pub = probe.publisher(PointStamped, REFERENCE_PX, latched_qos())
+    ref_pub.publish(pixel_to_point(REF, time.time_ns(), CAMERA_FRAME))
+    yield probe, feeder, torques, diags
+    feeder.stop()
+
+
+def control_values(diags):
+    """Key/values of the newest 'pprobot/controller: control' status, or {}."""
+    for array in reversed(diags):
+        for status in array.status:
+            if status.name == 'pprobot/controller: control':
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def wait_mode(probe, diags, mode, timeout_s=4.0):
+    n0 = len(diags)
+    ok = probe.spin_until(lambda: len(diags) > n0 and control_values(diags).get('mode') == mode,
+                          timeout_s)
+    return ok, control_values(diags)
+
+
+def set_params(probe, **values):
+    """Call /pprobot/controller/set_parameters; returns the list of SetParametersResult."""
+    client = probe.node.create_client(SetParameters, '/pprobot/controller/set_parameters')
+    assert client.wait_for_service(timeout_sec=5.0)
+    req = SetParameters.Request()
+    for name, value in values.items():
+        req.parameters.append(Parameter(name=name.replace('__', '.'), value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=list(value))))
+    future = client.call_async(req)
+    assert probe.spin_until(future.done, 5.0)
+    probe.node.destroy_client(client)
+    return future.result().results
+
+
+def latest_torque(probe, torques, after=0):
+    assert probe.spin_until(lambda: len(torques) > after + 20, 3.0)
+    return tuple(torques[-1].effort)
+
+
+def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_running(
+        node_procs, rig):
+    probe, feeder, torques, diags = rig
+    proc = node_procs(controller_argv(), name='controller')
+    feeder.start(joint_states=True, absolute=True)
+    ok, values = wait_mode(probe, diags, 'waiting', 8.0)
+    assert ok, node_procs.log(proc)
+    probe.spin_until(lambda: False, 0.3)
+    assert torques == []                                  # waiting publishes nothing
+
+    feeder.on['vision'] = True
+    ok, values = wait_mode(probe, diags, 'running')
+    assert ok, values
+    assert values['transitions_waiting_to_running'] == '1'
+    tau = latest_torque(probe, torques)
+    assert max(abs(t) for t in tau) > 0.1                  # eq. 44 with a 4 px / 6 px error
+    assert list(torques[-1].name) == list(ACTIVE_JOINTS)
+
+    # the feeder is a Python thread of a busy test process: a late sample may cause an extra
+    # damping or fault episode, so transitions are checked as increments
+    count = lambda key: int(values[key])    # noqa: E731
+    feeder.on['vision'] = False
+    damped = count('transitions_running_to_damping')
+    ok, values = wait_mode(probe, diags, 'damping')
+    assert ok, values
+    n = len(torques)
+    assert latest_torque(probe, torques, n) == (0.0, 0.0, 0.0)    # at rest: -K_D Xdot = 0
+    assert count('transitions_running_to_damping') > damped
+
+    feeder.on['vision'] = True
+    undamped = count('transitions_damping_to_running')
+    ok, values = wait_mode(probe, diags, 'running')
+    assert ok and count('transitions_damping_to_running') > undamped, values
+
+    feeder.on['joint_states'] = False
+    faults = count('transitions_running_to_fault')
+    ok, values = wait_mode(probe, diags, 'fault')
+    assert ok and count('transitions_running_to_fault') > faults, values
+    assert float(values['joint_states_age_ms']) > 10.0
+    n = len(torques)
+    assert latest_torque(probe, torques, n) == (0.0, 0.0, 0.0)
+
+    feeder.on['joint_states'] = True
+    recoveries = count('transitions_fault_to_running')
+    ok, values = wait_mode(probe, diags, 'running')
+    assert ok and count('transitions_fault_to_running') > recoveries, values
+    assert values['transitions_waiting_to_running'] == '1'
+    assert all(math.isfinite(t) for m in torques for t in m.effort)
+    assert node_procs.stop(proc) == 0
+
+
+def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_returned(
+        node_procs, rig):
+    probe, feeder, torques, diags = rig
+    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml'),
+                      name='controller')
+    feeder.start(joint_states=True, absolute=True, vision=True)
+    assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
+    before = latest_torque(probe, torques)
+    assert before == pytest.approx(expected_torque((0.22, 0.22)), rel=1e-9)
+
+    for bad, why in (([-0.1, 0.22], 'gains.kp'), ([0.22], 'expected 2 values'),
+                     ([math.nan, 0.22], 'finite')):
+        (result,) = set_params(probe, gains__kp=bad)
+        assert not result.successful and 'gains.kp' in result.reason and why in result.reason, \
+            result.reason
+    n = len(torques)
+    assert latest_torque(probe, torques, n) == before
+    values = control_values(diags)
+    assert wait_mode(probe, diags, 'running')[1]['refused_parameter_changes'] == '3'
+    assert values['kp'] == '[0.22, 0.22]'
+
+    (result,) = set_params(probe, gains__kp=[0.44, 0.44])
+    assert result.successful, result.reason
+    n = len(torques)
+    assert latest_torque(probe, torques, n) == pytest.approx(expected_torque((0.44, 0.44)), rel=1e-9)
+    assert node_procs.stop(proc) == 0
+
+
+def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_procs, rig):
+    probe, feeder, torques, diags = rig
+    proc = node_procs(controller_argv(), name='controller')
+    feeder.start(joint_states=True, absolute=True, vision=True)
+    assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
+    js = feeder.pub['joint_states']
+    now = time.time_ns()
+    bad = [make_joint_state(now, ACTIVE_JOINTS, position=(math.nan, 0.0, 0.0)),
+           make_joint_state(now, ('theta1', 'theta2', 'thetaX'), position=THETA)]
+    short = make_joint_state(now, ACTIVE_JOINTS, position=THETA)
+    short.position = [0.0, 0.0]
+    bad.append(short)
+    for msg in bad:
+        js.publish(msg)
+        time.sleep(0.003)
+    feeder.pub['vision'].publish(pixel_to_point((math.inf, 3.0), now, CAMERA_FRAME))
+    expected = {'rejected_joint_states_non_finite': '1', 'rejected_joint_states_missing_name': '1',
+                'rejected_joint_states_wrong_length': '1', 'rejected_vision_non_finite': '1'}
+    ok = probe.spin_until(
+        lambda: all(control_values(diags).get(k) == v for k, v in expected.items()), 3.0)
+    assert ok, control_values(diags)
+    assert control_values(diags)['mode'] == 'running'
+    assert all(math.isfinite(t) for m in torques for t in m.effort)
+    assert 'dropped' in node_procs.log(proc) and 'non_finite' in node_procs.log(proc)
+    assert node_procs.stop(proc) == 0
+
+
+def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_numbers(
+        node_procs, rig):
+    probe, feeder, torques, diags = rig
+    proc = node_procs(controller_argv(fast=False), name='controller')
+    assert probe.spin_until(lambda: 'Proposition 2' in node_procs.log(proc), 12.0), \
+        node_procs.log(proc)
+    log = node_procs.log(proc)
+    assert 'eq. 47 lambda_min(K_D) = 0.004' in log and 'FAILS' in log
+    assert 'eq. 48 lambda_min(K_P) = 0.22' in log and ': holds' in log
+    assert node_procs.stop(proc) == 0
+
+
+@pytest.mark.parametrize('content, name', [
+    ('gains:\n      kp: [0.22]', 'gains.kp'),
+    ('gains:\n      kd: [0.0, 0.004]', 'gains.kd'),
+    ('vision_timeout_frames: 0', 'vision_timeout_frames'),
+    ('saturation:\n      function: cubic', 'saturation.function'),
+])
+def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs, tmp_path,
+                                                                      content, name):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(f'/**/controller:\n  ros__parameters:\n    {content}\n')
+    proc = node_procs(controller_argv(bad), name='controller')
+    assert proc.wait(timeout=10) == 2
+    assert node_procs.log(proc).startswith(f'controller: {name}:'), node_procs.log(proc)
