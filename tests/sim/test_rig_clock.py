@@ -6,16 +6,18 @@ and the pacing policy of the master clock (with a fake clock: no timing assertio
 """
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pprobot_model import MarkerRenderer, ParameterError, Plant, Rig
-from pprobot_model.experiment import experiment_files, load_experiment, run_experiment
+from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_sim.rig_clock import (ABSOLUTE, ACTIVE, DIAGNOSTICS, EXPOSURE, PLANT_DEFAULTS,
                                    PLANT_PARAMS, RELEASE, RENDER, TRIPPED, WAITING, FrameSlot,
                                    Pacer, PlantConfig, RigClock, Schedule, Watchdog)
 
+ROOT = Path(__file__).resolve().parents[2]
 ZERO_LOAD = {'load__active_torque_nm': [0.0, 0.0, 0.0]}
 
 
@@ -58,7 +60,7 @@ def test_given_random_commands_when_stepped_then_trajectory_equals_a_bare_plant(
 
 
 def test_given_the_offline_experiments_torques_when_stepped_then_identical_trajectory():
-    setup = load_experiment(experiment_files('config/experiments/paper.yaml')[-1])
+    setup = load_experiment(ROOT / 'config' / 'experiments' / 'paper.yaml')
     result = run_experiment(setup, duration_s=1.0)
     clock = RigClock(setup.rig)
     X = np.empty_like(result.X_m)
@@ -319,3 +321,12 @@ def test_given_a_bad_node_parameter_then_the_error_names_it(name, value):
     with pytest.raises(ParameterError) as info:
         PlantConfig.from_params({name: value})
     assert str(info.value).startswith(name)
+
+
+def test_given_config_plant_yaml_then_it_holds_exactly_the_node_defaults_and_no_rig_value():
+    from pprobot_model.params import load_params_file
+    from pprobot_model.rig import RIG_PARAMS
+
+    values = load_params_file(ROOT / 'config' / 'plant.yaml', 'plant')
+    assert values == PLANT_DEFAULTS
+    assert not {s.name for s in RIG_PARAMS} & set(values)
