@@ -1,0 +1,220 @@
+"""reference_node: the set-point generator, ``reference_px`` on every change and nothing between.
+
+``ros2 run pprobot_control reference_node --ros-args --params-file config/reference.yaml
+[--params-file config/experiments/<x>.yaml]``
+
+Publishes the desired image position ``X_i*`` (``reference_px``, PointStamped, x = column,
+y = row [px], frame ``pprobot_camera``) with reliable, transient-local QoS, so a controller
+started later still receives the current set-point.  The shapes are
+:class:`pprobot_model.reference.Reference`'s (the paper's square waves, a step, a constant),
+timed from the node's start: the first value is published at once, each later one at the
+instant it takes effect (``header.stamp`` = that instant on the node's clock).  Between two
+changes the node sleeps: a one-shot timer is armed for the next change
+(:meth:`~pprobot_model.reference.Reference.next_change_s`), never a fast periodic timer.
+
+Every parameter of :data:`~pprobot_model.reference.REFERENCE_PARAMS` is changeable at runtime
+(validated by a :class:`~pprobot_interfaces.parameters.ParameterGuard`, refused with the reason
+otherwise).  A change of ``kind``, ``frequency_hz`` or ``step_time_s`` restarts the reference
+(its time origin becomes the change); a change of ``centre_px`` or ``amplitude_px`` only
+re-evaluates it, keeping its phase.  Either way the new value is published at once.
+``/diagnostics`` every ``diagnostics_period_s``.  A bad parameter at start prints
+``reference: <parameter>: <reason>`` on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from pprobot_interfaces import (
+    CAMERA_FRAME, DIAGNOSTICS, NAMESPACE, REFERENCE_NODE, REFERENCE_PX, diagnostic_name,
+    diagnostics_qos, fill_point, latched_qos, make_diagnostic_array, make_diagnostic_status,
+)
+from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.reference import REFERENCE_PARAMS, Reference, ReferenceConfig
+
+__all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segment_value', 'main']
+
+NODE_PARAMS: tuple[ParamSpec, ...] = REFERENCE_PARAMS + (
+    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
+              0.0, 3600.0, True),
+)
+"""Every parameter of the node: the reference's, then the node's own."""
+
+NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0}
+"""Defaults of the node's own parameters (the reference's come from config/reference.yaml)."""
+
+RESTARTING = ('kind', 'frequency_hz', 'step_time_s')
+"""Parameters whose change restarts the reference's time origin."""
+
+_NS = 1_000_000_000
+
+
+def segment_value(reference: Reference, t_s: float) -> tuple[float, float]:
+    """The value ``X_i*`` [px] held from ``t_s`` [s] until the next change.
+
+    Evaluated in the middle of the segment, so a change instant that floating point puts a
+    hair early or late never yields the previous segment's value.
+    """
+    t_next = reference.next_change_s(t_s)
+    t_eval = t_s if math.isinf(t_next) else 0.5 * (t_s + t_next)
+    x, y = reference.at(t_eval)
+    return float(x), float(y)
+
+
+class ReferenceNode(Node):
+    """The reference generator node ``/pprobot/reference`` (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides`` ...).
+
+    Raises
+    ------
+    ParameterError
+        At construction, naming the first missing or bad parameter.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(REFERENCE_NODE, namespace=NAMESPACE, **kwargs)
+        values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS,
+                                  read_only=('diagnostics_period_s',))
+        self.reference = Reference(ReferenceConfig.from_params(values))
+        self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
+        self._clock = self.get_clock()
+        self._msg = PointStamped()
+        self._msg.header.frame_id = CAMERA_FRAME
+        self._pub = self.create_publisher(PointStamped, REFERENCE_PX, latched_qos())
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+        self._timer = None
+        self.publications = 0
+        self.restarts = 0
+        self.value_px: tuple[float, float] = (math.nan, math.nan)
+        self.next_change_s = math.inf
+        self.t0_ns = self._clock.now().nanoseconds
+        self._publish_segment(0.0, self.t0_ns)
+        self._diag_timer = self.create_timer(values['diagnostics_period_s'],
+                                             self._publish_diagnostics)
+        self.get_logger().info(f'{self._describe()} -> {self._pub.topic_name}')
+
+    def _describe(self) -> str:
+        c = self.reference.config
+        if c.kind == 'constant':
+            return f'constant reference {c.centre_px} px'
+        if c.kind == 'step':
+            return f'step of {c.amplitude_px} px from {c.centre_px} px at {c.step_time_s:g} s'
+        return (f'square waves about {c.centre_px} px, amplitude {c.amplitude_px} px, '
+                f'frequency {c.frequency_hz} Hz')
+
+    # --- publishing -----------------------------------------------------------------------------
+    def _publish_segment(self, t_s: float, stamp_ns: int) -> None:
+        """Publish the value of the segment starting at ``t_s`` [s] and arm the next change."""
+        ref = self.reference
+        self.value_px = segment_value(ref, t_s)
+        fill_point(self._msg, self.value_px, stamp_ns)
+        self._pub.publish(self._msg)
+        self.publications += 1
+        self.next_change_s = ref.next_change_s(t_s)
+        self._arm()
+
+    def _arm(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if math.isinf(self.next_change_s):
+            return
+        due_ns = self.t0_ns + int(round(self.next_change_s * _NS))
+        delay_ns = max(due_ns - self._clock.now().nanoseconds, 1)
+        self._timer = self.create_timer(delay_ns / _NS, self._on_change)
+
+    def _on_change(self) -> None:
+        # the timer fires at or after the change instant; a late wake-up (a suspended process)
+        # publishes the segment it wakes up in
+        now_ns = self._clock.now().nanoseconds
+        t_due = self.next_change_s
+        t_now = (now_ns - self.t0_ns) / _NS
+        if t_now < self.reference.next_change_s(t_due):
+            self._publish_segment(t_due, self.t0_ns + int(round(t_due * _NS)))
+        else:
+            self._publish_segment(t_now, now_ns)
+
+    # --- parameters -----------------------------------------------------------------------------
+    def _build(self, values: dict) -> tuple[ReferenceConfig, bool]:
+        config = ReferenceConfig.from_params(values)
+        old = self.reference.config
+        restart = any(getattr(config, name) != getattr(old, name) for name in RESTARTING)
+        return config, restart
+
+    def _apply(self, built: tuple[ReferenceConfig, bool]) -> None:
+        # called by the executor, on the node's only thread: no race with the change timer
+        config, restart = built
+        self.reference = Reference(config)
+        now_ns = self._clock.now().nanoseconds
+        if restart:
+            self.t0_ns = now_ns
+            self.restarts += 1
+        self._publish_segment((now_ns - self.t0_ns) / _NS, now_ns)
+        self.get_logger().info(f'{"restarted" if restart else "re-evaluated"}: {self._describe()}; '
+                               f'now {self.value_px} px')
+
+    # --- diagnostics ----------------------------------------------------------------------------
+    def diagnostic_values(self) -> dict[str, object]:
+        """Current value [px], timing [s], counters (the /diagnostics key/values)."""
+        c = self.reference.config
+        t_s = (self._clock.now().nanoseconds - self.t0_ns) / _NS
+        return {
+            'kind': c.kind, 'x_px': self.value_px[0], 'y_px': self.value_px[1],
+            'time_since_start_s': t_s,
+            'next_change_in_s': self.next_change_s - t_s if math.isfinite(self.next_change_s) else -1.0,
+            'publications': self.publications, 'restarts': self.restarts,
+            'refused_parameter_changes': self._guard.refused,
+            'subscribers': self._pub.get_subscription_count(),
+        }
+
+    def _publish_diagnostics(self) -> None:
+        status = make_diagnostic_status(diagnostic_name(REFERENCE_NODE, 'reference'), 'OK',
+                                        self.diagnostic_values(), message=self._describe())
+        self._pub_diag.publish(make_diagnostic_array(self._clock.now(), [status]))
+
+
+def main(args=None) -> int:
+    """Entry point of ``reference_node``; returns the exit code.
+
+    Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM); 2 when the arguments or a
+    parameter are bad, with ``reference: <why>`` on stderr.
+    """
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as exc:     # e.g. a parameter file that does not parse
+        print(f'{REFERENCE_NODE}: cannot start: {exc}', file=sys.stderr)
+        return 2
+    try:
+        node = ReferenceNode()
+    except ParameterError as exc:
+        print(f'{REFERENCE_NODE}: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    try:
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
