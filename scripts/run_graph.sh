@@ -126,11 +126,18 @@ names=()          # in start order
 declare -A pid_of=() status_of=()
 stopping=0
 
+# Ctrl-C reaches every process of the script's group, so the bookkeeping below runs no child
+# process (bash builtins only) and every `sleep` tolerates being interrupted.
 alive() {  # alive PID: running (not exited, not a zombie)
-    local state
-    state=$(awk '{print $3}' "/proc/$1/stat" 2> /dev/null) || return 1
+    local stat state
+    { read -r stat < "/proc/$1/stat"; } 2> /dev/null || return 1
+    state=${stat##*) }
+    state=${state%% *}
     [[ -n $state && $state != Z ]]
 }
+
+now_us() { echo "${EPOCHREALTIME/[.,]/}"; }
+nap() { sleep "$1" 2> /dev/null || true; }
 
 # A background command of a non-interactive shell starts with SIGINT ignored (POSIX); Python then
 # installs no KeyboardInterrupt handler. `env --default-signal=INT` (coreutils >= 8.31) restores it.
@@ -157,14 +164,14 @@ signal_group() {  # signal_group SIG NAME: only while the group's leader is ours
 }
 
 wait_gone() {  # wait_gone SECONDS NAME...: true once none is alive
-    local deadline=$(( $(date +%s%N) + ${1%.*} * 1000000000 )) n
+    local deadline=$(( $(now_us) + ${1%.*} * 1000000 )) n any
     shift
     while :; do
-        local any=0
-        for n in "$@"; do alive "${pid_of[$n]}" && any=1; done
+        any=0
+        for n in "$@"; do if alive "${pid_of[$n]}"; then any=1; fi; done
         [[ $any == 0 ]] && return 0
-        [[ $(date +%s%N) -lt $deadline ]] || return 1
-        sleep 0.1
+        [[ $(now_us) -lt $deadline ]] || return 1
+        nap 0.1
     done
 }
 
@@ -193,10 +200,11 @@ interrupted=0
 trap 'interrupted=1' INT TERM
 trap 'stop_all' EXIT
 
-died() {  # died: names of started processes that are no longer alive
+gone=
+died() {  # died: set `gone` to the names of started processes that are no longer alive
     local n out=()
     for n in "${names[@]}"; do alive "${pid_of[$n]}" || out+=("$n"); done
-    echo "${out[*]:-}"
+    gone="${out[*]:-}"
 }
 
 report_dead() {  # report_dead NAME...: reap them and print their exit codes and logs
@@ -220,10 +228,10 @@ if [[ -n $record ]]; then
     pprobot_cmd
     start recorder "${cmd[@]}" record "$record" --storage "$storage"
     # the recorder subscribes before the first node publishes
-    for _ in $(seq 50); do
-        grep -q 'topics subscribed' "$log_dir/recorder.log" 2> /dev/null && break
+    for _ in $(seq 100); do
+        if grep -q 'topics subscribed' "$log_dir/recorder.log" 2> /dev/null; then break; fi
         alive "${pid_of[recorder]}" || break
-        sleep 0.1
+        nap 0.1
     done
     alive "${pid_of[recorder]}" || { report_dead recorder; fail "recorder exited at start"; }
 fi
@@ -244,11 +252,11 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
         > "$health_out" 2>&1 < /dev/null &
     health_pid=$!
     while alive "$health_pid"; do
-        gone=$(died)
+        died
         if [[ -n $gone || $interrupted == 1 ]]; then
             kill -s TERM -- "-$health_pid" 2> /dev/null || true
             wait "$health_pid" 2> /dev/null || true
-            cat "$health_out"
+            cat "$health_out" || true
             if [[ -n $gone ]]; then
                 # shellcheck disable=SC2086
                 report_dead $gone
@@ -257,35 +265,54 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
             echo "run_graph: interrupted during the health check"
             exit 0   # EXIT trap stops everything
         fi
-        sleep 0.1
+        nap 0.1
     done
     health_rc=0
     wait "$health_pid" || health_rc=$?
-    cat "$health_out"
+    cat "$health_out" || true
     if [[ $health_rc != 0 ]]; then
-        bad=$(sed -n 's/^unhealthy: \([a-z]*\):.*/\1/p' "$health_out" | tr '\n' ' ')
-        gone=$(died)
+        bad=$(sed -n 's/^unhealthy: \([a-z]*\):.*/\1/p' "$health_out" | tr '\n' ' ') || true
+        died
         # shellcheck disable=SC2086
         [[ -z $gone ]] || report_dead $gone
         fail "health check failed: ${gone:+exited: $gone; }not publishing: ${bad:-unknown}"
+    fi
+    if [[ -n $record ]]; then
+        # the recorder must receive what the nodes publish (DDS discovery can lag under load)
+        read -r -a streams <<< "$(sed -n 's/^healthy: [a-z]*: \(.*\) (after .*/\1/p' "$health_out" \
+            | tr '\n' ' ')" || true
+        deadline_us=$(( $(now_us) + ${health_timeout%.*} * 1000000 ))
+        while :; do
+            missing=()
+            for t in "${streams[@]}"; do
+                grep -qF "first message on $t" "$log_dir/recorder.log" || missing+=("$t")
+            done
+            [[ ${#missing[@]} == 0 ]] && break
+            alive "${pid_of[recorder]}" || { report_dead recorder; fail "recorder died"; }
+            [[ $interrupted == 0 ]] || exit 0
+            [[ $(now_us) -lt $deadline_us ]] || fail "recorder receives nothing on ${missing[*]}"
+            nap 0.1
+        done
+        echo "run_graph: recorder receives ${streams[*]}"
     fi
 fi
 echo "run_graph: all up: ${names[*]}${duration:+ (running ${duration} s)}"
 
 # --- run (the duration counts from here) ------------------------------------------------------
-t_start=$(date +%s%N)
 if [[ -n $duration ]]; then
-    end_ns=$(( t_start + $(awk -v d="$duration" 'BEGIN{printf "%d", d * 1e9}') ))
+    whole=${duration%.*}
+    frac=${duration#"$whole"}; frac=${frac#.}000000; frac=${frac:0:6}
+    end_us=$(( $(now_us) + 10#${whole:-0} * 1000000 + 10#$frac ))
 fi
 while [[ $interrupted == 0 ]]; do
-    gone=$(died)
+    died
     if [[ -n $gone ]]; then
         # shellcheck disable=SC2086
         report_dead $gone
         fail "$gone died during the run"
     fi
-    if [[ -n $duration && $(date +%s%N) -ge $end_ns ]]; then break; fi
-    sleep 0.2
+    if [[ -n $duration && $(now_us) -ge $end_us ]]; then break; fi
+    nap 0.2
 done
 stop_all
 for n in "${names[@]}"; do

@@ -5,8 +5,8 @@ For each node named (default: all four), every topic of the contract that the no
 healthy once each of its topics has delivered ``--min-messages`` messages (one for the
 on-change ``reference_px``).  Exit 0 when every node is healthy within ``--timeout`` seconds,
 else 1 with one line ``unhealthy: <node>: no <topic> within <T> s`` per failure (the
-orchestration script prints them and stops the graph).  Progress goes to stdout as
-``healthy: <node> (<topic> <rate> Hz, ...)``.
+orchestration script prints them and stops the graph).  Each healthy node is printed as
+``healthy: <node>: <topic> <topic> ... (after <T> s)`` (fully qualified topic names).
 """
 from __future__ import annotations
 
@@ -66,7 +66,6 @@ def check_health(nodes, timeout_s: float = 5.0, min_messages: int = 3,
             for spec in specs:
                 subs[spec.full_name] = (spec, ros_node.create_subscription(
                     spec.msg_type, spec.full_name, lambda _: None, spec.qos, raw=True))
-        first: dict = {}
         counts = {name: 0 for name in subs}
         need = {name: (min_messages if spec.rate_hz else 1) for name, (spec, _) in subs.items()}
         healthy: set = set()
@@ -76,19 +75,13 @@ def check_health(nodes, timeout_s: float = 5.0, min_messages: int = 3,
             for name, (spec, sub) in subs.items():
                 while sub.handle.take_message(spec.msg_type, True) is not None:
                     counts[name] += 1
-                    first.setdefault(name, time.monotonic())
             for node, specs in wanted.items():
                 if node not in healthy and all(counts[s.full_name] >= need[s.full_name]
                                                for s in specs):
                     healthy.add(node)
-                    rates = []
-                    for s in specs:
-                        dt = time.monotonic() - first[s.full_name]
-                        rate = (counts[s.full_name] - 1) / dt if s.rate_hz and dt > 0.05 \
-                            else None
-                        rates.append(f'{s.name} {rate:.0f} Hz' if rate else s.name)
-                    print(f'healthy: {node} ({", ".join(rates)}) after '
-                          f'{time.monotonic() - t_start:.1f} s', file=out, flush=True)
+                    names = ' '.join(spec.full_name for spec in specs)
+                    print(f'healthy: {node}: {names} (after {time.monotonic() - t_start:.1f} s)',
+                          file=out, flush=True)
             time.sleep(0.005)
         failures = []
         for node, specs in wanted.items():

@@ -20,7 +20,7 @@ every publisher is).  The bag's ``offered_qos_profiles`` are the discovered publ
 Durability: a checkpoint every ``--checkpoint`` s (0.5 s) makes the bag readable as it stands (see
 :mod:`pprobot_tools.bagfile`), so a SIGKILL loses at most that much; SIGINT or SIGTERM close a
 complete bag.  ``OUT`` must not exist.  Progress (messages and rates per topic, drops) every
-``--progress`` s on stdout.
+``--progress`` s on stdout, and ``record: first message on <topic>`` when a topic starts.
 """
 from __future__ import annotations
 
@@ -240,6 +240,7 @@ class Recorder:
             rec.bytes += len(data)
             if rec.first_ns is None:
                 rec.first_ns = stamp
+                print(f'record: first message on {rec.name}', file=self.stream, flush=True)
             rec.last_ns = stamp
             if seq is not None:
                 if rec.last_seq is not None and rec.single_publisher and seq > rec.last_seq + 1:
