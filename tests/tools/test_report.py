@@ -79,7 +79,7 @@ def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(ru
     for key in ('steady_state_error_px', 'steady_state_error_measured_px', 'settling_time_s',
                 'overshoot_px', 'peak_torque_nm', 'rms_error_px'):
         assert metrics[key] == pytest.approx(expected[key], abs=1e-6), key
-    assert metrics['time_origin'] == 'first reference_px stamp'
+    assert metrics['time_origin'].startswith('closed-loop start')
     assert metrics['bag_check']['agrees_with_rosbags'] is True
     written = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
     assert written['steady_state_error_px'] == pytest.approx(expected['steady_state_error_px'])

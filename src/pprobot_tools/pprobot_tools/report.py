@@ -6,9 +6,11 @@ From the bag (DESIGN.md §6):
   of ``--rig`` (:func:`pprobot_model.camera.project`);
 - the measured image position ``end_effector_px`` (stamped with the exposure time), the
   reference ``reference_px`` (held until the next change) and ``motor_torques``;
-- the time origin: the first ``reference_px`` stamp (the set-point generator's start, the
-  ``t = 0`` of the offline experiment), else the first ``ground_truth`` stamp; ``warmup_s``
-  counts from there.  All times are the messages' header stamps (the nodes' clocks).
+- the analysis window: the closed loop, from the later of the first ``reference_px`` and the
+  first ``motor_torques`` stamps (the ``t = 0`` of the offline experiment; ``warmup_s`` counts
+  from there) to the last ``motor_torques`` stamp plus one control period (after it the
+  controller has stopped and the plant drifts).  All times are the messages' header stamps (the
+  nodes' clocks); the plots show the whole bag on the same time axis.
 
 Writes ``DIR/metrics.json``: the metrics of :func:`pprobot_model.metrics.compute_metrics`, plus
 ``streams`` (per topic: messages, first/last receive time, rate, the contract's nominal rate and
@@ -170,11 +172,15 @@ def diagnostics_summary(diagnostics) -> dict:
 
 def stream_summary(receive_ns: dict, msgtypes: dict) -> dict:
     """Per topic: ``count``, ``msgtype``, ``first_s``/``last_s`` (receive times relative to the
-    bag's first message), ``rate_hz``, ``nominal_hz`` (contract) and ``fraction_of_nominal`` =
-    count / (nominal x (last - first) + 1)."""
+    bag's first message), ``rate_hz``, ``nominal_hz`` (contract; none for ``/diagnostics``, which
+    every node publishes) and ``fraction_of_nominal`` = count / (nominal x (last - first) + 1)."""
     from pprobot_interfaces.contract import TOPICS
 
-    nominal = {spec.full_name: spec.rate_hz for spec in TOPICS.values()}
+    from pprobot_interfaces.contract import EVERY_NODE
+
+    # a topic every node publishes (/diagnostics) has no single nominal rate
+    nominal = {spec.full_name: spec.rate_hz for spec in TOPICS.values()
+               if spec.publisher != EVERY_NODE}
     t0 = min((int(t[0]) for t in receive_ns.values() if len(t)), default=0)
     out = {}
     for topic in sorted(msgtypes):
@@ -271,18 +277,30 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
     for kind, topic in (('gt', GROUND_TRUTH), ('ref', REFERENCE_PX)):
         if len(getattr(s, f'{kind}_ns')) == 0:
             raise ValueError(f'{bag}: no {topic} messages, cannot compute the metrics')
-    if len(s.ref_ns):
-        t0_ns, origin = int(s.ref_ns[0]), 'first reference_px stamp'
+    # the closed loop runs from the later of the reference's and the controller's starts to the
+    # controller's last torque (held one control period); outside it the plant is not controlled
+    # (start-up, shutdown) and the metrics would score the drift, not the controller
+    if len(s.tau_ns):
+        t0_ns = max(int(s.ref_ns[0]), int(s.tau_ns[0]))
+        origin = 'closed-loop start: the later of the first reference_px and motor_torques stamps'
+        end_ns = int(s.tau_ns[-1]) + int(round(rig['timing.control_period_s'] * 1e9))
     else:
-        t0_ns, origin = int(s.gt_ns[0]), 'first ground_truth stamp'
+        t0_ns, origin = int(s.ref_ns[0]), 'first reference_px stamp (no motor_torques)'
+        end_ns = int(s.gt_ns[-1])
 
     def rel(t_ns):
         return (np.asarray(t_ns, dtype=np.int64) - t0_ns) / 1e9
 
     t_true, true_px = rel(s.gt_ns), project(rig, s.gt_m)
     t_ref, t_meas, t_tau = rel(s.ref_ns), rel(s.meas_ns), rel(s.tau_ns)
-    metrics = compute_metrics(t_ref, s.ref_px, t_true, true_px, t_meas, s.meas_px, t_tau,
+    t_end = (end_ns - t0_ns) / 1e9
+    if not np.any(t_true <= t_end):
+        raise ValueError(f'{bag}: no ground_truth while the loop was closed')
+    keep_true, keep_meas = t_true <= t_end, t_meas <= t_end
+    metrics = compute_metrics(t_ref, s.ref_px, t_true[keep_true], true_px[keep_true],
+                              t_meas[keep_meas], s.meas_px[keep_meas], t_tau,
                               s.tau_nm if len(s.tau_nm) else None, warmup_s)
+    metrics['analysis_end_s'] = t_end
     diag = diagnostics_summary(s.diagnostics)
     prefix = f'{NAMESPACE.strip("/")}/{CONTROLLER_NODE}'
     metrics.update({
