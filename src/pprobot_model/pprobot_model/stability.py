@@ -43,8 +43,11 @@ def workspace_bounds(rig: Rig, grid: int = 41, directions: int = 16,
     w, h = rig['camera.width_px'], rig['camera.height_px']
     cols = np.linspace(-0.5, w - 0.5, grid)
     rows = np.linspace(-0.5, h - 0.5, grid)
-    angles = np.linspace(0.0, math.pi, directions, endpoint=False)   # C is linear in Xdot
-    units = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    # C is linear in Xdot: C(X, v) = v_x C(X, e_x) + v_y C(X, e_y), so two evaluations per point
+    # give ||C|| for every sampled direction
+    angles = np.linspace(0.0, math.pi, directions, endpoint=False)
+    cos_a, sin_a = np.cos(angles)[:, None, None], np.sin(angles)[:, None, None]
+    ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
     lmax, lmin, kc, n, arg = 0.0, math.inf, 0.0, 0, None
     for r in rows:
         for c in cols:
@@ -56,8 +59,8 @@ def workspace_bounds(rig: Rig, grid: int = 41, directions: int = 16,
             if ev[-1] > lmax:
                 lmax, arg = float(ev[-1]), tuple(float(v) for v in X)
             lmin = min(lmin, float(ev[0]))
-            for u in units:
-                kc = max(kc, float(np.linalg.norm(coriolis_matrix(rig, X, u), 2)))
+            Cs = cos_a * coriolis_matrix(rig, X, ex) + sin_a * coriolis_matrix(rig, X, ey)
+            kc = max(kc, float(np.max(np.linalg.norm(Cs, ord=2, axis=(1, 2)))))
     if n == 0:
         raise ValueError('no point of the field of view is inside the workspace')
     return WorkspaceBounds(lmax, lmin, kc, n, arg, limit)
