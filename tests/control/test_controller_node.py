@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
@@ -21,9 +22,14 @@ from pprobot_interfaces import (
     JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, command_qos, diagnostics_qos,
     latched_qos, make_joint_state, pixel_to_point, sensor_qos,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rclpy.serialization import deserialize_message, serialize_message
+
+from pprobot_control.controller_node import RawJointState, RawTorques
+from pprobot_interfaces import MessageRejected, check_stamp, joint_state_to_array
 from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
 
-pytestmark = pytest.mark.node
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'
@@ -33,6 +39,56 @@ XI = (60.0, 70.0)                 # px, measured
 REF = (64.0, 64.0)                # px, reference
 L = 0.15
 
+
+# --- the raw CDR reader and writer (no DDS) --------------------------------------------------
+
+names = st.lists(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=9),
+                 min_size=0, max_size=7, unique=True)
+floats = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frame=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=9), joint_names=names,
+       data=st.data(), sec=st.integers(0, 2**31 - 1), nanosec=st.integers(0, 10**9 - 1))
+def test_raw_joint_state_reads_what_rclpy_serializes(frame, joint_names, data, sec, nanosec):
+    n = len(joint_names)
+    msg = JointState(name=joint_names)
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    for field in ('position', 'velocity', 'effort'):
+        k = data.draw(st.sampled_from([0, n, n + 1]))
+        setattr(msg, field, data.draw(st.lists(floats, min_size=k, max_size=k)))
+    parsed = RawJointState.parse(serialize_message(msg))
+    assert (parsed.header.stamp.sec, parsed.header.stamp.nanosec) == (sec, nanosec)
+    assert parsed.name == joint_names
+    for field in ('position', 'velocity', 'effort'):
+        np.testing.assert_array_equal(np.array(getattr(parsed, field)), np.array(getattr(msg, field)))
+
+
+def test_raw_joint_state_gives_the_contract_its_rejections():
+    msg = make_joint_state(5, ('theta2', 'theta1', 'x', 'theta3'), position=(2.0, 1.0, 9.0, 3.0))
+    parsed = RawJointState.parse(serialize_message(msg))
+    assert joint_state_to_array(parsed, ACTIVE_JOINTS).tolist() == [1.0, 2.0, 3.0]
+    assert check_stamp(parsed.header.stamp) == 5
+    msg.position = [1.0, 2.0]
+    with pytest.raises(MessageRejected) as info:
+        joint_state_to_array(RawJointState.parse(serialize_message(msg)), ACTIVE_JOINTS)
+    assert info.value.reason == 'wrong_length'
+    with pytest.raises(MessageRejected) as info:
+        RawJointState.parse(serialize_message(msg)[:40])
+    assert info.value.reason == 'wrong_length'
+
+
+def test_raw_torques_are_the_bytes_rclpy_would_send():
+    raw = RawTorques()
+    for stamp, tau in ((1, (0.0, 0.0, 0.0)), (1_797_000_000_123_456_789, (0.5, -1.25, 2.5e-7))):
+        expected = serialize_message(make_joint_state(stamp, ACTIVE_JOINTS, effort=tau))
+        assert raw.fill(stamp, tau) == expected
+        msg = deserialize_message(raw.fill(stamp, tau), JointState)
+        assert tuple(msg.effort) == tau and list(msg.name) == list(ACTIVE_JOINTS)
+
+
+# --- the node in its own process ----------------------------------------------------------
 
 def controller_argv(*extra_files, fast=True, **params):
     argv = ['controller_node', '--ros-args', '--params-file', CONFIG / 'rig.yaml',
@@ -271,6 +327,7 @@ def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_nu
     ('gains:\n      kd: [0.0, 0.004]', 'gains.kd'),
     ('vision_timeout_frames: 0', 'vision_timeout_frames'),
     ('saturation:\n      function: cubic', 'saturation.function'),
+    ('gains:\n      kpp: [0.22, 0.22]', 'gains.kpp'),
 ])
 def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs, tmp_path,
                                                                       content, name):

@@ -12,9 +12,11 @@ damping, fault) are :class:`~pprobot_control.controller_core.ControllerCore`'s; 
 moves samples and parameters in and torques out.
 
 The loop (DESIGN.md §7): no executor on the hot path.  The main thread sleeps to absolute
-deadlines (:class:`~pprobot_control.pacing.DeadlineClock`, timer slack 1 µs; a tick woken a
-period late skips the missed ticks), takes every queued sample of the four subscriptions with
-``take_message`` at the start of the tick, runs the core and publishes a preallocated message.
+deadlines (:class:`~pprobot_control.pacing.DeadlineClock`, timer slack 1 µs, optionally
+SCHED_FIFO with ``realtime_priority``; a tick woken a period late skips the missed ticks),
+takes every queued sample of the subscriptions with ``take_message`` at the start of the tick
+(``joint_states`` as raw CDR read by :class:`RawJointState`, ~3 µs instead of ~40 µs for a
+message), runs the core and publishes a preallocated serialized message (:class:`RawTorques`).
 The diagnostics summaries are cut into chunks, one per tick after the torque is out, so no
 other Python thread competes for the GIL during a tick.  A single-threaded executor in a daemon
 thread serves only the parameter services: the subscriptions belong to a callback group that is
@@ -32,13 +34,16 @@ prints ``controller: <parameter>: <reason>`` on stderr and exits with code 2.
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import signal
+import struct
 import sys
 import threading
 import time
-from typing import Any
+from types import SimpleNamespace
+from typing import Any, Sequence
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -47,6 +52,7 @@ from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
@@ -54,19 +60,20 @@ from pprobot_interfaces import (
     ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CONTROLLER_NODE, DIAGNOSTICS, END_EFFECTOR_PX,
     JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, REFERENCE_PX,
     MessageRejected, RejectCounter, check_stamp, command_qos, diagnostic_name, diagnostics_qos,
-    fill_joint_state, joint_state_to_array, latched_qos, make_diagnostic_array,
+    joint_state_to_array, latched_qos, make_diagnostic_array,
     make_diagnostic_status, make_joint_state, point_to_pixel, sensor_qos,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
-from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.control_law import CONTROLLER_PARAMS
+from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
 from pprobot_model.timing import LoopStats
 
 from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
                               WAITING, ControllerCore, CoreConfig)
 from .pacing import DeadlineClock, set_timer_slack_ns
 
-__all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup',
-           'gain_check_report', 'main']
+__all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup', 'RawJointState',
+           'RawTorques', 'gain_check_report', 'set_realtime_priority', 'main']
 
 NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
     ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
@@ -77,6 +84,9 @@ NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
     ParamSpec('busy_wait_s', 'float',
               'last part of the wait for each tick deadline spent spinning instead of sleeping [s]',
               0.0, 0.0004),
+    ParamSpec('realtime_priority', 'int',
+              'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
+              0, 99),
     ParamSpec('check_gains_at_start', 'bool',
               'evaluate and log Proposition 2 (eq. 47-48) before the loop starts, ~3 s [-]'),
 )
@@ -84,13 +94,15 @@ NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
 
 NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
                                  'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-                                 'check_gains_at_start': True}
+                                 'realtime_priority': 0, 'check_gains_at_start': True}
 """Defaults of the parameters the files may omit (the law's have none: config/controller.yaml)."""
 
 _READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'diagnostics_period_s',
               'check_gains_at_start')
 _INPUTS = {'joint_states': JOINT_STATES, 'absolute': JOINT_STATES_ABSOLUTE,
            'vision': END_EFFECTOR_PX, 'reference': REFERENCE_PX}
+_REFERENCE_POLL_TICKS = 8
+"""The reference subscription is polled every 8 ticks (4 ms): it changes a few times a second."""
 _LEVELS = {RUNNING: 'OK', WAITING: 'WARN', DAMPING: 'WARN', FAULT: 'ERROR'}
 _MESSAGES = {RUNNING: 'running: eq. 44',
              WAITING: 'waiting for every input: publishing nothing',
@@ -109,6 +121,107 @@ class PolledCallbackGroup(CallbackGroup):
 
     def ending_execution(self, entity) -> None:
         pass
+
+
+_LE = struct.Struct('<iI')
+_BE = struct.Struct('>iI')
+
+
+class RawJointState:
+    """Reads the serialized CDR of a ``sensor_msgs/JointState`` without building the message.
+
+    ``take_message(JointState, raw=True)`` costs ~3 µs against ~40 µs for rclpy's conversion to
+    a Python message (Header, Time, lists); at 2 kHz that is ~7 % of a core.  :meth:`parse`
+    returns a light object with the attributes :func:`~pprobot_interfaces.joint_state_to_array`
+    and :func:`~pprobot_interfaces.check_stamp` read (``name``, ``position``, ``velocity``,
+    ``effort``, ``header.stamp.sec/nanosec``), so the validation, and its rejection reasons, are
+    the contract's own.  Layout: XCDR1 as rclpy writes it (4-byte encapsulation header, then the
+    fields aligned to their size relative to the end of that header).
+    """
+
+    @staticmethod
+    def parse(raw: bytes) -> SimpleNamespace:
+        """The fields of a serialized JointState; raises MessageRejected('wrong_length') if malformed."""
+        try:
+            little = raw[1] == 1
+            o = '<' if little else '>'
+            sec, nanosec = (_LE if little else _BE).unpack_from(raw, 4)
+            u32 = struct.Struct(o + 'I')
+            pos = 12
+            n = u32.unpack_from(raw, pos)[0]          # frame_id length, NUL included
+            pos += 4 + n
+            pos += -(pos - 4) % 4
+            count = u32.unpack_from(raw, pos)[0]
+            pos += 4
+            names = []
+            for _ in range(count):
+                pos += -(pos - 4) % 4
+                n = u32.unpack_from(raw, pos)[0]
+                names.append(raw[pos + 4:pos + 3 + n].decode())
+                pos += 4 + n
+            fields = []
+            for _ in range(3):                         # position, velocity, effort
+                pos += -(pos - 4) % 4
+                n = u32.unpack_from(raw, pos)[0]
+                pos += 4
+                if n:
+                    pos += -(pos - 4) % 8
+                    fields.append(struct.unpack_from(f'{o}{n}d', raw, pos))
+                    pos += 8 * n
+                else:
+                    fields.append(())
+        except (struct.error, IndexError, UnicodeDecodeError) as exc:
+            raise MessageRejected('wrong_length', f'malformed JointState CDR ({exc})') from None
+        stamp = SimpleNamespace(sec=sec, nanosec=nanosec)
+        return SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=names,
+                               position=fields[0], velocity=fields[1], effort=fields[2])
+
+
+class RawTorques:
+    """``motor_torques`` serialized once; each tick patches the stamp and the three efforts.
+
+    The template is rclpy's own serialization of the message, with sentinel values located
+    byte for byte, so what is published is exactly what ``publish(msg)`` would send, for
+    about half its cost (no Python-to-C message conversion).
+    """
+
+    def __init__(self):
+        sentinels = (-1.2345678901234567e-300, -2.4691357802469134e-300, -3.7037036703703701e-300)
+        msg = make_joint_state(0, ACTIVE_JOINTS, effort=sentinels)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A5A1234, 0x3C3C5678
+        raw = serialize_message(msg)
+        o = '<' if raw[1] == 1 else '>'
+        stamp = struct.pack(o + 'iI', 0x5A5A1234, 0x3C3C5678)
+        values = struct.pack(o + '3d', *sentinels)
+        if raw.count(stamp) != 1 or raw.count(values) != 1:
+            raise RuntimeError('cannot locate the stamp and the efforts in a serialized JointState')
+        self._buf = bytearray(raw)
+        self._stamp_at, self._values_at = raw.index(stamp), raw.index(values)
+        self._stamp, self._values = struct.Struct(o + 'iI'), struct.Struct(o + '3d')
+
+    def fill(self, stamp_ns: int, tau: Sequence[float]) -> bytes:
+        """The serialized message stamped ``stamp_ns`` [ns] with efforts ``tau`` (3,) [N m]."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        self._stamp.pack_into(self._buf, self._stamp_at, sec, nanosec)
+        self._values.pack_into(self._buf, self._values_at, tau[0], tau[1], tau[2])
+        return bytes(self._buf)
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for the calling thread (0: back to normal scheduling).
+
+    Returns None on success, else why not (e.g. no CAP_SYS_NICE).  Only the calling thread
+    changes: the parameter thread started before keeps normal scheduling.
+    """
+    import os
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+    return None
 
 
 def gain_check_report(check, config) -> str:
@@ -161,6 +274,9 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(CONTROLLER_NODE, namespace=NAMESPACE, **kwargs)
+        # a misspelt gains.* / saturation.* / velocity.* name in a file would be ignored silently
+        check_owned_groups(self._parameter_overrides, CONTROLLER_PARAMS,
+                           ('gains', 'saturation', 'velocity'))
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS, read_only=_READ_ONLY)
         built = self._build(values)
         self.core = ControllerCore(built[0])
@@ -170,6 +286,7 @@ class ControllerNode(Node):
         self.period_ns = int(round(values['timing.control_period_s'] * 1e9))
         self.diagnostics_period_s = values['diagnostics_period_s']
         self.check_gains_at_start = values['check_gains_at_start']
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self.pacer = DeadlineClock(self.period_ns, int(round(values['busy_wait_s'] * 1e9)))
 
         polled = PolledCallbackGroup()
@@ -181,9 +298,9 @@ class ControllerNode(Node):
                 ('vision', END_EFFECTOR_PX, PointStamped, sensor_qos()),
                 ('reference', REFERENCE_PX, PointStamped, latched_qos())):
             sub = self.create_subscription(msg_type, topic, lambda msg: None, qos,
-                                           callback_group=polled)
+                                           callback_group=polled, raw=name == 'joint_states')
             self._streams[name] = _Stream(name, topic, sub, msg_type, throttle)
-        self._torque_msg = make_joint_state(0, ACTIVE_JOINTS, effort=(0.0, 0.0, 0.0))
+        self._torque_raw = RawTorques()
         self._pub_torque = self.create_publisher(JointState, MOTOR_TORQUES, command_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
 
@@ -208,9 +325,9 @@ class ControllerNode(Node):
 
     # --- parameters -----------------------------------------------------------------------------
     @staticmethod
-    def _build(values: dict) -> tuple[CoreConfig, float, int]:
+    def _build(values: dict) -> tuple[CoreConfig, float, int, int]:
         return (CoreConfig.from_params(values), values['reject_warn_throttle_s'],
-                int(round(values['busy_wait_s'] * 1e9)))
+                int(round(values['busy_wait_s'] * 1e9)), values['realtime_priority'])
 
     def _apply(self, built: tuple[CoreConfig, float, int]) -> None:
         # the parameter thread: one reference swap; the loop takes it between two ticks
@@ -220,12 +337,20 @@ class ControllerNode(Node):
                                f'K_D = {law.kd}; applied from the next tick')
 
     def _take_config(self, built) -> None:
-        self._config_used = built
-        core_config, throttle_s, busy_wait_ns = built
+        old, self._config_used = self._config_used, built
+        core_config, throttle_s, busy_wait_ns, priority = built
         self.core.configure(core_config)
         for stream in self._streams.values():
             stream.rejects.throttle_s = throttle_s
         self.pacer.busy_wait_ns = busy_wait_ns
+        if priority != old[3]:
+            self._apply_realtime(priority)
+
+    def _apply_realtime(self, priority: int) -> None:
+        error = set_realtime_priority(priority)
+        if error is not None:
+            self.get_logger().warning(f'realtime_priority {priority} refused ({error}): '
+                                      'the loop keeps its scheduling')
 
     @property
     def refused_changes(self) -> int:
@@ -273,104 +398,133 @@ class ControllerNode(Node):
     def run(self) -> None:
         """Run the 2 kHz loop until :meth:`stop` or the context's shutdown."""
         set_timer_slack_ns(1000)
+        if self._config_used[3] > 0:
+            self._apply_realtime(self._config_used[3])
         gc.collect()
         gc.freeze()          # start-up objects leave the collector: no long collection later
         core, pacer, ctx = self.core, self.pacer, self.context
         clock = self.get_clock()
+        # without sim time the ROS clock is the system clock: time.time_ns() reads it in 0.1 µs
+        # instead of ~5 µs through rclpy.Clock
+        clock_ns = (lambda: clock.now().nanoseconds) if self._sim_time else time.time_ns
         period_ns = self.period_ns
         T_s = period_ns * 1e-9
         two_periods = 2 * period_ns
-        pub, msg = self._pub_torque, self._torque_msg
+        pub, raw = self._pub_torque, self._torque_raw
         period_dev, lateness, compute = self.period_dev, self.lateness, self.compute
         diag_period_ns = int(round(self.diagnostics_period_s * 1e9))
+        stop = self._stop
+        poll = self._make_poll()
+        handles = contextlib.ExitStack()
+        for stream in self._streams.values():      # held for the whole loop, released after it
+            handles.enter_context(stream.sub.handle)
         start = pacer.start()
         last_start = None
         next_diag = start + diag_period_ns
         self._diag_window = (start, time.process_time(), 0, 0, 0)
-        while not self._stop.is_set() and ctx.ok():
-            advance = pacer.wait()
-            t_start = time.monotonic_ns()
-            now_ns = clock.now().nanoseconds
-            self.tick_now_ns = now_ns
-            built = self._config_next
-            if built is not self._config_used:
-                self._take_config(built)
-            self._poll(now_ns)
-            tau = core.tick(now_ns, advance * T_s)
-            if tau is not None:
-                fill_joint_state(msg, now_ns, effort=tau)
-                pub.publish(msg)
-                self.published += 1
-            t_end = time.monotonic_ns()
-            compute.add((t_end - t_start) * 1e-9)
-            lateness.add(pacer.lateness_ns * 1e-9)
-            if last_start is not None:
-                period = t_start - last_start
-                period_dev.add(abs(period - period_ns) * 1e-9)
-                if period > two_periods:
-                    self.overruns += 1
-            last_start = t_start
-            self.ticks += 1
-            # housekeeping after the torque is out: one diagnostics chunk per tick
-            if self._diag_job is None and t_start >= next_diag:
-                next_diag += diag_period_ns * max(1, (t_start - next_diag) // diag_period_ns + 1)
-                self._diag_job = self._diagnostics_job(t_start)
-            if self._diag_job is not None:
-                try:
-                    next(self._diag_job)
-                except StopIteration:
-                    self._diag_job = None
+        try:
+            while True:
+                if self.ticks % 256 == 0 and (stop.is_set() or not ctx.ok()):
+                    break
+                advance = pacer.wait()
+                t_start = time.monotonic_ns()
+                now_ns = clock_ns()
+                self.tick_now_ns = now_ns
+                built = self._config_next
+                if built is not self._config_used:
+                    self._take_config(built)
+                poll(now_ns, self.ticks)
+                tau = core.tick(now_ns, advance * T_s)
+                if tau is not None:
+                    pub.publish(raw.fill(now_ns, tau))
+                    self.published += 1
+                t_end = time.monotonic_ns()
+                compute.add((t_end - t_start) * 1e-9)
+                lateness.add(pacer.lateness_ns * 1e-9)
+                if last_start is not None:
+                    period = t_start - last_start
+                    period_dev.add(abs(period - period_ns) * 1e-9)
+                    if period > two_periods:
+                        self.overruns += 1
+                last_start = t_start
+                self.ticks += 1
+                # housekeeping after the torque is out: one diagnostics chunk per tick
+                if self._diag_job is None and t_start >= next_diag:
+                    next_diag += diag_period_ns * max(1, (t_start - next_diag) // diag_period_ns + 1)
+                    self._diag_job = self._diagnostics_job(t_start)
+                if self._diag_job is not None:
+                    try:
+                        next(self._diag_job)
+                    except StopIteration:
+                        self._diag_job = None
+        finally:
+            handles.close()
 
     def _reject(self, stream: _Stream, exc: MessageRejected) -> None:
         if stream.rejects.record(exc):
             self.get_logger().warning(
                 f'dropped {stream.topic}: {exc} ({stream.rejects.count(exc.reason)} so far)')
 
-    def _poll(self, now_ns: int) -> None:
-        """Take every queued sample of the four inputs and feed the core (oldest first)."""
+    def _make_poll(self):
+        """The per-tick input stage: a closure over the subscriptions' handles and the core.
+
+        ``poll(now_ns, tick)`` takes every queued sample of the inputs (oldest first) and feeds
+        the core: every incremental encoder sample (for the velocity), the newest absolute
+        sample (S is rebuilt once), the newest vision sample and, every
+        ``_REFERENCE_POLL_TICKS`` ticks, the newest reference (it changes at most a few times a
+        second).  The handles must be held (``with handle:``) by the caller while it polls.
+        """
         core = self.core
-        s = self._streams['joint_states']
-        handle = s.sub.handle
-        with handle:
-            while (taken := handle.take_message(JointState, False)) is not None:
-                m = taken[0]
-                s.taken += 1
-                try:
-                    theta = joint_state_to_array(m, ACTIVE_JOINTS).tolist()
-                    stamp = check_stamp(m.header.stamp)
-                except MessageRejected as exc:
-                    self._reject(s, exc)
-                    continue
-                core.joint_state(theta, stamp, now_ns)
-        s = self._streams['absolute']
-        latest = None
-        handle = s.sub.handle
-        with handle:
-            while (taken := handle.take_message(JointState, False)) is not None:
-                m = taken[0]
-                s.taken += 1
-                try:
-                    angles = joint_state_to_array(m, ALL_JOINTS).tolist()
-                    latest = (angles[:3], angles[3:], check_stamp(m.header.stamp))
-                except MessageRejected as exc:
-                    self._reject(s, exc)
-        if latest is not None:        # S is rebuilt once, from the newest sample
-            core.absolute(latest[0], latest[1], latest[2], now_ns)
-        for name, feed in (('vision', core.vision), ('reference', core.reference)):
-            s = self._streams[name]
+        reject = self._reject
+        streams = self._streams
+        js, ab, vi, rf = (streams[n] for n in ('joint_states', 'absolute', 'vision', 'reference'))
+        take_js, take_ab = js.sub.handle.take_message, ab.sub.handle.take_message
+        take_vi, take_rf = vi.sub.handle.take_message, rf.sub.handle.take_message
+        parse, to_array, stamp_of, to_pixel = RawJointState.parse, joint_state_to_array, check_stamp, point_to_pixel
+        feed_js, feed_ab, feed_vi, feed_rf = core.joint_state, core.absolute, core.vision, core.reference
+
+        def newest_point(take, stream):
             latest = None
-            handle = s.sub.handle
-            with handle:
-                while (taken := handle.take_message(PointStamped, False)) is not None:
-                    m = taken[0]
-                    s.taken += 1
-                    try:
-                        latest = (point_to_pixel(m, CAMERA_FRAME).tolist(),
-                                  check_stamp(m.header.stamp))
-                    except MessageRejected as exc:
-                        self._reject(s, exc)
+            while (taken := take(PointStamped, False)) is not None:
+                stream.taken += 1
+                m = taken[0]
+                try:
+                    latest = (to_pixel(m, CAMERA_FRAME).tolist(), stamp_of(m.header.stamp))
+                except MessageRejected as exc:
+                    reject(stream, exc)
+            return latest
+
+        def poll(now_ns: int, tick: int) -> None:
+            while (taken := take_js(JointState, True)) is not None:
+                js.taken += 1
+                try:
+                    m = parse(taken[0])
+                    theta = to_array(m, ACTIVE_JOINTS).tolist()
+                    stamp = stamp_of(m.header.stamp)
+                except MessageRejected as exc:
+                    reject(js, exc)
+                    continue
+                feed_js(theta, stamp, now_ns)
+            latest = None
+            while (taken := take_ab(JointState, False)) is not None:
+                ab.taken += 1
+                m = taken[0]
+                try:
+                    angles = to_array(m, ALL_JOINTS).tolist()
+                    latest = (angles[:3], angles[3:], stamp_of(m.header.stamp))
+                except MessageRejected as exc:
+                    reject(ab, exc)
             if latest is not None:
-                feed(latest[0], latest[1], now_ns)
+                feed_ab(latest[0], latest[1], latest[2], now_ns)
+            latest = newest_point(take_vi, vi)
+            if latest is not None:
+                feed_vi(latest[0], latest[1], now_ns)
+            if tick % _REFERENCE_POLL_TICKS == 0:
+                latest = newest_point(take_rf, rf)
+                if latest is not None:
+                    feed_rf(latest[0], latest[1], now_ns)
+
+        return poll
 
     # --- diagnostics ----------------------------------------------------------------------------
     def _diagnostics_job(self, mono_ns: int):
