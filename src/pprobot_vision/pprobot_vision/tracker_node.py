@@ -5,8 +5,15 @@ Subscribes ``camera/image_raw`` (mono8, 128 x 128) and publishes ``end_effector_
 in which :class:`~pprobot_vision.tracker.MarkerTracker` is confident; a lost frame publishes
 nothing.  Images of the wrong size, encoding, step or length, or with an unset stamp, are
 dropped and counted by reason, with a warning at most every ``warn_throttle_s`` per reason.
-``/diagnostics`` at ``diagnostics_period_s``: processing time p50/p99, image age at receipt,
-lost frames by reason, re-acquisitions, rejected images by reason.
+``/diagnostics`` at ``diagnostics_period_s``: processing time p50/p99, image age (stamp to
+end of processing), lost frames by reason, re-acquisitions, rejected images by reason.
+
+Executor, by measurement (``bench/tracker.py``, 200 Hz images from another process, 2 cores
+shared with other work, medians of 3 runs of 20 s): ``events`` (``EventsExecutor``) gives an
+image -> pixel latency p50 of about 1.1 ms at 12 % of one core, ``single_threaded`` about
+1.3 ms at 21 %; ``events`` is the default.  Most of the time is not the tracker's: after the
+5 ms sleep between images every call runs with cold caches (the tracker's 25 µs become about
+250 µs, see ``roi_paced_us`` in the bench).
 
 Run: ``ros2 run pprobot_vision tracker_node --ros-args --params-file config/vision.yaml``.
 A bad parameter prints ``tracker: <parameter>: <why>`` on stderr and exits with code 2.
