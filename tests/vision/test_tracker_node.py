@@ -32,8 +32,9 @@ def render():
     return MarkerRenderer(Rig.default(), seed=11).render
 
 
-class Rig_:
-    """A started tracker_node and a probe wired to its topics."""
+class Harness:
+    """A started tracker_node and a probe wired to its topics (images out, pixels and
+    diagnostics in)."""
 
     def __init__(self, node_procs, ros_probe, *extra_args):
         self.procs = node_procs
@@ -94,9 +95,9 @@ class Rig_:
 @pytest.mark.parametrize('executor', ['events', 'single_threaded'])
 def test_given_an_image_then_its_pixel_comes_back_with_the_same_stamp(
         node_procs, ros_probe, render, executor):
-    rig = Rig_(node_procs, ros_probe, '-p', f'executor:={executor}')
+    h = Harness(node_procs, ros_probe, '-p', f'executor:={executor}')
     positions = [(40.25 + 0.5 * k, 70.6 - 0.25 * k) for k in range(500)]
-    sent, point = rig.publish_until_point(lambda k: render(positions[k]))
+    sent, point = h.publish_until_point(lambda k: render(positions[k]))
     stamp = stamp_to_ns(point.header.stamp)
     assert stamp in sent  # copied from one of the images, not the node's clock
     x, y = positions[sent[stamp]]
@@ -104,56 +105,56 @@ def test_given_an_image_then_its_pixel_comes_back_with_the_same_stamp(
     assert point.point.y == pytest.approx(y, abs=0.1)
     assert point.point.z == 0.0
     assert point.header.frame_id == CAMERA_FRAME
-    assert f'({executor} executor)' in rig.stderr()
+    assert f'({executor} executor)' in h.stderr()
 
 
 def test_given_bad_images_then_they_are_rejected_counted_and_tracking_goes_on(
         node_procs, ros_probe, render):
-    rig = Rig_(node_procs, ros_probe)
+    h = Harness(node_procs, ros_probe)
     # a first fix proves the node's reader knows our writer (best effort drops samples of a
     # writer it has not discovered yet, although our writer already sees the reader)
-    rig.publish_until_point(lambda k: render((30.0, 30.0)))
-    _, before = rig.status_where(lambda v: int(v['frames']) >= 1)
+    h.publish_until_point(lambda k: render((30.0, 30.0)))
+    _, before = h.status_where(lambda v: int(v['frames']) >= 1)
     frames = before['frames']
     rgb = array_to_image(render((64.0, 64.0)), time.time_ns())
     rgb.encoding = 'rgb8'
     small = array_to_image(render((20.0, 20.0))[:64, :64].copy(), time.time_ns())
     unstamped = array_to_image(render((64.0, 64.0)), 0)
     for _ in range(5):
-        rig.images.publish(rgb)
-        rig.images.publish(small)
-        rig.images.publish(unstamped)
-        rig.probe.spin_until(lambda: False, 0.01)
-    _, values = rig.status_where(lambda v: int(v['rejected_total']) >= 15)
+        h.images.publish(rgb)
+        h.images.publish(small)
+        h.images.publish(unstamped)
+        h.probe.spin_until(lambda: False, 0.01)
+    _, values = h.status_where(lambda v: int(v['rejected_total']) >= 15)
     assert values['rejected_wrong_encoding'] == '5'
     assert values['rejected_wrong_size'] == '5'
     assert values['rejected_bad_stamp'] == '5'
     assert values['frames'] == frames
-    assert rig.proc.poll() is None
+    assert h.proc.poll() is None
     # the warnings are throttled: one per reason
-    assert rig.stderr().count('wrong_encoding') == 1, rig.stderr()
-    sent, point = rig.publish_until_point(lambda k: render((50.0 + 0.1 * k, 60.0)),
-                                          after_ns=stamp_to_ns(rig.points[-1].header.stamp))
+    assert h.stderr().count('wrong_encoding') == 1, h.stderr()
+    sent, point = h.publish_until_point(lambda k: render((50.0 + 0.1 * k, 60.0)),
+                                          after_ns=stamp_to_ns(h.points[-1].header.stamp))
     assert stamp_to_ns(point.header.stamp) in sent
     assert point.point.x == pytest.approx(50.0, abs=1.0)
-    _, values = rig.status_where(lambda v: int(v['fixes_published']) > int(frames))
+    _, values = h.status_where(lambda v: int(v['fixes_published']) > int(frames))
     assert values['rejected_total'] == '15'
     assert float(values['processing_p99_us']) > 0.0
 
 
 def test_given_the_marker_vanishes_then_no_pixel_until_it_returns(node_procs, ros_probe, render):
-    rig = Rig_(node_procs, ros_probe)
-    rig.publish_until_point(lambda k: render((60.0, 60.0 + 0.1 * k)))
+    h = Harness(node_procs, ros_probe)
+    h.publish_until_point(lambda k: render((60.0, 60.0 + 0.1 * k)))
     blank = render((float('nan'), float('nan')))
     blank_stamps = []
     for _ in range(5):
-        blank_stamps.append(rig.publish(blank))
-        rig.probe.spin_until(lambda: False, 0.02)
-    rig.status_where(lambda v: int(v['lost_no_marker']) >= 5)
-    _, point = rig.publish_until_point(lambda k: render((80.0, 40.0)), after_ns=blank_stamps[-1])
+        blank_stamps.append(h.publish(blank))
+        h.probe.spin_until(lambda: False, 0.02)
+    h.status_where(lambda v: int(v['lost_no_marker']) >= 5)
+    _, point = h.publish_until_point(lambda k: render((80.0, 40.0)), after_ns=blank_stamps[-1])
     assert point.point.x == pytest.approx(80.0, abs=0.1)
-    assert not {stamp_to_ns(p.header.stamp) for p in rig.points} & set(blank_stamps)
-    _, values = rig.status_where(lambda v: int(v['reacquisitions']) >= 1)
+    assert not {stamp_to_ns(p.header.stamp) for p in h.points} & set(blank_stamps)
+    _, values = h.status_where(lambda v: int(v['reacquisitions']) >= 1)
     assert values['reacquisitions'] == '1' and values['lost_frames'] == '5'
 
 
@@ -172,21 +173,21 @@ def _set_parameter(probe, name, value):
 
 def test_given_a_runtime_change_then_bad_values_are_refused_and_good_ones_applied(
         node_procs, ros_probe, render):
-    rig = Rig_(node_procs, ros_probe)
-    rig.publish_until_point(lambda k: render((64.0, 64.0)))
-    refused = _set_parameter(rig.probe, 'threshold_fraction', 0.01)
+    h = Harness(node_procs, ros_probe)
+    h.publish_until_point(lambda k: render((64.0, 64.0)))
+    refused = _set_parameter(h.probe, 'threshold_fraction', 0.01)
     assert not refused.successful
     assert refused.reason.startswith('weight_floor_fraction: ')
-    refused = _set_parameter(rig.probe, 'min_area_px', -1)
+    refused = _set_parameter(h.probe, 'min_area_px', -1)
     assert not refused.successful and refused.reason.startswith('min_area_px: ')
     # a contrast threshold above the marker's 210 grey levels: every frame is lost
-    assert _set_parameter(rig.probe, 'min_contrast', 250.0).successful
+    assert _set_parameter(h.probe, 'min_contrast', 250.0).successful
     dim_stamps = set()
     for _ in range(5):
-        dim_stamps.add(rig.publish(render((64.0, 64.0))))
-        rig.probe.spin_until(lambda: False, 0.02)
-    rig.status_where(lambda v: int(v['lost_no_marker']) >= 5)
-    assert not {stamp_to_ns(p.header.stamp) for p in rig.points} & dim_stamps
+        dim_stamps.add(h.publish(render((64.0, 64.0))))
+        h.probe.spin_until(lambda: False, 0.02)
+    h.status_where(lambda v: int(v['lost_no_marker']) >= 5)
+    assert not {stamp_to_ns(p.header.stamp) for p in h.points} & dim_stamps
 
 
 @pytest.mark.parametrize('name, value', [('min_area_px', -3), ('executor', 'fast'),
@@ -204,6 +205,6 @@ def test_given_a_bad_parameter_file_then_exit_code_2_and_the_name_on_stderr(
 
 
 def test_given_sigint_then_the_node_exits_cleanly(node_procs, ros_probe):
-    rig = Rig_(node_procs, ros_probe)
-    assert node_procs.stop(rig.proc) == 0, rig.stderr()
-    assert 'Traceback' not in rig.stderr()
+    h = Harness(node_procs, ros_probe)
+    assert node_procs.stop(h.proc) == 0, h.stderr()
+    assert 'Traceback' not in h.stderr()
