@@ -18,6 +18,7 @@ streams and, over a ``--duration`` s window after a warm-up, measures:
   tick and step compute time p50/p99, overruns, stalls, its CPU %);
 - ``ground_truth_drift_m`` / ``_px``: largest distance of the ground truth from its first sample.
 
+``--repeats n`` runs it n times and prints the run of median CPU with every run's key figures.
 ``--commands`` adds a helper process publishing zero ``motor_torques`` at 2 kHz (the node then
 also takes and validates a command every tick).  ``--param name:=value`` passes node parameters.
 
@@ -80,6 +81,14 @@ def _percentiles(values, qs=(50, 99)) -> dict:
     out = {f'p{q}': round(float(np.percentile(a, q)), 1) for q in qs}
     out['max'] = round(float(a.max()), 1)
     return out
+
+
+def _number(text):
+    """A diagnostics value as a float (None stays None)."""
+    try:
+        return None if text is None else round(float(text), 1)
+    except ValueError:
+        return text
 
 
 def _cpu_s(pid: int) -> float:
@@ -232,7 +241,7 @@ def measure(args, env) -> dict:
         'image_latency_us': _percentiles(image_latency),
         'image_stamp_period_us': _percentiles(image_stamp_period),
         'cpu_percent': round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 1),
-        'node_diagnostics': {k: loop.get(k) for k in (
+        'node_diagnostics': {k: _number(loop.get(k)) for k in (
             'tick_rate_hz', 'tick_period_p50_us', 'tick_period_p99_us', 'tick_period_max_us',
             'lateness_p50_us', 'lateness_p99_us', 'tick_compute_p50_us', 'tick_compute_p99_us',
             'step_compute_p50_us', 'step_compute_p99_us', 'overruns', 'stalls', 'skipped_ticks',
@@ -251,6 +260,8 @@ def main(argv=None) -> int:
                         help='also publish zero motor_torques at 2 kHz from a helper process')
     parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='node parameter for plant_node (repeatable)')
+    parser.add_argument('--repeats', type=int, default=1,
+                        help='runs; the JSON is the run of median CPU, with every run\'s key figures')
     parser.add_argument('--node-cmd', default=None,
                         help='command running the node instead of plant_node (e.g. an installed one)')
     parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: from the pid)')
@@ -260,11 +271,27 @@ def main(argv=None) -> int:
     env['ROS_DOMAIN_ID'] = str(args.domain if args.domain is not None else 101 + os.getpid() % 100)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    runs = []
     try:
-        result = measure(args, env)
+        for _ in range(max(1, args.repeats)):
+            runs.append(measure(args, env))
     except RuntimeError as exc:
         print(json.dumps({'bench': 'plant_node', 'error': str(exc)}))
         return 2
+    result = sorted(runs, key=lambda r: r['cpu_percent'])[len(runs) // 2]
+    if len(runs) > 1:
+        result['repeats'] = {
+            'cpu_percent': [r['cpu_percent'] for r in runs],
+            'joint_states_hz': [r['rates_hz']['joint_states'] for r in runs],
+            'camera_image_hz': [r['rates_hz']['camera_image'] for r in runs],
+            'joint_states_absolute_hz': [r['rates_hz']['joint_states_absolute'] for r in runs],
+            'interarrival_p99_us': [r['joint_states_interarrival_us']['p99'] for r in runs],
+            'node_tick_period_p99_us': [r['node_diagnostics']['tick_period_p99_us'] for r in runs],
+            'node_step_compute_p50_us': [r['node_diagnostics']['step_compute_p50_us'] for r in runs],
+            'load_avg_1min': [r['load_avg_1min'] for r in runs],
+            'accepted': [r['accepted'] for r in runs],
+        }
+        result['accepted'] = all(r['accepted'] for r in runs)
     print(json.dumps(result))
     return 0 if result['accepted'] else 1
 

@@ -24,6 +24,7 @@
     # [s] smallest interval between two warnings about rejected motor_torques of one reason
     reject_warn_throttle_s: 5.0
     # [-] SCHED_FIFO priority of the loop thread (1-99), 0 = normal scheduling.  Needs
-    # CAP_SYS_NICE (or root); refused with a warning otherwise.  Keeps the 2 kHz loop on time when
-    # the rest of the graph loads both cores
-    realtime_priority: 0
+    # CAP_SYS_NICE (or root); refused with a warning otherwise (the node runs on).  Keeps the 2 kHz
+    # loop on time when the rest of the graph loads both cores: on the project's machine under a
+    # load average of ~3, node tick period p99 ~550 us with it against 2-4 ms without
+    realtime_priority: 50

@@ -6,6 +6,7 @@ so a slow test process does not distort what it measures.  Rates are checked gen
 2-core machine is shared); the real figures come from ``bench/plant.py``.
 """
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -139,6 +140,9 @@ class Plant:
 def test_given_the_node_then_streams_arrive_at_their_rates_with_their_types_names_and_stamps(
         node_procs, ros_probe, tmp_path):
     plant = Plant(node_procs, ros_probe, tmp_path, 'camera_latency_s:=0.008')
+    # the loop thread (the process's main thread) runs SCHED_FIFO, or says why not
+    assert (os.sched_getscheduler(plant.proc.pid) == os.SCHED_FIFO
+            or 'realtime_priority 50 refused' in plant.stderr())
     plant.collect(0.5)
     window = plant.collect(2.0)
     # generous rate sanity (the figures are bench/plant.py's)

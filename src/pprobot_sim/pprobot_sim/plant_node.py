@@ -14,11 +14,13 @@ ran plus ``k T`` (the sample instant of the master clock, free of publication ji
 
 The loop (DESIGN.md §7): no executor for the hot path.  The main thread sleeps to absolute
 deadlines (:class:`~pprobot_sim.rig_clock.Pacer`, timer slack 1 ns), polls ``motor_torques``
-with ``take_message`` at the start of each tick and publishes preallocated messages; the Python
-garbage collector's old generations are frozen after start-up so no full collection lands in the
-loop; the slow diagnostics work is cut into chunks run on ticks without sensor events.  A
-single-threaded executor in a daemon thread serves only the parameter services (the torque
-subscription's callback group is never executable, so the executor never takes from it).
+with ``take_message`` at the start of each tick and publishes preallocated, pre-serialized
+messages (:class:`RawTemplate`); the garbage collector's start-up heap is frozen so no full
+collection lands in the loop; the slow diagnostics work is cut into chunks run on ticks without
+sensor events; the loop thread asks for SCHED_FIFO (``realtime_priority``, default 50 as
+ros2_control's controller manager does; a refusal is a warning).  A single-threaded executor in
+a daemon thread serves only the parameter services (the torque subscription's callback group is
+never executable, so the executor never takes from it).
 
 Parameters: every rig value of :data:`pprobot_model.rig.RIG_PARAMS` (``config/rig.yaml``;
 missing ones default to the packaged copy of that file), read-only while running; and the node
@@ -249,11 +251,12 @@ class PlantNode(Node):
 
     def _take_config(self) -> None:
         config, self._pending_config = self._pending_config, None
-        self.config = config
+        old, self.config = self.config, config
         self.clock.configure(config)
         self.pacer.set_policy(config.max_catchup_s, config.busy_wait_s)
         self.rejects.throttle_s = config.reject_warn_throttle_s
-        self._apply_realtime(config.realtime_priority)
+        if config.realtime_priority != old.realtime_priority:
+            self._apply_realtime(config.realtime_priority)
         self.get_logger().info(f'node parameters changed: {config}')
 
     def _apply_realtime(self, priority: int) -> None:

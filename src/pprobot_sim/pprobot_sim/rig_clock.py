@@ -73,7 +73,8 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'max_catchup_s': 0.02,
     'busy_wait_s': 0.0,
     'reject_warn_throttle_s': 5.0,
-    'realtime_priority': 0,
+    # as ros2_control's controller_manager does: try SCHED_FIFO 50, warn when it is refused
+    'realtime_priority': 50,
 }
 """Defaults of :data:`PLANT_PARAMS` (``config/plant.yaml`` repeats them with their rationale)."""
 
