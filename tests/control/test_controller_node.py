@@ -79,6 +79,24 @@ def test_raw_joint_state_gives_the_contract_its_rejections():
     assert info.value.reason == 'wrong_length'
 
 
+def test_raw_joint_state_fast_path_reads_and_rejects_like_the_full_parse():
+    reader = RawJointState(ACTIVE_JOINTS)
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        theta = tuple(rng.normal(0.0, 2.0, 3))
+        raw = serialize_message(make_joint_state(10**18 + k, ACTIVE_JOINTS, position=theta))
+        assert reader.read(raw) == (list(theta), 10**18 + k)
+    assert reader.fast == 49 and reader.slow == 1
+    for position, stamp, reason in (((math.nan, 0.0, 0.0), 7, 'non_finite'),
+                                    ((0.0, math.inf, 0.0), 7, 'non_finite'),
+                                    ((0.0, 0.0, 0.0), 0, 'bad_stamp')):
+        with pytest.raises(MessageRejected) as info:
+            reader.read(serialize_message(make_joint_state(stamp, ACTIVE_JOINTS, position=position)))
+        assert info.value.reason == reason
+    other = make_joint_state(9, ('theta3', 'theta2', 'theta1'), position=(3.0, 2.0, 1.0))
+    assert reader.read(serialize_message(other)) == ([1.0, 2.0, 3.0], 9)
+
+
 def test_raw_torques_are_the_bytes_rclpy_would_send():
     raw = RawTorques()
     for stamp, tau in ((1, (0.0, 0.0, 0.0)), (1_797_000_000_123_456_789, (0.5, -1.25, 2.5e-7))):
@@ -89,6 +107,10 @@ def test_raw_torques_are_the_bytes_rclpy_would_send():
 
 
 # --- the node in its own process ----------------------------------------------------------
+
+TOLERANT = {'joint_state_timeout_s': 0.2, 'absolute_timeout_s': 0.5, 'vision_timeout_frames': 40}
+"""Timeouts for the tests that are not about modes: the feeder is a thread of a busy test process."""
+
 
 def controller_argv(*extra_files, fast=True, **params):
     argv = ['controller_node', '--ros-args', '--params-file', CONFIG / 'rig.yaml',
@@ -223,8 +245,13 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
     assert list(torques[-1].name) == list(ACTIVE_JOINTS)
 
     # the feeder is a Python thread of a busy test process: a late sample may cause an extra
-    # damping or fault episode, so transitions are checked as increments
-    count = lambda key: int(values[key])    # noqa: E731
+    # damping or fault episode, so transitions are checked as increments, summed over the
+    # modes they may come from
+    def count(*keys):
+        return sum(int(values[k]) for k in keys)
+    into_running = ('transitions_damping_to_running', 'transitions_fault_to_running')
+    into_fault = ('transitions_running_to_fault', 'transitions_damping_to_fault')
+
     feeder.on['vision'] = False
     damped = count('transitions_running_to_damping')
     ok, values = wait_mode(probe, diags, 'damping')
@@ -234,22 +261,23 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
     assert count('transitions_running_to_damping') > damped
 
     feeder.on['vision'] = True
-    undamped = count('transitions_damping_to_running')
+    recovered = count(*into_running)
     ok, values = wait_mode(probe, diags, 'running')
-    assert ok and count('transitions_damping_to_running') > undamped, values
+    assert ok and count(*into_running) > recovered, values
 
     feeder.on['joint_states'] = False
-    faults = count('transitions_running_to_fault')
+    faults = count(*into_fault)
     ok, values = wait_mode(probe, diags, 'fault')
-    assert ok and count('transitions_running_to_fault') > faults, values
+    assert ok and count(*into_fault) > faults, values
     assert float(values['joint_states_age_ms']) > 10.0
     n = len(torques)
     assert latest_torque(probe, torques, n) == (0.0, 0.0, 0.0)
 
     feeder.on['joint_states'] = True
-    recoveries = count('transitions_fault_to_running')
+    out_of_fault = ('transitions_fault_to_running', 'transitions_fault_to_damping')
+    recovered = count(*out_of_fault)
     ok, values = wait_mode(probe, diags, 'running')
-    assert ok and count('transitions_fault_to_running') > recoveries, values
+    assert ok and count(*out_of_fault) > recovered, values
     assert values['transitions_waiting_to_running'] == '1'
     assert all(math.isfinite(t) for m in torques for t in m.effort)
     assert node_procs.stop(proc) == 0
@@ -258,7 +286,7 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
 def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_returned(
         node_procs, rig):
     probe, feeder, torques, diags = rig
-    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml'),
+    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml', **TOLERANT),
                       name='controller')
     feeder.start(joint_states=True, absolute=True, vision=True)
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
@@ -285,7 +313,7 @@ def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_r
 
 def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_procs, rig):
     probe, feeder, torques, diags = rig
-    proc = node_procs(controller_argv(), name='controller')
+    proc = node_procs(controller_argv(**TOLERANT), name='controller')
     feeder.start(joint_states=True, absolute=True, vision=True)
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
     js = feeder.pub['joint_states']

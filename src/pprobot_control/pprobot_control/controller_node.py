@@ -135,8 +135,19 @@ class RawJointState:
     returns a light object with the attributes :func:`~pprobot_interfaces.joint_state_to_array`
     and :func:`~pprobot_interfaces.check_stamp` read (``name``, ``position``, ``velocity``,
     ``effort``, ``header.stamp.sec/nanosec``), so the validation, and its rejection reasons, are
-    the contract's own.  Layout: XCDR1 as rclpy writes it (4-byte encapsulation header, then the
-    fields aligned to their size relative to the end of that header).
+    the contract's own; :meth:`read` applies them and adds a fast path for a publisher's fixed
+    layout.  Layout: XCDR1 as rclpy writes it (4-byte encapsulation header, then the fields
+    aligned to their size relative to the end of that header).
+
+    Parameters
+    ----------
+    names : sequence of str
+        The joints :meth:`read` returns, in order (e.g. ``ACTIVE_JOINTS``).
+
+    Attributes
+    ----------
+    fast, slow : int
+        Messages read by the fast path and by the full parse.
     """
 
     @staticmethod
@@ -160,12 +171,15 @@ class RawJointState:
                 names.append(raw[pos + 4:pos + 3 + n].decode())
                 pos += 4 + n
             fields = []
-            for _ in range(3):                         # position, velocity, effort
+            positions_at = None
+            for i in range(3):                         # position, velocity, effort
                 pos += -(pos - 4) % 4
                 n = u32.unpack_from(raw, pos)[0]
                 pos += 4
                 if n:
                     pos += -(pos - 4) % 8
+                    if i == 0:
+                        positions_at = pos
                     fields.append(struct.unpack_from(f'{o}{n}d', raw, pos))
                     pos += 8 * n
                 else:
@@ -174,7 +188,41 @@ class RawJointState:
             raise MessageRejected('wrong_length', f'malformed JointState CDR ({exc})') from None
         stamp = SimpleNamespace(sec=sec, nanosec=nanosec)
         return SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=names,
-                               position=fields[0], velocity=fields[1], effort=fields[2])
+                               position=fields[0], velocity=fields[1], effort=fields[2],
+                               position_at=positions_at)
+
+    def __init__(self, names: Sequence[str]):
+        self.names = tuple(names)
+        self._layout: tuple[bytes, int] | None = None
+        self.fast = self.slow = 0
+
+    def read(self, raw: bytes) -> tuple[list[float], int]:
+        """Positions of :attr:`names` [rad] and the stamp [ns] of a serialized JointState.
+
+        Raises MessageRejected exactly as ``joint_state_to_array`` and ``check_stamp`` do on
+        the parsed message.  Fast path: once a valid message listed exactly :attr:`names`, in
+        order, every message with the same bytes from ``frame_id`` to the position count (same
+        frame, names and length: the publisher's fixed layout) is read with one ``unpack``;
+        anything unusual (another layout, a non-finite value, a bad stamp) takes the full path.
+        """
+        layout = self._layout
+        if layout is not None:
+            key, at = layout
+            if raw.startswith(key, 12):
+                sec, nanosec = _LE.unpack_from(raw, 4) if raw[1] == 1 else _BE.unpack_from(raw, 4)
+                values = self._values.unpack_from(raw, at)
+                if sec >= 0 and 0 <= nanosec < 1_000_000_000 and (sec or nanosec) and \
+                        all(map(math.isfinite, values)):
+                    self.fast += 1
+                    return list(values), sec * 1_000_000_000 + nanosec
+        self.slow += 1
+        m = RawJointState.parse(raw)
+        theta = joint_state_to_array(m, self.names).tolist()
+        stamp = check_stamp(m.header.stamp)
+        if tuple(m.name) == self.names and m.position_at is not None:
+            self._layout = (bytes(raw[12:m.position_at]), m.position_at)
+            self._values = struct.Struct(('<' if raw[1] == 1 else '>') + f'{len(self.names)}d')
+        return theta, stamp
 
 
 class RawTorques:
@@ -480,7 +528,8 @@ class ControllerNode(Node):
         js, ab, vi, rf = (streams[n] for n in ('joint_states', 'absolute', 'vision', 'reference'))
         take_js, take_ab = js.sub.handle.take_message, ab.sub.handle.take_message
         take_vi, take_rf = vi.sub.handle.take_message, rf.sub.handle.take_message
-        parse, to_array, stamp_of, to_pixel = RawJointState.parse, joint_state_to_array, check_stamp, point_to_pixel
+        read_js = RawJointState(ACTIVE_JOINTS).read
+        to_array, stamp_of, to_pixel = joint_state_to_array, check_stamp, point_to_pixel
         feed_js, feed_ab, feed_vi, feed_rf = core.joint_state, core.absolute, core.vision, core.reference
 
         def newest_point(take, stream):
@@ -498,9 +547,7 @@ class ControllerNode(Node):
             while (taken := take_js(JointState, True)) is not None:
                 js.taken += 1
                 try:
-                    m = parse(taken[0])
-                    theta = to_array(m, ACTIVE_JOINTS).tolist()
-                    stamp = stamp_of(m.header.stamp)
+                    theta, stamp = read_js(taken[0])
                 except MessageRejected as exc:
                     reject(js, exc)
                     continue
