@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import math
 import os
 import signal
 import struct
@@ -47,7 +48,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image, JointState
 
@@ -67,7 +68,7 @@ from pprobot_model.timing import LoopStats
 from .rig_clock import (ABSOLUTE, ACTIVE, DIAGNOSTICS as DIAGNOSTICS_DUE, PLANT_DEFAULTS,
                         PLANT_PARAMS, TRIPPED, FrameSlot, Pacer, PlantConfig, RigClock)
 
-__all__ = ['PlantNode', 'PolledCallbackGroup', 'main']
+__all__ = ['PlantNode', 'PolledCallbackGroup', 'RawTemplate', 'effort_from_cdr', 'main']
 
 _STATS_WINDOW = 2000
 """Samples kept for the percentiles of /diagnostics: the last 2000 ticks (1 s at 2 kHz)."""
@@ -155,6 +156,54 @@ class RawTemplate:
         self._stamp.pack_into(self._buf, self._stamp_at, sec, nanosec)
         self._values.pack_into(self._buf, self._values_at, *values)
         return bytes(self._buf)
+
+
+_U32 = struct.Struct('<I')
+_EFFORT = struct.Struct('<3d')
+_ACTIVE_CDR = tuple(name.encode() + b'\0' for name in ACTIVE_JOINTS)
+
+
+def _align(offset: int, n: int) -> int:
+    # CDR aligns relative to the end of the 4-byte encapsulation header
+    return 4 + ((offset - 4 + n - 1) & -n)
+
+
+def effort_from_cdr(raw: bytes) -> tuple[float, float, float] | None:
+    """Efforts [N m] of a serialized ``JointState`` named exactly ``theta1..3`` with 3 efforts.
+
+    The node's fast path for ``motor_torques``: reading three doubles from the CDR bytes costs
+    ~2 µs where ``deserialize_message`` costs ~20 µs.  Anything else (other names or order,
+    another effort length, big-endian CDR, truncated bytes) returns None and the caller
+    deserializes the message and validates it with ``joint_state_to_array``, which gives the
+    reason.  Finiteness is the caller's check.  ``position`` and ``velocity`` may have any
+    length, as ``joint_state_to_array(..., 'effort')`` allows.
+    """
+    try:
+        if raw[1] != 1:                                   # CDR_LE encapsulation
+            return None
+        o = 12                                            # after encapsulation + stamp
+        o = _align(o + 4 + _U32.unpack_from(raw, o)[0], 4)   # frame_id
+        if _U32.unpack_from(raw, o)[0] != 3:
+            return None
+        o += 4
+        for name in _ACTIVE_CDR:
+            n = _U32.unpack_from(raw, o)[0]
+            if raw[o + 4:o + 4 + n] != name:
+                return None
+            o = _align(o + 4 + n, 4)
+        for _ in range(2):                                # position, velocity
+            count = _U32.unpack_from(raw, o)[0]
+            o += 4
+            if count:
+                o = _align(_align(o, 8) + 8 * count, 4)
+        if _U32.unpack_from(raw, o)[0] != 3:
+            return None
+        o = _align(o + 4, 8)
+        if o + _EFFORT.size > len(raw):
+            return None
+        return _EFFORT.unpack_from(raw, o)
+    except (struct.error, IndexError):
+        return None
 
 
 def _set_position(msg: JointState, values: tuple) -> None:
@@ -283,11 +332,18 @@ class PlantNode(Node):
 
     def _poll_commands(self) -> None:
         take = self._sub_torque.handle.take_message
+        isfinite = math.isfinite
         while True:
-            taken = take(JointState, False)
+            taken = take(JointState, True)
             if taken is None:
                 return
-            self.on_torque(taken[0])
+            raw = taken[0]
+            tau = effort_from_cdr(raw)
+            if tau is not None and isfinite(tau[0]) and isfinite(tau[1]) and isfinite(tau[2]):
+                self.clock.feed(tau)
+                self.counts['commands'] += 1
+            else:     # not the canonical layout, or bad: the conversions say why
+                self.on_torque(deserialize_message(raw, JointState))
 
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
