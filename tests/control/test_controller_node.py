@@ -26,8 +26,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 
-from pprobot_control.controller_node import RawJointState, RawTorques
-from pprobot_interfaces import MessageRejected, check_stamp, joint_state_to_array
+from pprobot_control.controller_node import RawJointState, RawTorques, parse_point_stamped
+from pprobot_interfaces import MessageRejected, check_stamp, joint_state_to_array, point_to_pixel
 from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
 
 
@@ -95,6 +95,31 @@ def test_raw_joint_state_fast_path_reads_and_rejects_like_the_full_parse():
         assert info.value.reason == reason
     other = make_joint_state(9, ('theta3', 'theta2', 'theta1'), position=(3.0, 2.0, 1.0))
     assert reader.read(serialize_message(other)) == ([1.0, 2.0, 3.0], 9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(frame=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=17),
+       x=floats, y=floats, z=floats, sec=st.integers(0, 2**31 - 1))
+def test_parse_point_stamped_reads_what_rclpy_serializes(frame, x, y, z, sec):
+    msg = PointStamped()
+    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame, sec, 123
+    msg.point.x, msg.point.y, msg.point.z = x, y, z
+    m = parse_point_stamped(serialize_message(msg))
+    assert m.header.frame_id == frame and (m.header.stamp.sec, m.header.stamp.nanosec) == (sec, 123)
+    np.testing.assert_array_equal([m.point.x, m.point.y, m.point.z], [x, y, z])
+
+
+def test_parse_point_stamped_gives_the_contract_its_rejections():
+    good = pixel_to_point((12.5, 7.0), 42, CAMERA_FRAME)
+    assert point_to_pixel(parse_point_stamped(serialize_message(good)), CAMERA_FRAME).tolist() == [12.5, 7.0]
+    for msg, reason in ((pixel_to_point((math.nan, 7.0), 42, CAMERA_FRAME), 'non_finite'),
+                        (pixel_to_point((1.0, 7.0), 42, 'elsewhere'), 'wrong_frame')):
+        with pytest.raises(MessageRejected) as info:
+            point_to_pixel(parse_point_stamped(serialize_message(msg)), CAMERA_FRAME)
+        assert info.value.reason == reason
+    with pytest.raises(MessageRejected) as info:
+        parse_point_stamped(serialize_message(good)[:30])
+    assert info.value.reason == 'wrong_length'
 
 
 def test_raw_torques_are_the_bytes_rclpy_would_send():

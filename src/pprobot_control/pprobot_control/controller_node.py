@@ -15,8 +15,8 @@ The loop (DESIGN.md §7): no executor on the hot path.  The main thread sleeps t
 deadlines (:class:`~pprobot_control.pacing.DeadlineClock`, timer slack 1 µs, optionally
 SCHED_FIFO with ``realtime_priority``; a tick woken a period late skips the missed ticks),
 takes every queued sample of the subscriptions with ``take_message`` at the start of the tick
-(``joint_states`` as raw CDR read by :class:`RawJointState`, ~3 µs instead of ~40 µs for a
-message), runs the core and publishes a preallocated serialized message (:class:`RawTorques`).
+(as raw CDR, read by :class:`RawJointState` and :func:`parse_point_stamped`: ~3-15 µs a
+sample instead of 40-100 µs for a message), runs the core and publishes a preallocated serialized message (:class:`RawTorques`).
 The diagnostics summaries are cut into chunks, one per tick after the torque is out, so no
 other Python thread competes for the GIL during a tick.  A single-threaded executor in a daemon
 thread serves only the parameter services: the subscriptions belong to a callback group that is
@@ -73,7 +73,7 @@ from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, MODE
 from .pacing import DeadlineClock, set_timer_slack_ns
 
 __all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup', 'RawJointState',
-           'RawTorques', 'gain_check_report', 'set_realtime_priority', 'main']
+           'RawTorques', 'gain_check_report', 'parse_point_stamped', 'set_realtime_priority', 'main']
 
 NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
     ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
@@ -225,6 +225,27 @@ class RawJointState:
         return theta, stamp
 
 
+def parse_point_stamped(raw: bytes) -> SimpleNamespace:
+    """The fields of a serialized ``geometry_msgs/PointStamped`` (XCDR1, as rclpy writes it).
+
+    Returns a light object with ``header.stamp.sec/nanosec``, ``header.frame_id`` and
+    ``point.x/y/z``, the attributes :func:`~pprobot_interfaces.point_to_pixel` and
+    :func:`~pprobot_interfaces.check_stamp` read: ~5 µs instead of the ~40-90 µs of a
+    non-raw ``take_message``.  Raises MessageRejected('wrong_length') if malformed.
+    """
+    try:
+        o = '<' if raw[1] == 1 else '>'
+        sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
+        frame_id = raw[16:15 + n].decode()
+        pos = 16 + n
+        pos += -(pos - 4) % 8
+        x, y, z = struct.unpack_from(o + '3d', raw, pos)
+    except (struct.error, IndexError, UnicodeDecodeError) as exc:
+        raise MessageRejected('wrong_length', f'malformed PointStamped CDR ({exc})') from None
+    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return SimpleNamespace(header=header, point=SimpleNamespace(x=x, y=y, z=z))
+
+
 class RawTorques:
     """``motor_torques`` serialized once; each tick patches the stamp and the three efforts.
 
@@ -346,7 +367,7 @@ class ControllerNode(Node):
                 ('vision', END_EFFECTOR_PX, PointStamped, sensor_qos()),
                 ('reference', REFERENCE_PX, PointStamped, latched_qos())):
             sub = self.create_subscription(msg_type, topic, lambda msg: None, qos,
-                                           callback_group=polled, raw=name == 'joint_states')
+                                           callback_group=polled, raw=True)
             self._streams[name] = _Stream(name, topic, sub, msg_type, throttle)
         self._torque_raw = RawTorques()
         self._pub_torque = self.create_publisher(JointState, MOTOR_TORQUES, command_qos())
@@ -528,16 +549,16 @@ class ControllerNode(Node):
         js, ab, vi, rf = (streams[n] for n in ('joint_states', 'absolute', 'vision', 'reference'))
         take_js, take_ab = js.sub.handle.take_message, ab.sub.handle.take_message
         take_vi, take_rf = vi.sub.handle.take_message, rf.sub.handle.take_message
-        read_js = RawJointState(ACTIVE_JOINTS).read
-        to_array, stamp_of, to_pixel = joint_state_to_array, check_stamp, point_to_pixel
+        read_js, read_ab = RawJointState(ACTIVE_JOINTS).read, RawJointState(ALL_JOINTS).read
+        stamp_of, to_pixel, parse_point = check_stamp, point_to_pixel, parse_point_stamped
         feed_js, feed_ab, feed_vi, feed_rf = core.joint_state, core.absolute, core.vision, core.reference
 
         def newest_point(take, stream):
             latest = None
-            while (taken := take(PointStamped, False)) is not None:
+            while (taken := take(PointStamped, True)) is not None:
                 stream.taken += 1
-                m = taken[0]
                 try:
+                    m = parse_point(taken[0])
                     latest = (to_pixel(m, CAMERA_FRAME).tolist(), stamp_of(m.header.stamp))
                 except MessageRejected as exc:
                     reject(stream, exc)
@@ -553,12 +574,11 @@ class ControllerNode(Node):
                     continue
                 feed_js(theta, stamp, now_ns)
             latest = None
-            while (taken := take_ab(JointState, False)) is not None:
+            while (taken := take_ab(JointState, True)) is not None:
                 ab.taken += 1
-                m = taken[0]
                 try:
-                    angles = to_array(m, ALL_JOINTS).tolist()
-                    latest = (angles[:3], angles[3:], stamp_of(m.header.stamp))
+                    angles, stamp = read_ab(taken[0])
+                    latest = (angles[:3], angles[3:], stamp)
                 except MessageRejected as exc:
                     reject(ab, exc)
             if latest is not None:
