@@ -122,6 +122,9 @@ def test_given_the_rig_timing_then_each_event_fires_on_its_ticks(rig):
     assert [k for k in range(4001) if s.events(k) & DIAGNOSTICS] == [0, 2000, 4000]
     quiet = [k for k in range(30) if s.is_quiet(k)]
     assert 0 not in quiet and 1 not in quiet and 8 not in quiet and 2 in quiet
+    assert s.has_quiet_ticks()
+    every_tick = Schedule.from_rig(rig.replace(timing__vision_period_s=0.0005), PlantConfig())
+    assert not every_tick.has_quiet_ticks()
 
 
 def test_given_one_second_of_ticks_then_the_streams_have_their_nominal_counts(rig):

@@ -278,6 +278,7 @@ class PlantNode(Node):
                        'camera_image': 0, 'commands': 0}
         self._window = None          # (wall ns, cpu s, counts) at the previous diagnostics
         self._diag_job = None
+        self._quiet_exists = self.clock.schedule.has_quiet_ticks()
         self._stop = threading.Event()
         self.ros_t0_ns = 0
         self.get_logger().info(
@@ -302,6 +303,7 @@ class PlantNode(Node):
         config, self._pending_config = self._pending_config, None
         old, self.config = self.config, config
         self.clock.configure(config)
+        self._quiet_exists = self.clock.schedule.has_quiet_ticks()
         self.pacer.set_policy(config.max_catchup_s, config.busy_wait_s)
         self.rejects.throttle_s = config.reject_warn_throttle_s
         if config.realtime_priority != old.realtime_priority:
@@ -414,7 +416,7 @@ class PlantNode(Node):
             self._take_config()
         if flags & DIAGNOSTICS_DUE and k > 0 and self._diag_job is None:
             self._diag_job = self._diagnostics_job(stamp_ns)
-        if self._diag_job is not None and clock.schedule.is_quiet(k):
+        if self._diag_job is not None and (clock.schedule.is_quiet(k) or not self._quiet_exists):
             try:
                 next(self._diag_job)
             except StopIteration:

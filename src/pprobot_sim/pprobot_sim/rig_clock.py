@@ -195,6 +195,12 @@ class Schedule:
         frame: where the node does its slow housekeeping (diagnostics), one chunk per tick."""
         return self.events(k) & (ABSOLUTE | EXPOSURE | RENDER | RELEASE) == 0
 
+    def has_quiet_ticks(self) -> bool:
+        """False when every tick has a sensor event (e.g. a camera every tick): the housekeeping
+        then runs on any tick."""
+        return any(self.is_quiet(k) for k in range(min(self.vision_every * self.absolute_every,
+                                                       100_000)))
+
     def slots_needed(self) -> int:
         """Largest number of frames exposed but not yet released, plus one."""
         return self.latency_ticks // self.vision_every + 2
