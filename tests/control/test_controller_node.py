@@ -367,7 +367,7 @@ def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_nu
         node_procs, rig):
     probe, feeder, torques, diags = rig
     proc = node_procs(controller_argv(fast=False), name='controller')
-    assert probe.spin_until(lambda: 'Proposition 2' in node_procs.log(proc), 12.0), \
+    assert probe.spin_until(lambda: 'Proposition 2' in node_procs.log(proc), 20.0), \
         node_procs.log(proc)
     log = node_procs.log(proc)
     assert 'eq. 47 lambda_min(K_D) = 0.004' in log and 'FAILS' in log

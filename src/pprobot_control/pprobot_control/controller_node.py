@@ -16,8 +16,8 @@ deadlines (:class:`~pprobot_control.pacing.DeadlineClock`, timer slack 1 µs, op
 SCHED_FIFO with ``realtime_priority``; a tick woken a period late skips the missed ticks),
 takes every queued sample of the subscriptions with ``take_message`` at the start of the tick
 (as raw CDR, read by :class:`RawJointState` and :func:`parse_point_stamped`: ~3-15 µs a
-sample instead of 40-100 µs for a message), runs the core and publishes a preallocated serialized message (:class:`RawTorques`).
-The diagnostics summaries are cut into chunks, one per tick after the torque is out, so no
+sample instead of 40-100 µs for a message), runs the core and publishes a preallocated
+serialized message (:class:`RawTorques`).  The diagnostics summaries are cut into chunks, one per tick after the torque is out, so no
 other Python thread competes for the GIL during a tick.  A single-threaded executor in a daemon
 thread serves only the parameter services: the subscriptions belong to a callback group that is
 never executable.  A runtime parameter change is validated by a
@@ -68,7 +68,7 @@ from pprobot_model.control_law import CONTROLLER_PARAMS
 from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
 from pprobot_model.timing import LoopStats
 
-from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
+from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
                               WAITING, ControllerCore, CoreConfig)
 from .pacing import DeadlineClock, set_timer_slack_ns
 
@@ -398,7 +398,7 @@ class ControllerNode(Node):
         return (CoreConfig.from_params(values), values['reject_warn_throttle_s'],
                 int(round(values['busy_wait_s'] * 1e9)), values['realtime_priority'])
 
-    def _apply(self, built: tuple[CoreConfig, float, int]) -> None:
+    def _apply(self, built: tuple[CoreConfig, float, int, int]) -> None:
         # the parameter thread: one reference swap; the loop takes it between two ticks
         self._config_next = built
         law = built[0].law
