@@ -108,7 +108,7 @@ def test_given_a_step_then_two_messages_and_nothing_after(node_procs, ros_probe,
     got = probe.collect(PointStamped, REFERENCE_PX, latched_qos())   # late, before the step
     assert probe.wait_for_messages(got, 2, 5.0), node_procs.log(proc)
     probe.spin_until(lambda: False, 0.5)
-    assert [xy(m) for m in got] == [(64.0, 64.0), (80.0, 80.0)]
+    assert [xy(m) for m in got] == [(64.0, 64.0), (80.0, 80.0)], [(xy(m), stamp_ns(m)) for m in got]
     assert stamp_ns(got[1]) - stamp_ns(got[0]) == pytest.approx(2.0 * NS, abs=2)
     assert node_procs.stop(proc) == 0
 
