@@ -259,14 +259,27 @@ def test_given_zero_torque_and_zero_load_then_the_ground_truth_does_not_drift(
     assert points == {tuple(Rig.default()['initial.end_effector_m'])}
 
 
-def test_given_the_default_load_and_no_command_then_the_ground_truth_drifts(
+def test_given_the_default_load_and_no_command_then_it_drifts_to_a_mechanical_stop_and_says_so(
         node_procs, ros_probe, tmp_path):
-    # the counterpart of the test above: without a controller the load moves the rig (until a
-    # mechanical stop holds it)
-    plant = Plant(node_procs, ros_probe, tmp_path, zero_load=False)
+    # the counterpart of the test above: without a controller the load moves the rig until a
+    # mechanical stop holds it; the plant reports the stop and never publishes NaN
+    plant = Plant(node_procs, ros_probe, tmp_path, 'diagnostics_period_s:=0.2', zero_load=False)
     plant.collect(0.2)
     last = plant.messages('ground_truth')[-1][2].point
     assert math.dist((last.x, last.y), Rig.default()['initial.end_effector_m']) > 1e-4
+    stopped = {}
+
+    def at_stop():
+        status = plant.status('mechanics')
+        if status is not None and status['at_stop'] == 'true':
+            stopped.update(status)
+        return bool(stopped)
+
+    assert plant.poll_until(at_stop, 8.0), plant.status('mechanics')
+    assert int(stopped['stop_count']) > 0
+    held = plant.collect(0.3)
+    points = {(m.point.x, m.point.y) for _, _, m in plant.messages('ground_truth', held)}
+    assert len(points) == 1 and all(map(math.isfinite, points.pop()))
 
 
 # --- watchdog ----------------------------------------------------------------------------------------
