@@ -18,7 +18,8 @@ Over a ``--duration`` s window after ``--warmup`` s the figures are:
   [µs] (``p50``, ``p99``, ``p99_9``: medians over the 1 s windows; ``max``: the largest;
   ``worst_window_p99_9``), ``overruns`` (periods > 1 ms) and ``skipped_ticks`` in the window,
   the compute time per tick [µs] (tick start to torque published: median p50 and p99, max),
-  the wake-up lateness [µs] and the mode counts;
+  the wake-up lateness [µs], the modes of the 1 s statuses and the mode transitions and
+  rejected messages counted in the window;
 - ``cpu_percent``: CPU time of every process of the set-up over the window
   (``/proc/<pid>/stat`` utime + stime, all threads), in % of one core;
 - graph only, ``closed_loop``: from ``ground_truth`` (polled as raw CDR, cheap) projected by
@@ -187,6 +188,14 @@ def loop_figures(statuses: list[dict]) -> dict:
     modes = {}
     for c in controls:
         modes[c['values']['mode']] = modes.get(c['values']['mode'], 0) + 1
+    transitions = {}
+    if len(controls) >= 2:
+        c0, c1 = controls[0]['values'], controls[-1]['values']
+        for key in c1:
+            if key.startswith('transitions_') or key.startswith('rejected_') and key.endswith('_total'):
+                n = int(c1[key]) - int(c0.get(key, 0))
+                if n:
+                    transitions[key] = n
     return {
         'mean_rate_hz': _round(ticks / span_s, 2) if span_s > 0 else None,
         'windows': len(body),
@@ -210,6 +219,7 @@ def loop_figures(statuses: list[dict]) -> dict:
         },
         'controller_cpu_percent_own': _round(_median(f(s, 'cpu_percent') for s in body)),
         'modes_seen': modes,
+        'mode_transitions_and_rejects': transitions,
     }
 
 

@@ -389,3 +389,12 @@ def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs,
     proc = node_procs(controller_argv(bad), name='controller')
     assert proc.wait(timeout=10) == 2
     assert node_procs.log(proc).startswith(f'controller: {name}:'), node_procs.log(proc)
+
+
+def test_given_an_unreadable_parameter_file_then_exit_2(node_procs, tmp_path):
+    bad = tmp_path / 'broken.yaml'
+    bad.write_text('/**/controller:\n  ros__parameters:\n    gains: [unclosed\n')
+    proc = node_procs(controller_argv(bad), name='controller')
+    assert proc.wait(timeout=10) == 2
+    assert '\ncontroller: cannot start: ' in '\n' + node_procs.log(proc), node_procs.log(proc)
+    assert 'broken.yaml' in node_procs.log(proc)
