@@ -18,7 +18,9 @@ streams and, over a ``--duration`` s window after a warm-up, measures:
   tick and step compute time p50/p99, overruns, stalls, its CPU %);
 - ``ground_truth_drift_m`` / ``_px``: largest distance of the ground truth from its first sample.
 
-``--repeats n`` runs it n times and prints the run of median CPU with every run's key figures.
+``--subscriber-priority p`` runs this measuring process (and its DDS threads) at SCHED_FIFO p, so
+that on a loaded machine the instrument does not drop samples the node sent (``joint_states_lost``
+tells).  ``--repeats n`` runs it n times and prints the run of median CPU with every run's key figures.
 ``--commands`` adds a helper process publishing zero ``motor_torques`` at 2 kHz (the node then
 also takes and validates a command every tick).  ``--param name:=value`` passes node parameters.
 
@@ -234,6 +236,7 @@ def measure(args, env) -> dict:
     return {
         'bench': 'plant_node', 'duration_s': round(duration_s, 3), 'warmup_s': args.warmup,
         'commands_hz': 2000 if args.commands else 0, 'params': args.param,
+        'subscriber_priority': args.subscriber_priority,
         'node_cmd': args.node_cmd or 'plant_node',
         'load_avg_1min': float(Path('/proc/loadavg').read_text().split()[0]),
         'rates_hz': rates,
@@ -262,6 +265,9 @@ def main(argv=None) -> int:
                         help='node parameter for plant_node (repeatable)')
     parser.add_argument('--repeats', type=int, default=1,
                         help='runs; the JSON is the run of median CPU, with every run\'s key figures')
+    parser.add_argument('--subscriber-priority', type=int, default=0,
+                        help='SCHED_FIFO priority of this measuring process (and its DDS threads), '
+                             '0 = normal; keeps the instrument from dropping samples on a loaded machine')
     parser.add_argument('--node-cmd', default=None,
                         help='command running the node instead of plant_node (e.g. an installed one)')
     parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: from the pid)')
@@ -271,6 +277,10 @@ def main(argv=None) -> int:
     env['ROS_DOMAIN_ID'] = str(args.domain if args.domain is not None else 101 + os.getpid() % 100)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    if args.subscriber_priority > 0:
+        # reset on fork: the node and the torque publisher keep their own scheduling
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                              os.sched_param(args.subscriber_priority))
     runs = []
     try:
         for _ in range(max(1, args.repeats)):
@@ -286,6 +296,7 @@ def main(argv=None) -> int:
             'camera_image_hz': [r['rates_hz']['camera_image'] for r in runs],
             'joint_states_absolute_hz': [r['rates_hz']['joint_states_absolute'] for r in runs],
             'interarrival_p99_us': [r['joint_states_interarrival_us']['p99'] for r in runs],
+            'joint_states_lost': [r['joint_states_lost'] for r in runs],
             'node_tick_period_p99_us': [r['node_diagnostics']['tick_period_p99_us'] for r in runs],
             'node_step_compute_p50_us': [r['node_diagnostics']['step_compute_p50_us'] for r in runs],
             'load_avg_1min': [r['load_avg_1min'] for r in runs],
