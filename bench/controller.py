@@ -11,7 +11,9 @@ its own process group and stopped by id (SIGINT, SIGTERM, SIGKILL) at the end:
   configuration (``config/*.yaml`` and ``config/experiments/<--experiment>.yaml``), started
   controller first so it is waiting when the plant starts.
 
-Over a ``--duration`` s window after ``--warmup`` s the figures are:
+A set-up whose domain carries a second publisher of ``joint_states`` or ``end_effector_px``
+(another graph on the same ROS_DOMAIN_ID) is aborted.  Over a ``--duration`` s window after
+``--warmup`` s the figures are:
 
 - ``loop``: from the controller's own ``/diagnostics`` (one status per second, each over its
   second): ``mean_rate_hz`` (ticks counted / time), the period deviation ``|period - 0.5 ms|``
@@ -233,8 +235,9 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from pprobot_interfaces import (DIAGNOSTICS, GROUND_TRUTH, NAMESPACE, REFERENCE_PX,
-                                    diagnostics_qos, latched_qos, stamp_to_ns)
+    from pprobot_interfaces import (DIAGNOSTICS, END_EFFECTOR_PX, GROUND_TRUTH, JOINT_STATES,
+                                    NAMESPACE, REFERENCE_PX, diagnostics_qos, latched_qos,
+                                    stamp_to_ns)
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
@@ -289,6 +292,10 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
                 raise RuntimeError(f'{dead[0]} exited with {procs.procs[dead[0]].returncode}: '
                                    f'{procs.log(dead[0])[-2000:]}')
             if cpu0 is None and now >= t_window:
+                foreign = {t: node.count_publishers(t) for t in (JOINT_STATES, END_EFFECTOR_PX)}
+                if any(n > 1 for n in foreign.values()):
+                    raise RuntimeError(f'domain {domain_id} is shared with another graph '
+                                       f'(publishers: {foreign}); pass another --domain-id')
                 cpu0 = {n: _cpu_s(p.pid) for n, p in procs.procs.items()}
                 wall0 = now
             elif cpu0 is not None and now >= t_end and (kind == 'synthetic' or (
@@ -365,7 +372,8 @@ def main(argv=None) -> int:
                         help='plant parameter name:=value in the graph set-up (repeatable)')
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--acceptance', action='store_true', help='exit 1 unless graph rate >= 1995 Hz')
-    parser.add_argument('--domain-id', type=int, default=40 + os.getpid() % 50)
+    # 215-232: outside the test suite's 1-100 and run_graph.sh's default 42 (valid on Linux)
+    parser.add_argument('--domain-id', type=int, default=215 + os.getpid() % 17)
     args = parser.parse_args(argv)
     kinds = ('synthetic', 'graph') if args.mode == 'both' else (args.mode,)
     result = {'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)},
