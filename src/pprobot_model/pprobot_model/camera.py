@@ -11,7 +11,10 @@ import numpy as np
 
 from .rig import Rig
 
-__all__ = ['rotation', 'project', 'unproject', 'image_velocity', 'MarkerRenderer']
+__all__ = ['rotation', 'project', 'unproject', 'image_velocity', 'MarkerRenderer', 'NOISE_BANK_SIZE']
+
+NOISE_BANK_SIZE = 1 << 20
+"""Standard normal samples a renderer draws once and takes each frame's noise from."""
 
 
 def rotation(beta_rad: float) -> np.ndarray:
@@ -60,9 +63,13 @@ class MarkerRenderer:
     pixel (grey level proportional to the covered fraction along the radius), optionally blurred
     by a Gaussian of ``camera.blur_sigma_px`` and corrupted by Gaussian noise of
     ``camera.noise_std`` grey levels from a generator seeded with ``camera.seed`` (or ``seed``).
-    Only a patch around the marker is drawn (about 35 us a frame); the noise, 128 x 128 Gaussian
-    samples, brings a frame to about 0.25 ms.  The linear edge ramp sampled at pixel centres
-    leaves an intensity-weighted centroid within 0.03 px of the true centre (0.014 px RMS).
+    Only a patch around the marker is drawn (about 35 us a frame).  The noise of a frame is a
+    window, at a random offset, of a bank of ``NOISE_BANK_SIZE`` standard normal samples drawn
+    once from the seeded generator: drawing 128 x 128 fresh samples per frame costs ~0.2 ms (6 %
+    of a core at 200 Hz); the window costs ~15 us.  Within a frame the noise is white Gaussian;
+    two frames share samples only when their windows overlap (probability ~2 w h / bank size,
+    about 3 %).  The linear edge ramp sampled at pixel centres leaves an intensity-weighted
+    centroid within 0.03 px of the true centre (0.014 px RMS).
     """
 
     def __init__(self, rig: Rig, seed: int | None = None):
@@ -87,6 +94,9 @@ class MarkerRenderer:
     def reset(self, seed: int | None = None) -> None:
         """Restart the noise sequence (from ``seed`` if given)."""
         self._rng = np.random.default_rng(self._seed if seed is None else seed)
+        n = self.width * self.height
+        self._bank = (self._rng.standard_normal(max(NOISE_BANK_SIZE, 2 * n), dtype=np.float32)
+                      if self.noise_std > 0.0 else None)
 
     def render(self, Xi_px, out: np.ndarray | None = None) -> np.ndarray:
         """Image of the marker centred at ``Xi_px`` = (column, row) [px].
@@ -115,8 +125,10 @@ class MarkerRenderer:
             if r0 < r1 and c0 < c1:
                 img[r0:r1, c0:c1] += (self.marker_level - self.background_level) * \
                     cover[r0 - (ri - n):r1 - (ri - n), c0 - (ci - n):c1 - (ci - n)]
-        if self.noise_std > 0.0:
-            img += self.noise_std * self._rng.standard_normal(size=img.shape)
+        if self._bank is not None:
+            n = h * w
+            off = int(self._rng.integers(0, len(self._bank) - n + 1))
+            img += self.noise_std * self._bank[off:off + n].reshape(h, w)
         if out is None:
             out = np.empty((h, w), dtype=np.uint8)
         np.clip(img, 0.0, 255.0, out=img)
