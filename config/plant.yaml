@@ -28,3 +28,7 @@
     # loop on time when the rest of the graph loads both cores: on the project's machine under a
     # load average of ~3, node tick period p99 ~550 us with it against 2-4 ms without
     realtime_priority: 50
+    # [-] hold the end effector at rest until the first valid motor_torques, like a rig powered on
+    # with its brakes engaged (the load torque would otherwise push it to a mechanical stop before
+    # the controller starts); a later watchdog trip only zeroes the torque
+    brake_until_first_command: true

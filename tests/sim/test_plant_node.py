@@ -253,17 +253,18 @@ def test_given_the_node_then_streams_arrive_at_their_rates_with_their_types_name
 
 def test_given_zero_torque_and_zero_load_then_the_ground_truth_does_not_drift(
         node_procs, ros_probe, tmp_path):
-    plant = Plant(node_procs, ros_probe, tmp_path)
+    plant = Plant(node_procs, ros_probe, tmp_path, 'brake_until_first_command:=false')
     window = plant.collect(1.5)
     points = {(m.point.x, m.point.y) for _, _, m in plant.messages('ground_truth', window)}
     assert points == {tuple(Rig.default()['initial.end_effector_m'])}
 
 
-def test_given_the_default_load_and_no_command_then_it_drifts_to_a_mechanical_stop_and_says_so(
+def test_given_the_brake_off_the_default_load_and_no_command_then_it_drifts_to_a_stop_and_says_so(
         node_procs, ros_probe, tmp_path):
     # the counterpart of the test above: without a controller the load moves the rig until a
     # mechanical stop holds it; the plant reports the stop and never publishes NaN
-    plant = Plant(node_procs, ros_probe, tmp_path, 'diagnostics_period_s:=0.2', zero_load=False)
+    plant = Plant(node_procs, ros_probe, tmp_path, 'diagnostics_period_s:=0.2',
+                  'brake_until_first_command:=false', zero_load=False)
     plant.collect(0.2)
     last = plant.messages('ground_truth')[-1][2].point
     assert math.dist((last.x, last.y), Rig.default()['initial.end_effector_m']) > 1e-4
@@ -411,3 +412,21 @@ def test_given_runtime_changes_then_rig_parameters_are_refused_and_node_ones_val
     latency_ms = [(rx - stamp_to_ns(m.header.stamp)) * 1e-6
                   for rx, _, m in plant.messages('image', window)]
     assert latency_ms and min(latency_ms) > 12.0 - 0.2
+
+
+def test_given_the_default_load_and_no_command_then_the_power_on_brake_holds_it(
+        node_procs, ros_probe, tmp_path):
+    plant = Plant(node_procs, ros_probe, tmp_path, 'diagnostics_period_s:=0.2', zero_load=False)
+    window = plant.collect(1.0)
+    points = {(m.point.x, m.point.y) for _, _, m in plant.messages('ground_truth', window)}
+    assert points == {tuple(Rig.default()['initial.end_effector_m'])}
+    status = {}
+
+    def reported():
+        s = plant.status('torque')
+        if s is not None:
+            status.update(s)
+        return bool(status)
+
+    assert plant.poll_until(reported, 5.0)
+    assert status['brake'] == 'true' and status['watchdog'] == 'waiting'

@@ -83,11 +83,25 @@ def test_given_zero_torque_and_zero_load_when_stepped_then_the_end_effector_stay
 
 
 def test_given_the_default_load_and_zero_torque_then_the_end_effector_drifts(rig):
-    # the counterpart of the test above: the load torque alone moves the rig
-    clock = RigClock(rig)
+    # the counterpart of the test above: the load torque alone moves the rig (brake released)
+    clock = RigClock(rig, PlantConfig(brake_until_first_command=False))
     X0 = clock.plant.ground_truth()
     for _ in range(400):
         _run_tick(clock)
+    assert math.dist(clock.plant.ground_truth(), X0) > 1e-4
+
+
+def test_given_the_power_on_brake_then_the_load_moves_nothing_until_the_first_command(rig):
+    clock = RigClock(rig)                      # default: brake_until_first_command
+    X0 = clock.plant.ground_truth()
+    for _ in range(400):
+        _run_tick(clock)
+    assert clock.braked and clock.plant.ground_truth() == X0
+    assert clock.plant.ticks == 400            # simulated time still runs with the clock
+    clock.feed((0.0, 0.0, 0.0))                # the first valid command releases the brake for good
+    for _ in range(400):
+        _run_tick(clock)
+    assert not clock.braked
     assert math.dist(clock.plant.ground_truth(), X0) > 1e-4
 
 

@@ -136,6 +136,12 @@ class Plant:
         self.ticks += 1
         return StepInfo(tau_s, saturated, at_stop)
 
+    def hold(self) -> StepInfo:
+        """Advance one control period with the end effector held at rest (brakes engaged)."""
+        self.state = (self.state[0], self.state[1], 0.0, 0.0)
+        self.ticks += 1
+        return StepInfo((0.0, 0.0, 0.0), False, False)
+
     # --- sensors -------------------------------------------------------------------------------
     def theta(self) -> tuple[float, float, float]:
         """True active joint angles, continuous across turns [rad]."""

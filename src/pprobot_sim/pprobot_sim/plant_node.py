@@ -476,7 +476,7 @@ class PlantNode(Node):
         wd = clock.watchdog
         torque = make_diagnostic_status(
             diagnostic_name(PLANT_NODE, 'torque'), 'WARN' if wd.state == TRIPPED else 'OK', {
-                'watchdog': wd.state, 'watchdog_trips': wd.trips,
+                'watchdog': wd.state, 'watchdog_trips': wd.trips, 'brake': clock.braked,
                 'watchdog_timeout_s': self.config.watchdog_timeout_s,
                 'command_age_s': (-1.0 if wd.last_feed_tick is None
                                   else (clock.k - wd.last_feed_tick) * schedule.period_s),
@@ -485,7 +485,8 @@ class PlantNode(Node):
                 **self.rejects.as_diagnostic_values('rejected'),
             }, message={ACTIVE: 'holding the last valid command',
                         TRIPPED: 'watchdog: no valid command, zero torque'}.get(
-                            wd.state, 'waiting for the first command: zero torque'))
+                            wd.state, 'waiting for the first command: brake engaged' if clock.braked
+                            else 'waiting for the first command: zero torque'))
         plant = clock.plant
         info = clock.last_step
         mechanics = make_diagnostic_status(

@@ -60,6 +60,8 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _P('realtime_priority', 'int',
        'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
        0, 99),
+    _P('brake_until_first_command', 'bool',
+       'hold the end effector at rest until the first valid motor_torques (power-on brake) [-]'),
 )
 """Parameters of the plant node itself (the rig's are :data:`pprobot_model.rig.RIG_PARAMS`)."""
 
@@ -75,6 +77,9 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'reject_warn_throttle_s': 5.0,
     # as ros2_control's controller_manager does: try SCHED_FIFO 50, warn when it is refused
     'realtime_priority': 50,
+    # like a rig powered on with its brakes engaged: the load torque does not move it before the
+    # controller's first command (afterwards a watchdog trip only zeroes the torque)
+    'brake_until_first_command': True,
 }
 """Defaults of :data:`PLANT_PARAMS` (``config/plant.yaml`` repeats them with their rationale)."""
 
@@ -101,6 +106,7 @@ class PlantConfig:
     busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s']
     reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']
     realtime_priority: int = PLANT_DEFAULTS['realtime_priority']
+    brake_until_first_command: bool = PLANT_DEFAULTS['brake_until_first_command']
 
     def __post_init__(self):
         self.validate()
@@ -358,6 +364,11 @@ class RigClock:
         """Simulated time at the start of the current tick [s]."""
         return self.k * self.schedule.period_s
 
+    @property
+    def braked(self) -> bool:
+        """True while the power-on brake holds the end effector (no valid command yet)."""
+        return self.config.brake_until_first_command and self.watchdog.state == WAITING
+
     def feed(self, tau: Sequence[float]) -> None:
         """A valid command ``tau`` (3,) [N m], finite, received before the current tick started.
 
@@ -390,7 +401,7 @@ class RigClock:
     def end_tick(self) -> StepInfo:
         """Step the plant through the tick with the latched torque, render a due frame, k += 1."""
         t0 = time.perf_counter()
-        info = self.plant.step(self.tau)
+        info = self.plant.hold() if self.braked else self.plant.step(self.tau)
         t1 = time.perf_counter()
         self.step_time_s = t1 - t0
         self.last_step = info
@@ -414,7 +425,7 @@ class RigClock:
         if self.schedule.events(k) & EXPOSURE:
             self.frames_skipped += 1
         t0 = time.perf_counter()
-        info = self.plant.step(self.tau)
+        info = self.plant.hold() if self.braked else self.plant.step(self.tau)
         self.step_time_s = time.perf_counter() - t0
         self.last_step = info
         self.skipped_ticks += 1
