@@ -29,7 +29,7 @@ A set-up whose domain carries a second publisher of ``joint_states`` or ``end_ef
   from the reference's first message (the run lasts long enough): ``steady_state_error_px``
   and the other DESIGN.md §6 metrics, and ``rms_vs_offline_px``, the RMS distance after the
   warm-up between the true image trajectory and the offline experiment's for the same
-  configuration, both on the reference's time base.
+  configuration, both on the reference's time base (its start, from its diagnostics).
 
 ``--acceptance`` (issue 5): ``graph.loop.mean_rate_hz >= 1995``.  ``--repeats n`` runs each
 set-up n times and reports the run of median rate, with every run's rate.  Exit code 0 when
@@ -258,6 +258,7 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
     ref_sub = node.create_subscription(PointStamped, REFERENCE_PX, lambda m: None,
                                        latched_qos()) if kind == 'graph' else None
     statuses, truth, refs = [], [], []
+    ref_t0 = None        # the reference's start [ns], from its diagnostics
     scored_s = _experiment_duration(args)
     out: dict = {'log_dir': str(log_dir)}
     try:
@@ -279,6 +280,10 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
             now = time.monotonic()
             while (r := diag_sub.handle.take_message(DiagnosticArray, False)) is not None:
                 for st in r[0].status:
+                    if st.name == 'pprobot/reference: reference' and ref_t0 is None:
+                        since = next(float(kv.value) for kv in st.values
+                                     if kv.key == 'time_since_start_s')
+                        ref_t0 = stamp_to_ns(r[0].header.stamp) - int(since * 1e9)
                     if st.name.startswith('pprobot/controller') and cpu0 is not None:
                         statuses.append({'name': st.name, 'stamp_ns': stamp_to_ns(r[0].header.stamp),
                                          'values': {kv.key: kv.value for kv in st.values}})
@@ -299,7 +304,7 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
                 cpu0 = {n: _cpu_s(p.pid) for n, p in procs.procs.items()}
                 wall0 = now
             elif cpu0 is not None and now >= t_end and (kind == 'synthetic' or (
-                    refs and time.time_ns() > refs[0][0] + (scored_s + 0.5) * 1e9)):
+                    ref_t0 is not None and time.time_ns() > ref_t0 + (scored_s + 0.5) * 1e9)):
                 cpu1 = {n: _cpu_s(p.pid) for n, p in procs.procs.items()}
                 wall1 = now
                 break
@@ -312,7 +317,7 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
     out['cpu_percent'] = {n: round(100.0 * (cpu1[n] - cpu0[n]) / (wall1 - wall0), 1) for n in cpu1}
     out['exit_codes'] = codes
     if kind == 'graph':
-        out['closed_loop'] = closed_loop_figures(truth, refs, args)
+        out['closed_loop'] = closed_loop_figures(truth, refs, ref_t0, args)
     return out
 
 
@@ -321,7 +326,7 @@ def _experiment_duration(args) -> float:
     return load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml').duration_s
 
 
-def closed_loop_figures(truth, refs, args) -> dict:
+def closed_loop_figures(truth, refs, ref_t0, args) -> dict:
     """DESIGN.md §6 metrics from ground truth, and the RMS distance to the offline experiment."""
     import numpy as np
 
@@ -329,14 +334,18 @@ def closed_loop_figures(truth, refs, args) -> dict:
     from pprobot_model.metrics import compute_metrics
     from pprobot_model.rig import Rig
 
-    if len(truth) < 100 or not refs:
-        return {'error': f'{len(truth)} ground_truth samples, {len(refs)} references'}
+    if len(truth) < 100 or not refs or ref_t0 is None:
+        return {'error': f'{len(truth)} ground_truth samples, {len(refs)} references, '
+                         f'reference start {"unknown" if ref_t0 is None else "known"}'}
     setup = load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml')
     rig: Rig = setup.rig
     k = rig['camera.scale_px_per_m']
     c, s = math.cos(rig['camera.rotation_rad']), math.sin(rig['camera.rotation_rad'])
     (ox, oy), (cx, cy) = rig['camera.optical_axis_m'], rig['camera.image_centre_px']
-    t0 = refs[0][0]                       # the reference's start: t = 0 of the offline run
+    # t = 0 of the offline run is the reference's start: from its diagnostics (stamp minus
+    # time_since_start_s), as its first message may be gone when this subscriber matches
+    # (depth-1 transient-local keeps only the current set-point)
+    t0 = ref_t0
     tr = np.array(truth, dtype=float)
     t_true = (tr[:, 0] - t0) * 1e-9
     dx, dy = tr[:, 1] - ox, tr[:, 2] - oy
