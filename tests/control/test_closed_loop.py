@@ -92,9 +92,11 @@ def test_given_the_four_nodes_then_the_end_effector_converges_to_the_set_point(
     rig = Rig.from_file(CONFIG / 'rig.yaml')
     t = np.array([s for s, _, _ in truth]) * 1e-9
     px = np.array([project(rig, (x, y)) for _, x, y in truth])
-    assert len(t) > 1000 and t[-1] - t[0] > RUN_S, len(t)
+    # a starved test process may miss samples (best effort, depth 400): enough remain to judge
+    assert len(t) > 100 and t[-1] - t[0] > RUN_S, (len(t), t[-1] - t[0], node_procs.log(plant)[-1500:])
     start_error = np.linalg.norm(px[0] - SET_POINT)
     last = t >= t[-1] - 0.5
+    assert np.count_nonzero(last) >= 10, np.count_nonzero(last)
     final_error = float(np.mean(np.linalg.norm(px[last] - SET_POINT, axis=1)))
     assert start_error > 5.0, start_error        # it had to move
     assert final_error < 0.5, (final_error, values)
