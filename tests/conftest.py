@@ -22,6 +22,10 @@ Fixtures
     process, in its own ``rclpy.Context`` initialised on the test's domain (no global rclpy
     state is touched), with helpers to publish, collect messages and wait with a timeout.
     Closed at teardown.
+``module_ros_env``, ``module_node_procs``, ``module_ros_probe``
+    The same three for a whole test module: one domain, processes and probes shared by the
+    module's tests (e.g. one running graph that several tests inject faults into), stopped and
+    closed after the module's last test.
 
 Tests that use ``node_procs`` or ``ros_probe`` are marked ``node`` automatically
 (``pytest -m "not node"`` skips them); mark the module ``pytestmark = pytest.mark.node`` too
@@ -56,9 +60,9 @@ from typing import Callable, Mapping, Sequence
 
 import pytest
 
-__all__ = ['NodeProcesses', 'RosProbe', 'next_domain_id']
+__all__ = ['NodeProcesses', 'RosProbe', 'make_ros_env', 'next_domain_id']
 
-_FIXTURES_OF_NODE_TESTS = {'node_procs', 'ros_probe'}
+_FIXTURES_OF_NODE_TESTS = {'node_procs', 'ros_probe', 'module_node_procs', 'module_ros_probe'}
 _DOMAIN_OFFSET = os.getpid() % 100
 _domain_counter = itertools.count()
 _VENV_BIN = str(Path(sys.executable).parent)
@@ -80,9 +84,8 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.node)
 
 
-@pytest.fixture
-def ros_env() -> dict[str, str]:
-    """Environment for node processes, on a DDS domain of this test only (see module doc)."""
+def make_ros_env() -> dict[str, str]:
+    """A copy of ``os.environ`` for node processes on a new domain (see ``ros_env``)."""
     env = dict(os.environ)
     env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated in Jazzy; conflicts with the range below
     env['ROS_DOMAIN_ID'] = str(next_domain_id())
@@ -90,6 +93,18 @@ def ros_env() -> dict[str, str]:
     env['PYTHONUNBUFFERED'] = '1'
     env['PATH'] = _VENV_BIN + os.pathsep + env.get('PATH', '')
     return env
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """Environment for node processes, on a DDS domain of this test only (see module doc)."""
+    return make_ros_env()
+
+
+@pytest.fixture(scope='module')
+def module_ros_env() -> dict[str, str]:
+    """Environment for node processes, on a DDS domain of this test module only."""
+    return make_ros_env()
 
 
 class NodeProcesses:
@@ -292,9 +307,19 @@ class RosProbe:
         self.context = None
 
 
-@pytest.fixture
-def ros_probe(ros_env, monkeypatch):
-    """Factory of :class:`RosProbe` nodes on the test's domain; all closed at teardown."""
+@pytest.fixture(scope='module')
+def module_node_procs(tmp_path_factory, module_ros_env):
+    """Start processes on the module's domain; all are stopped after the module's last test."""
+    procs = NodeProcesses(tmp_path_factory.mktemp('module_nodes'), module_ros_env)
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+def _probe_factory(env: Mapping[str, str], monkeypatch: pytest.MonkeyPatch):
+    """Generator behind ``ros_probe`` and ``module_ros_probe``: yields the factory, then
+    closes every probe it made."""
     from pprobot_interfaces.contract import NAMESPACE
 
     # the test process itself discovers on the local host only, like the nodes it starts
@@ -303,7 +328,7 @@ def ros_probe(ros_env, monkeypatch):
     probes: list[RosProbe] = []
 
     def make(name: str = 'probe', namespace: str = NAMESPACE) -> RosProbe:
-        probe = RosProbe(int(ros_env['ROS_DOMAIN_ID']), name, namespace)
+        probe = RosProbe(int(env['ROS_DOMAIN_ID']), name, namespace)
         probes.append(probe)
         return probe
 
@@ -312,3 +337,16 @@ def ros_probe(ros_env, monkeypatch):
     finally:
         for probe in reversed(probes):
             probe.close()
+
+
+@pytest.fixture
+def ros_probe(ros_env, monkeypatch):
+    """Factory of :class:`RosProbe` nodes on the test's domain; all closed at teardown."""
+    yield from _probe_factory(ros_env, monkeypatch)
+
+
+@pytest.fixture(scope='module')
+def module_ros_probe(module_ros_env):
+    """Factory of :class:`RosProbe` nodes on the module's domain; closed after the module."""
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        yield from _probe_factory(module_ros_env, monkeypatch)

@@ -1,0 +1,237 @@
+"""Processes of the running rig killed with SIGKILL, then restarted.
+
+- the controller: the plant's watchdog zeroes the torque ``watchdog_timeout_s`` (20 ms) after
+  the last command and says so in ``/diagnostics``; a new controller takes over and the loop
+  converges again;
+- the tracker: the controller's vision goes stale and it enters damping within 50 ms; a new
+  tracker brings it back to running and the error converges again;
+- the recorder (``pprobot record``) of the running rig: the bag reads back up to at most 1 s
+  before the kill, ``pprobot report`` accepts it, and the rig did not notice.
+
+The times are measured on the wire, not taken from the nodes' word: the plant's torque cut is
+found in its ground truth (the end effector's acceleration jumps when the held command drops to
+zero), the damping in the controller's torques (the torque that balances the load under eq. 44
+collapses to ``-(S^T)^+ K_D Xdot``, which is zero at rest).  Runs use
+``config/experiments/constant.yaml`` (regulation to (76, 54) px): after a kill the load drives
+the rig onto a mechanical stop (about 43 px away), from where the new process must bring it
+back.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from faultlib import T_NS, VENV_BIN, image_errors, num
+
+pytestmark = pytest.mark.node
+
+CONVERGED_PX = 1.0
+"""Mean error over 0.5 s that counts as converged again [px] (offline: 0.003 px; on the graph
+~0.2 px after 5 s)."""
+
+
+def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, list[float]]:
+    """Poll until the mean error of the last 0.5 s of ground truth is below CONVERGED_PX."""
+    means: list[float] = []
+
+    def converged():
+        newest = max((st for _, st, _ in monitor.data['ground_truth']), default=0)
+        if newest - after_ns < 500_000_000:
+            return False
+        e = image_errors(monitor, newest - 500_000_000, newest + 1)
+        if e.size < 100:
+            return False
+        if not means or newest - after_ns > 500_000_000 * len(means):
+            means.append(round(float(e.mean()), 3))
+        return float(e.mean()) < CONVERGED_PX
+
+    return monitor.until(converged, timeout_s), means
+
+
+def torque_cut_tick_ns(monitor, from_ns: int, to_ns: int) -> tuple[int, float]:
+    """Stamp of the tick at which the torque applied by the plant jumped, and the jump's size
+    relative to the median tick-to-tick change (its prominence).
+
+    The ground truth is sampled every tick at the tick's start and the torque is held over the
+    tick, so a torque step at tick k is a step of the end effector's acceleration: the largest
+    change of the second difference ``x[j+1] - 2 x[j] + x[j-1]`` between consecutive ticks,
+    searched in ``[from_ns, to_ns)`` over runs of samples one tick apart.
+    """
+    gt = sorted((st, xy) for _, st, xy in monitor.data['ground_truth']
+                if from_ns - 4 * T_NS <= st < to_ns + 4 * T_NS)
+    t = np.array([st for st, _ in gt], dtype=np.int64)
+    x = np.array([xy for _, xy in gt])
+    a = x[2:] - 2 * x[1:-1] + x[:-2]                       # at t[1:-1]
+    da = np.linalg.norm(np.diff(a, axis=0), axis=1)        # from x[i..i+3]: a step at t[i+2]
+    consecutive = (t[3:] - t[:-3]) == 3 * T_NS             # those four samples one tick apart
+    tick = t[2:-1]
+    usable = consecutive & (tick >= from_ns) & (tick < to_ns)
+    if usable.sum() < 20:
+        return 0, 0.0
+    i = int(np.argmax(np.where(usable, da, -1.0)))
+    return int(tick[i]), float(da[i] / np.median(da[usable]))
+
+
+def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new_controller_takes_over(
+        rig, monitor):
+    graph = rig('constant')
+    mon = monitor()
+    graph.start()
+    assert graph.wait_running(mon, 30.0), graph.logs()
+    mon.run(3.0)
+    before = mon.status('plant', 'torque')
+    assert before['watchdog'] == 'active', before
+    timeout_ms = num(before, 'watchdog_timeout_s') * 1e3
+
+    t_kill = graph.kill('controller')
+    mon.run(0.4)
+    last_command = max(st for _, st, _ in mon.data['torques'])
+    cut, prominence = torque_cut_tick_ns(mon, last_command, last_command + int(100e6))
+    reaction_ms = (cut - last_command) * 1e-6
+    print(f'watchdog: torque cut {reaction_ms:.2f} ms after the last command '
+          f'(prominence {prominence:.0f}x), last command {(t_kill - last_command) * 1e-6:.2f} ms '
+          f'before the kill')
+    assert prominence > 20, prominence
+    # the hold lasts the timeout (from the command's arrival, ~0.3 ms after its stamp) and the
+    # cut lands on the next tick
+    assert timeout_ms - 1.0 <= reaction_ms <= timeout_ms + 2.5, reaction_ms
+
+    tripped = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'tripped', 3.0,
+                              after_ns=t_kill)
+    assert tripped is not None, graph.logs()
+    assert tripped.level == 1 and 'watchdog' in tripped.message, tripped
+    assert [num(tripped.values, f'tau{i}_nm') for i in (1, 2, 3)] == [0.0, 0.0, 0.0]
+    assert num(tripped.values, 'watchdog_trips') == num(before, 'watchdog_trips') + 1
+    assert num(tripped.values, 'command_age_s') > timeout_ms * 1e-3
+
+    t_restart = time.time_ns()
+    graph.start('controller')
+    assert graph.wait_running(mon, 30.0, after_ns=t_restart), graph.logs()
+    released = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'active'
+                               and num(v, 'commands_hz') > 1000, 5.0)
+    assert released is not None and released.level == 0, graph.logs()
+    assert num(released.values, 'watchdog_trips') == num(tripped.values, 'watchdog_trips')
+    ok, means = _converges(mon, time.time_ns(), 15.0)
+    print(f'after the restart: running {(time.time_ns() - t_restart) * 1e-9:.1f} s later, '
+          f'error per 0.5 s {means}')
+    assert ok, (means, graph.logs())
+    assert all(graph.alive().values()), graph.logs()
+
+
+def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_brings_it_back(
+        rig, monitor):
+    graph = rig('constant')
+    mon = monitor()
+    graph.start()
+    assert graph.wait_running(mon, 30.0), graph.logs()
+    mon.run(3.0)
+    control = mon.status('controller', 'control')
+    to_damping = num(control, 'transitions_running_to_damping')
+
+    t_kill = graph.kill('tracker')
+    mon.run(0.3)
+    last_vision = max(rx for rx, _, _ in mon.data['vision'])
+    tau = sorted((st, float(np.linalg.norm(v))) for _, st, v in mon.data['torques']
+                 if st > t_kill - int(300e6))
+    running = np.median([n for st, n in tau if st < t_kill - int(50e6)])
+    assert running > 0.01, running            # eq. 44 balancing the load: tens of mN m
+    small = [st for st, n in tau if st > last_vision and n < 0.1 * running]
+    assert small, tau[-5:]
+    entry = small[0]
+    after = [n for st, n in tau if entry <= st < entry + int(20e6)]
+    print(f'damping: entered {(entry - t_kill) * 1e-6:.1f} ms after the kill, '
+          f'{(entry - last_vision) * 1e-6:.1f} ms after the last vision sample; |tau| '
+          f'{running * 1e3:.1f} -> {max(after) * 1e3:.3f} mN m')
+    assert (entry - t_kill) * 1e-6 <= 50.0
+    assert len(after) > 20 and max(after) < 0.1 * running     # and it stays there
+
+    damping = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'damping', 3.0,
+                              after_ns=t_kill)
+    assert damping is not None, graph.logs()
+    assert damping.level == 1 and 'damping' in damping.message
+    assert num(damping.values, 'transitions_running_to_damping') == to_damping + 1
+    assert num(damping.values, 'vision_age_ms') > 15.0
+    # damping still commands the drive: the plant's watchdog holds
+    held = mon.wait_status('plant', 'torque', timeout_s=3.0, after_ns=t_kill + int(300e6))
+    assert held is not None and held.values['watchdog'] == 'active', held
+
+    t_restart = time.time_ns()
+    graph.start('tracker')
+    back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 30.0,
+                           after_ns=t_restart)
+    assert back is not None, graph.logs()
+    assert num(back.values, 'transitions_damping_to_running') >= 1
+    ok, means = _converges(mon, time.time_ns(), 15.0)
+    print(f'after the restart: running {(back.rx_ns - t_restart) * 1e-9:.1f} s later, '
+          f'error per 0.5 s {means}')
+    assert ok, (means, graph.logs())
+    assert all(graph.alive().values()), graph.logs()
+
+
+def test_given_the_recorder_of_the_running_rig_killed_then_the_bag_reads_up_to_a_second_before(
+        rig, monitor, node_procs, tmp_path):
+    from pprobot_interfaces.contract import TOPICS
+    from pprobot_tools.bagfile import STATE_RECORDING, bag_state, open_reader
+
+    bag = tmp_path / 'bag'
+    recorder = node_procs([VENV_BIN / 'pprobot', 'record', bag, '--progress', '1'],
+                          name='recorder')
+    mon = monitor()
+    assert mon.until(lambda: 'topics subscribed' in node_procs.log(recorder, 'stdout')
+                     or recorder.poll() is not None, 20.0), node_procs.log(recorder)
+    graph = rig('constant')
+    graph.start()
+    assert graph.wait_running(mon, 30.0), graph.logs()
+    # discovery between the recorder and each node can lag under load: count from the moment
+    # the recorder receives every stream
+    fast = [spec.full_name for spec in TOPICS.values() if (spec.rate_hz or 0.0) >= 100.0]
+    assert mon.until(lambda: all(f'first message on {t}' in node_procs.log(recorder, 'stdout')
+                                 for t in fast), 20.0), node_procs.log(recorder, 'stdout')
+    mon.run(3.0)
+    t_kill = time.time_ns()
+    os.killpg(recorder.pid, signal.SIGKILL)
+    assert recorder.wait(timeout=10) == -signal.SIGKILL
+    t_after = time.time_ns()
+    mon.run(1.0)
+    # the rig did not notice
+    control = mon.status('controller', 'control', t_after)
+    assert control is not None and control['mode'] == 'running', graph.logs()
+    assert mon.count('torques', t_after) > 1000
+    assert all(graph.alive().values()), graph.logs()
+
+    assert bag_state(bag) == STATE_RECORDING              # never closed
+    reader = open_reader(bag)
+    try:
+        received: dict[str, list[int]] = {}
+        for conn, timestamp, _ in reader.messages():
+            received.setdefault(conn.topic, []).append(timestamp)
+    finally:
+        reader.close()
+    expected = {spec.full_name for spec in TOPICS.values()}
+    assert set(received) == expected, (sorted(received), sorted(expected))
+    summary = {}
+    for topic in fast:
+        t = np.sort(np.array(received[topic], dtype=np.int64))
+        summary[topic] = {'lag_s': round((t_kill - t[-1]) * 1e-9, 2), 'messages': len(t),
+                          'largest_gap_ms': round(float(np.diff(t).max()) * 1e-6, 1)}
+    print(f'recorder killed: bag ends {summary} before the kill')
+    for topic, s in summary.items():
+        assert s['lag_s'] <= 1.0, (topic, s)
+        # complete up to its end: no hole longer than the subscriptions' 0.5 s history
+        assert s['messages'] > 300 and s['largest_gap_ms'] < 500.0, (topic, s)
+    span_s = (max(received['/pprobot/joint_states']) - min(received['/pprobot/joint_states'])) * 1e-9
+    assert len(received['/pprobot/joint_states']) >= 0.9 * 2000.0 * span_s
+
+    out = tmp_path / 'report'
+    report = subprocess.run([str(VENV_BIN / 'pprobot'), 'report', str(bag), '--out', str(out),
+                             '--warmup', '0'], capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr[-2000:]
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert math.isfinite(metrics['rms_error_px']), metrics
