@@ -146,3 +146,26 @@ def test_given_a_reference_sampled_every_tick_then_changes_are_found_where_it_ch
 def test_given_no_samples_then_metrics_refuse():
     with pytest.raises(ValueError):
         compute_metrics([], np.zeros((0, 2)), [0.0], [[0.0, 0.0]])
+
+
+def test_given_a_run_cut_inside_a_segment_then_that_partial_segment_is_not_scored():
+    # square reference with 1 s segments; the position converges slowly inside each segment, so a
+    # segment cut after 0.3 s would score a large error if it counted
+    t = np.arange(0.0, 7.3, 0.001)
+    ref_t = np.arange(0.0, 7.3, 1.0)
+    ref = np.stack([np.where(np.arange(len(ref_t)) % 2 == 0, 10.0, -10.0), np.zeros(len(ref_t))], axis=1)
+    held = ref[np.searchsorted(ref_t, t, side='right') - 1]
+    since = t - np.floor(t)
+    true = held * (1.0 - np.exp(-since / 0.1))[:, None]
+    m = compute_metrics(ref_t, ref, t, true, warmup_s=2.0)
+    assert [s['start_s'] for s in m['per_segment']] == [2.0, 3.0, 4.0, 5.0, 6.0]
+    full = compute_metrics(ref_t, ref, t[t < 7.0], true[t < 7.0], warmup_s=2.0)
+    assert m['steady_state_error_px'] == pytest.approx(full['steady_state_error_px'])
+
+
+def test_given_a_single_open_segment_after_warmup_then_it_is_scored():
+    t = np.arange(0.0, 10.0, 0.001)
+    ref_t, ref = np.array([0.0, 6.0]), np.array([[0.0, 0.0], [16.0, 0.0]])
+    true = np.where(t[:, None] >= 6.0, [[15.5, 0.0]], [[0.0, 0.0]])
+    m = compute_metrics(ref_t, ref, t, true, warmup_s=5.0)
+    assert m['segments'] == 1 and m['steady_state_error_px'] == pytest.approx(0.5)

@@ -14,14 +14,14 @@ def run(*args, cwd=None):
 
 def test_experiment_writes_metrics_and_plots(tmp_path):
     out = tmp_path / 'run'
-    proc = run('experiment', '--config', str(ROOT / 'config/experiments/paper.yaml'), '--duration', '8',
+    proc = run('experiment', '--config', str(ROOT / 'config/experiments/paper.yaml'), '--duration', '8.75',
                '--out', str(out))
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
     for key in ('steady_state_error_px', 'steady_state_error_measured_px', 'settling_time_s', 'overshoot_px',
                 'peak_torque_nm', 'rms_error_px', 'duration_s', 'segments'):
         assert key in metrics
-    assert abs(metrics['duration_s'] - 8.0) < 1e-2
+    assert abs(metrics['duration_s'] - 8.75) < 1e-2
     assert metrics['segments'] == 3          # changes at 5.0, 6.25, 7.5 s after the 5 s warm-up
     for png in ('positions.png', 'errors.png', 'torques.png'):
         data = (out / png).read_bytes()

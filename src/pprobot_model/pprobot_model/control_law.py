@@ -157,8 +157,8 @@ def jacobian_from_angles(L: float, theta: Sequence[float], alpha: Sequence[float
     rows = []
     for t, a in zip(theta, alpha):
         s = math.sin(a)
-        if s == 0.0:
-            raise SingularityError(f'sin(alpha) = 0 (alpha = {a!r}): S is undefined')
+        if abs(s) < 1e-12:          # also catches subnormal angles, where L * s underflows
+            raise SingularityError(f'sin(alpha) = {s:.3g} (alpha = {a!r}): S is undefined')
         p = t + a
         k = 1.0 / (L * s)
         rows.append((math.cos(p) * k, math.sin(p) * k))

@@ -1,7 +1,9 @@
 """Response metrics of a run (shared/DESIGN.md §6), from time series in pixels.
 
 Segments are the intervals between consecutive changes of the reference ``Xi*``; the end of the
-data closes the last segment.  With ``e(t) = ||Xi*(t) - Xi(t)||`` [px]:
+data closes the last segment, which is scored only if it is at least as long as the shortest
+scored complete segment (a run cut in the middle of a step does not score that step as settled),
+or when it is the only one.  With ``e(t) = ||Xi*(t) - Xi(t)||`` [px]:
 
 - ``steady_state_error_px``: over the segments that begin at or after ``warmup_s``, the largest
   mean of ``e`` over the last ``window_s`` (0.5 s) of the segment, from the true image position
@@ -100,9 +102,14 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
         err_m = hold_at(t_ref, ref_px, t_meas) - meas_px
         meas = (t_meas, np.linalg.norm(err_m, axis=1), err_m)
     segs = []
+    complete = [t1 - t0 for t0, t1 in zip(starts[:-1], ends[:-1]) if t0 >= warmup_s]
+    # the data end one sample before the next change would have come: allow two sample spacings
+    spacing = 2.0 * float(np.median(np.diff(t_true))) if len(t_true) > 1 else 0.0
     for j, (t0, t1) in enumerate(zip(starts, ends)):
         if t0 < warmup_s:
             continue
+        if j == len(starts) - 1 and complete and (t1 - t0) < min(complete) - spacing - 1e-9:
+            continue                     # open final segment shorter than any complete one
         prev = ref_px[changes[j - 1]] if j > 0 else ref_px[changes[j]]
         step_dir = np.sign(ref_px[changes[j]] - prev)
         st = _segment_stats(t_true, e, err, step_dir, t0, t1, window_s, settle_band_px)
