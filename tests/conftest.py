@@ -18,10 +18,13 @@ Fixtures
     SIGKILL.  ``node_procs.stop(proc)`` does the same earlier and returns the exit code;
     ``node_procs.log(proc, 'stderr')`` reads a log.
 ``ros_probe`` : callable
-    ``ros_probe(name='probe', namespace=NAMESPACE) -> RosProbe``: an rclpy node in the test
-    process, in its own ``rclpy.Context`` initialised on the test's domain (no global rclpy
-    state is touched), with helpers to publish, collect messages and wait with a timeout.
-    Closed at teardown.
+    ``ros_probe(name='probe', namespace=NAMESPACE, domain_id=None) -> RosProbe``: an rclpy node
+    in the test process, in its own ``rclpy.Context`` initialised on the test's domain (or
+    ``domain_id``; no global rclpy state is touched), with helpers to publish, collect messages
+    and wait with a timeout.  Closed at teardown.
+``ros_env_b`` : dict
+    Like ``ros_env`` on another domain of this test only: for tests of two graphs that must not
+    see each other (``ros_probe(..., domain_id=int(ros_env_b['ROS_DOMAIN_ID']))`` probes it).
 ``module_ros_env``, ``module_node_procs``, ``module_ros_probe``
     The same three for a whole test module: one domain, processes and probes shared by the
     module's tests (e.g. one running graph that several tests inject faults into), stopped and
@@ -99,6 +102,14 @@ def make_ros_env() -> dict[str, str]:
 def ros_env() -> dict[str, str]:
     """Environment for node processes, on a DDS domain of this test only (see module doc)."""
     return make_ros_env()
+
+
+@pytest.fixture
+def ros_env_b(ros_env) -> dict[str, str]:
+    """A second environment for node processes, on another domain of this test only."""
+    env = make_ros_env()
+    assert env['ROS_DOMAIN_ID'] != ros_env['ROS_DOMAIN_ID']
+    return env
 
 
 @pytest.fixture(scope='module')
@@ -327,8 +338,10 @@ def _probe_factory(env: Mapping[str, str], monkeypatch: pytest.MonkeyPatch):
     monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
     probes: list[RosProbe] = []
 
-    def make(name: str = 'probe', namespace: str = NAMESPACE) -> RosProbe:
-        probe = RosProbe(int(env['ROS_DOMAIN_ID']), name, namespace)
+    def make(name: str = 'probe', namespace: str = NAMESPACE,
+             domain_id: int | None = None) -> RosProbe:
+        domain = int(env['ROS_DOMAIN_ID']) if domain_id is None else int(domain_id)
+        probe = RosProbe(domain, name, namespace)
         probes.append(probe)
         return probe
 

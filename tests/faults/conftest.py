@@ -11,9 +11,10 @@ Fixtures
     topics raw (receive stamps from the middleware) and every ``/diagnostics`` status.
 ``netns`` : callable
     ``netns(impaired=False) -> NetnsPair``: two network namespaces ``a`` and ``b`` joined by a
-    veth pair (directly, or through a third namespace forwarding the frames with loss and
-    delay when ``impaired``), deleted at teardown even when the test failed; skips the test
-    when ``ip netns add`` is not permitted.
+    veth pair, deleted at teardown even when the test failed; skips the test when
+    ``ip netns add`` is not permitted.  ``impaired``: the link will get loss and delay
+    (``faultlib.impair``), so when the kernel has no ``netem`` the pair is joined through a
+    third namespace where a forwarder can impair it.
 
 The helpers behind them live in ``faultlib.py`` beside this file, put on ``sys.path`` here so the
 suite's modules ``import faultlib``.
@@ -30,7 +31,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from faultlib import STREAMS, Graph, Monitor, NetnsPair, ip  # noqa: E402
+from faultlib import STREAMS, Graph, Monitor, NetnsPair, ip, netem_available  # noqa: E402
 
 _netns_counter = itertools.count()
 
@@ -64,7 +65,8 @@ def netns():
         if probe.returncode != 0:
             pytest.skip(f'ip netns add is not permitted here: {probe.stderr.strip()}')
         ip('netns', 'delete', f'pp{tag}x', check=False)
-        pair = NetnsPair(tag, 100 + (os.getpid() + n) % 150, impaired)
+        middle = impaired and not netem_available(tag)
+        pair = NetnsPair(tag, 100 + (os.getpid() + n) % 150, middle)
         pairs.append(pair)
         pair.create()
         return pair

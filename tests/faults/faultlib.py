@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 import struct
 import subprocess
@@ -266,25 +267,38 @@ def _rig():
         _RIG.append(Rig.default())
     return _RIG[0]
 
-def image_errors(monitor: Monitor, t0_ns: int, t1_ns: int) -> np.ndarray:
-    """``|X_i* - X_i|`` [px] of every ground-truth sample stamped in ``[t0_ns, t1_ns)``.
+def errors_px(ref_ns, ref_px, gt_ns, gt_m) -> np.ndarray:
+    """``|X_i* - X_i|`` [px] at each ground-truth sample, the reference being the one in force at
+    the sample's stamp (samples before the first reference are dropped).
 
-    The true image position is the ground truth projected by the camera model of
-    ``config/rig.yaml``; the reference is the one in force at the sample's stamp.
+    Parameters
+    ----------
+    ref_ns, ref_px : (k,), (k, 2)
+        Reference stamps [ns] and set-points [px], any order.
+    gt_ns, gt_m : (n,), (n, 2)
+        Ground-truth stamps [ns] and positions [m]; projected by the camera model of
+        ``config/rig.yaml``.
     """
     from pprobot_model.camera import project
 
-    refs = sorted((st, xy) for _, st, xy in monitor.data['reference'])
-    gt = [(st, xy) for _, st, xy in monitor.data['ground_truth'] if t0_ns <= st < t1_ns]
-    if not refs or not gt:
+    ref_ns, gt_ns = np.asarray(ref_ns, dtype=np.int64), np.asarray(gt_ns, dtype=np.int64)
+    if ref_ns.size == 0 or gt_ns.size == 0:
         return np.zeros(0)
-    ref_t = np.array([st for st, _ in refs])
-    ref_xy = np.array([xy for _, xy in refs])
-    t = np.array([st for st, _ in gt])
-    true_px = project(_rig(), np.array([xy for _, xy in gt]))
-    k = np.searchsorted(ref_t, t, side='right') - 1
+    order = np.argsort(ref_ns, kind='stable')
+    ref_ns, ref_px = ref_ns[order], np.asarray(ref_px, dtype=float).reshape(-1, 2)[order]
+    true_px = project(_rig(), np.asarray(gt_m, dtype=float).reshape(-1, 2))
+    k = np.searchsorted(ref_ns, gt_ns, side='right') - 1
     keep = k >= 0
-    return np.linalg.norm(ref_xy[k[keep]] - true_px[keep], axis=1)
+    return np.linalg.norm(ref_px[k[keep]] - true_px[keep], axis=1)
+
+
+def image_errors(monitor: Monitor, t0_ns: int, t1_ns: int) -> np.ndarray:
+    """:func:`errors_px` of the ground-truth samples a monitor took, stamped in
+    ``[t0_ns, t1_ns)``."""
+    gt = [(st, xy) for _, st, xy in monitor.data['ground_truth'] if t0_ns <= st < t1_ns]
+    refs = [(st, xy) for _, st, xy in monitor.data['reference']]
+    return errors_px([st for st, _ in refs], [xy for _, xy in refs],
+                     [st for st, _ in gt], [xy for _, xy in gt])
 
 
 # --- the graph --------------------------------------------------------------------------------
@@ -407,29 +421,41 @@ class Graph:
 
 # --- network namespaces -------------------------------------------------------------------------
 
+IP = shutil.which('ip') or '/usr/sbin/ip'
+
+
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=10, check=check)
+    """Run ``ip <args>`` (iproute2)."""
+    return subprocess.run([IP, *args], capture_output=True, text=True, timeout=10, check=check)
+
+
+NETEM_MISSING = 'Specified qdisc kind is unknown'
+"""What ``tc`` says when the kernel has no ``sch_netem``."""
 
 
 class NetnsPair:
     """Two network namespaces ``a`` (10.<n>.0.1) and ``b`` (10.<n>.0.2) on one Ethernet segment.
 
-    Directly a veth pair, or (``impaired``) a veth pair from each to a third namespace ``m``
-    where ``tests/faults/impairment.py`` forwards the frames both ways with loss and delay.
+    Directly a veth pair, or (``middle``) a veth pair from each to a third namespace ``m``, where
+    ``tests/faults/impairment.py`` forwards the frames between :attr:`forward_links`.
 
     Attributes
     ----------
     a, b, m : str
-        Namespace names (``m`` is None when not impaired).
+        Namespace names (``m`` is None without a middle).
     addr_a, addr_b : str
         IPv4 addresses in ``a`` and ``b``.
+    dev_a, dev_b : str
+        The interfaces of ``a`` and ``b``.
     """
 
-    def __init__(self, tag: str, subnet: int, impaired: bool):
-        self.tag, self.subnet, self.impaired = tag, subnet, impaired
+    def __init__(self, tag: str, subnet: int, middle: bool):
+        self.tag, self.subnet = tag, subnet
         self.a, self.b = f'pp{tag}a', f'pp{tag}b'
-        self.m = f'pp{tag}m' if impaired else None
+        self.m = f'pp{tag}m' if middle else None
         self.addr_a, self.addr_b = f'10.{subnet}.0.1', f'10.{subnet}.0.2'
+        self.dev_a, self.dev_b = (f'pp{tag}a0', f'pp{tag}b0') if middle else \
+            (f'pp{tag}va', f'pp{tag}vb')
         self.created: list[str] = []
 
     def create(self) -> None:
@@ -439,16 +465,14 @@ class NetnsPair:
             self.created.append(ns)
             ip('-n', ns, 'link', 'set', 'lo', 'up')
         if self.m is None:
-            ip('link', 'add', f'pp{self.tag}va', 'type', 'veth', 'peer', 'name', f'pp{self.tag}vb')
-            links = ((self.a, f'pp{self.tag}va', self.addr_a), (self.b, f'pp{self.tag}vb', self.addr_b))
+            ip('link', 'add', self.dev_a, 'type', 'veth', 'peer', 'name', self.dev_b)
         else:
-            for side in ('a', 'b'):
-                ip('link', 'add', f'pp{self.tag}{side}0', 'type', 'veth', 'peer',
-                    'name', f'pp{self.tag}{side}1')
-                ip('link', 'set', f'pp{self.tag}{side}1', 'netns', self.m)
-                ip('-n', self.m, 'link', 'set', f'pp{self.tag}{side}1', 'promisc', 'on', 'up')
-            links = ((self.a, f'pp{self.tag}a0', self.addr_a), (self.b, f'pp{self.tag}b0', self.addr_b))
-        for ns, dev, addr in links:
+            for dev, inner in ((self.dev_a, self.forward_links[0]),
+                               (self.dev_b, self.forward_links[1])):
+                ip('link', 'add', dev, 'type', 'veth', 'peer', 'name', inner)
+                ip('link', 'set', inner, 'netns', self.m)
+                ip('-n', self.m, 'link', 'set', inner, 'promisc', 'on', 'up')
+        for ns, dev, addr in ((self.a, self.dev_a, self.addr_a), (self.b, self.dev_b, self.addr_b)):
             ip('link', 'set', dev, 'netns', ns)
             ip('-n', ns, 'addr', 'add', f'{addr}/24', 'dev', dev)
             ip('-n', ns, 'link', 'set', dev, 'up')
@@ -457,15 +481,50 @@ class NetnsPair:
 
     @property
     def forward_links(self) -> tuple[str, str]:
-        """The two interfaces of ``m`` the impairment forwards between."""
+        """The two interfaces of ``m`` that the impairment forwards between."""
         return f'pp{self.tag}a1', f'pp{self.tag}b1'
 
-    def exec_prefix(self, ns: str) -> list[str]:
+    @staticmethod
+    def exec_prefix(ns: str) -> list[str]:
         """``ip netns exec <ns>``."""
-        return ['ip', 'netns', 'exec', ns]
+        return [IP, 'netns', 'exec', ns]
 
     def delete(self) -> None:
         """Delete every namespace created (their interfaces go with them)."""
         for ns in reversed(self.created):
             ip('netns', 'delete', ns, check=False)
         self.created.clear()
+
+
+def netem_available(tag: str) -> bool:
+    """Whether ``tc ... netem`` works here (tried on a dummy link in a scratch namespace)."""
+    ns = f'pp{tag}t'
+    ip('netns', 'add', ns)
+    try:
+        ip('-n', ns, 'link', 'add', 'd0', 'type', 'dummy')
+        r = subprocess.run(['tc', '-n', ns, 'qdisc', 'add', 'dev', 'd0', 'root', 'netem',
+                            'delay', '1ms'], capture_output=True, text=True, timeout=10)
+        return r.returncode == 0
+    except (OSError, subprocess.CalledProcessError):
+        return False
+    finally:
+        ip('netns', 'delete', ns, check=False)
+
+
+def impair(pair: NetnsPair, node_procs, loss: float, delay_ms: float):
+    """Loss and delay on the link between ``pair.a`` and ``pair.b``, both directions.
+
+    With ``tc netem`` on each end of a direct veth pair; with ``impairment.py`` in the middle
+    namespace otherwise.  Returns ``(method, process)``: ``'netem'`` and None, or
+    ``'forwarder'`` and the forwarder's Popen (its stdout gets its JSON at the stop).
+    """
+    if pair.m is None:
+        for ns, dev in ((pair.a, pair.dev_a), (pair.b, pair.dev_b)):
+            subprocess.run(['tc', '-n', ns, 'qdisc', 'add', 'dev', dev, 'root', 'netem',
+                            'loss', f'{loss * 100:g}%', 'delay', f'{delay_ms:g}ms'],
+                           check=True, capture_output=True, text=True, timeout=10)
+        return 'netem', None
+    proc = node_procs([*pair.exec_prefix(pair.m), sys.executable, str(HERE / 'impairment.py'),
+                       *pair.forward_links, '--loss', str(loss), '--delay-ms', str(delay_ms)],
+                      name='impairment')
+    return 'forwarder', proc

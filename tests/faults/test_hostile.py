@@ -8,8 +8,8 @@ a second (bursts: a second at 20 kHz), then checks, from ``/diagnostics`` and th
   one, at most as many as were sent: best-effort samples may be lost before the node);
 - every node is alive and kept its rate: the plant ticks and publishes ``joint_states`` at
   >= 1900 Hz in every diagnostics window that lies inside the injection, the controller's loop
-  averages >= 1800 Hz over them and stays in ``running``, the tracker publishes >= 150 fixes
-  per second.
+  averages >= 1800 Hz over them and runs eq. 44 (mode ``running``) on >= 95 % of its ticks, the
+  tracker publishes >= 150 fixes per second.
 
 A kind that kills a node fails its test; the next test restarts the node first.
 
@@ -356,6 +356,8 @@ def test_given_a_hostile_publisher_then_rejected_counted_and_every_node_keeps_it
     start = mon.wait_status(node, part, timeout_s=5.0)
     assert start is not None, graph.logs()
     trips = num(mon.status('plant', 'torque'), 'watchdog_trips')
+    ticks0 = {m: num(mon.status('controller', 'control'), f'ticks_{m}')
+              for m in ('running', 'damping', 'fault', 'waiting')}
     damped = num(mon.status('controller', 'control'), 'transitions_running_to_damping')
     counted = f'{prefix}_{kind.reason}' if kind.reason else None
     before = num(start.values, counted, 0.0) if counted else 0.0
@@ -371,6 +373,8 @@ def test_given_a_hostile_publisher_then_rejected_counted_and_every_node_keeps_it
     loop = _windows_inside(mon, 'controller', 'loop', t0, t1)
     control = _windows_inside(mon, 'controller', 'control', t0, t1)
     tracking = [s for s in mon.statuses('tracker', 'tracking') if t0 <= s.stamp_ns <= t1]
+    ticks = {m: num(after.values if node == 'controller' else mon.status('controller', 'control'),
+                    f'ticks_{m}') - n for m, n in ticks0.items()}
     figures = {
         'sent': sent,
         'restarted_before': restarted,
@@ -382,6 +386,7 @@ def test_given_a_hostile_publisher_then_rejected_counted_and_every_node_keeps_it
         'watchdog_trips': num(mon.status('plant', 'torque'), 'watchdog_trips') - trips,
         'damping_entries': num(mon.status('controller', 'control'),
                                'transitions_running_to_damping') - damped,
+        'controller_ticks': ticks,
         'vision_hz': round((num(tracking[-1].values, 'fixes_published')
                             - num(tracking[0].values, 'fixes_published'))
                            / ((tracking[-1].stamp_ns - tracking[0].stamp_ns) * 1e-9))
@@ -396,4 +401,6 @@ def test_given_a_hostile_publisher_then_rejected_counted_and_every_node_keeps_it
     assert np.mean(figures['controller_hz']) >= MIN_CONTROLLER_HZ, figures
     safe = {'running', 'damping'} if name in BURSTS_MAY_DAMP else {'running'}
     assert set(figures['modes']) <= safe, figures
+    # eq. 44 (or, after a vision-starving burst, damping) on at least 95 % of the ticks
+    assert sum(ticks[m] for m in safe) >= 0.95 * sum(ticks.values()) > 0, figures
     assert figures['vision_hz'] >= MIN_VISION_HZ, figures

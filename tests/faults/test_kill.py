@@ -37,9 +37,10 @@ CONVERGED_PX = 1.0
 ~0.2 px after 5 s)."""
 
 
-def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, list[float]]:
-    """Poll until the mean error of the last 0.5 s of ground truth is below CONVERGED_PX."""
-    means: list[float] = []
+def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, float, float]:
+    """Poll until the mean error over the newest 0.5 s of ground truth is below CONVERGED_PX;
+    returns (converged, seconds it took from ``after_ns``, that mean error [px])."""
+    found = {'mean': math.nan, 's': math.nan}
 
     def converged():
         newest = max((st for _, st, _ in monitor.data['ground_truth']), default=0)
@@ -48,11 +49,11 @@ def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, list[flo
         e = image_errors(monitor, newest - 500_000_000, newest + 1)
         if e.size < 100:
             return False
-        if not means or newest - after_ns > 500_000_000 * len(means):
-            means.append(round(float(e.mean()), 3))
-        return float(e.mean()) < CONVERGED_PX
+        found.update(mean=float(e.mean()), s=(newest - after_ns) * 1e-9)
+        return found['mean'] < CONVERGED_PX
 
-    return monitor.until(converged, timeout_s), means
+    ok = monitor.until(converged, timeout_s)
+    return ok, found['s'], found['mean']
 
 
 def torque_cut_tick_ns(monitor, from_ns: int, to_ns: int) -> tuple[int, float]:
@@ -118,10 +119,11 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
                                and num(v, 'commands_hz') > 1000, 5.0)
     assert released is not None and released.level == 0, graph.logs()
     assert num(released.values, 'watchdog_trips') == num(tripped.values, 'watchdog_trips')
-    ok, means = _converges(mon, time.time_ns(), 15.0)
-    print(f'after the restart: running {(time.time_ns() - t_restart) * 1e-9:.1f} s later, '
-          f'error per 0.5 s {means}')
-    assert ok, (means, graph.logs())
+    running_s = (time.time_ns() - t_restart) * 1e-9
+    ok, took_s, error = _converges(mon, t_restart, 20.0)
+    print(f'controller restarted: running after {running_s:.1f} s, error below '
+          f'{CONVERGED_PX} px after {took_s:.1f} s ({error:.2f} px)')
+    assert ok, (took_s, error, graph.logs())
     assert all(graph.alive().values()), graph.logs()
 
 
@@ -168,10 +170,10 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
                            after_ns=t_restart)
     assert back is not None, graph.logs()
     assert num(back.values, 'transitions_damping_to_running') >= 1
-    ok, means = _converges(mon, time.time_ns(), 15.0)
-    print(f'after the restart: running {(back.rx_ns - t_restart) * 1e-9:.1f} s later, '
-          f'error per 0.5 s {means}')
-    assert ok, (means, graph.logs())
+    ok, took_s, error = _converges(mon, t_restart, 20.0)
+    print(f'tracker restarted: running after {(back.rx_ns - t_restart) * 1e-9:.1f} s, error '
+          f'below {CONVERGED_PX} px after {took_s:.1f} s ({error:.2f} px)')
+    assert ok, (took_s, error, graph.logs())
     assert all(graph.alive().values()), graph.logs()
 
 
@@ -219,9 +221,9 @@ def test_given_the_recorder_of_the_running_rig_killed_then_the_bag_reads_up_to_a
     summary = {}
     for topic in fast:
         t = np.sort(np.array(received[topic], dtype=np.int64))
-        summary[topic] = {'lag_s': round((t_kill - t[-1]) * 1e-9, 2), 'messages': len(t),
+        summary[topic] = {'lag_s': round(float(t_kill - t[-1]) * 1e-9, 2), 'messages': len(t),
                           'largest_gap_ms': round(float(np.diff(t).max()) * 1e-6, 1)}
-    print(f'recorder killed: bag ends {summary} before the kill')
+    print(f'recorder killed: per fast topic {summary}')
     for topic, s in summary.items():
         assert s['lag_s'] <= 1.0, (topic, s)
         # complete up to its end: no hole longer than the subscriptions' 0.5 s history

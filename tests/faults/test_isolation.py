@@ -1,0 +1,66 @@
+"""Two rigs on one machine with different ROS_DOMAIN_IDs do not see each other.
+
+Rig A is the whole graph regulating to (76, 54) px; rig B, on another domain, is a plant that
+starts elsewhere (0.03, 0) m with no load, so it rests exactly there without commands, and a
+reference node holding (40, 90) px.  Same node names, same topics.  A probe on each domain:
+
+- on A the graph has one plant and one reference, every reference received is A's, no ground
+  truth sample is B's resting position, and A's controller brings A's end effector to A's
+  set-point;
+- on B no torque ever arrives (A's controller does not drive B: B's watchdog is still waiting
+  for its first command), the end effector has not moved, and the reference is B's.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from faultlib import Graph, Monitor, image_errors, num
+
+pytestmark = pytest.mark.node
+
+B_START_M = (0.03, 0.0)
+B_REFERENCE_PX = (40.0, 90.0)
+A_REFERENCE_PX = (76.0, 54.0)       # config/experiments/constant.yaml
+
+
+def test_given_two_rigs_on_two_domains_then_neither_sees_the_other(
+        rig, node_procs, ros_env_b, ros_probe, tmp_path):
+    domain_b = int(ros_env_b['ROS_DOMAIN_ID'])
+    work_b = tmp_path / 'rig_b'
+    work_b.mkdir()
+    rig_b = Graph(node_procs, ros_env_b, work_b, 'constant', params={
+                      'plant': {'initial.end_effector_m': list(B_START_M),
+                                'load.active_torque_nm': [0.0, 0.0, 0.0]},
+                      'reference': {'centre_px': list(B_REFERENCE_PX)}})
+    rig_b.start('plant', 'reference')
+    rig_a = rig('constant')
+    on_a = Monitor(ros_probe('probe_a'))
+    on_b = Monitor(ros_probe('probe_b', domain_id=domain_b))
+    rig_a.start()
+    assert rig_a.wait_running(on_a, 30.0), rig_a.logs()
+    on_a.run(5.0)
+    on_b.poll()
+    assert on_b.until(lambda: on_b.data['ground_truth'] and on_b.data['reference']
+                      and on_b.status('plant', 'torque') is not None, 10.0), rig_b.logs()
+    assert all(rig_b.alive().values()), rig_b.logs()
+
+    node = on_a.probe.node
+    names = sorted(f'{ns}/{n}' for n, ns in node.get_node_names_and_namespaces()
+                   if ns == '/pprobot')
+    print(f'domain {on_a.probe.context.get_domain_id()}: {names}; domain {domain_b}: rig B')
+    assert names.count('/pprobot/plant') == 1 and names.count('/pprobot/reference') == 1, names
+    assert node.count_publishers('/pprobot/ground_truth') == 1
+    assert {xy for _, _, xy in on_a.data['reference']} == {A_REFERENCE_PX}
+    a_xy = np.array([xy for _, _, xy in on_a.data['ground_truth']])
+    assert np.linalg.norm(a_xy - B_START_M, axis=1).min() > 5e-3       # A never rests at B's start
+    newest = max(st for _, st, _ in on_a.data['ground_truth'])
+    e = image_errors(on_a, newest - 500_000_000, newest + 1)
+    assert e.size > 100 and e.mean() < 1.0, e.mean()          # A's loop closed on A's plant
+
+    assert on_b.data['torques'] == []
+    torque_b = on_b.status('plant', 'torque')
+    assert torque_b['watchdog'] == 'waiting' and num(torque_b, 'commands_total') == 0, torque_b
+    b_xy = np.array([xy for _, _, xy in on_b.data['ground_truth']])
+    assert np.abs(b_xy - B_START_M).max() < 1e-9                 # B never moved
+    assert {xy for _, _, xy in on_b.data['reference']} == {B_REFERENCE_PX}

@@ -1,0 +1,175 @@
+"""The paper's two-computer architecture: two network namespaces joined by a veth pair.
+
+Namespace ``a`` (the rig's computer) runs the plant, the tracker and the recorder; namespace
+``b`` (the control computer) runs the controller and the reference node.  DDS discovers over the
+link (``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``) and every sample travels over UDP
+(``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``): joint_states, the absolute encoders and the tracker's
+pixels from a to b, the torques from b to a.  The test process is in neither namespace, so the
+run is judged from the bag recorded in ``a`` (which also holds the controller's diagnostics,
+received over the link):
+
+- the closed loop converges: the error (ground truth vs reference) over the last 0.5 s is
+  below 1 px and below 2 px for the last 2 s, it never exceeds the initial step (no
+  divergence), and the rig never hit a mechanical stop;
+- with 5 % loss and 1 ms delay each way (``tc netem``, or ``impairment.py`` in a third
+  namespace where the kernel has no netem) it stays so, and the diagnostics show the
+  degradation: the controller takes fewer of the plant's joint_states (its
+  ``joint_states_taken`` against the plant's ticks) and their age grows by the delay.  The
+  link's own loss is measured by a second recorder in ``b`` (sequence-number gaps of the samples
+  that crossed) and by the one in ``a`` for the torques.
+"""
+from __future__ import annotations
+
+import json
+import re
+import time
+
+import numpy as np
+import pytest
+
+from faultlib import VENV_BIN, errors_px, impair, num
+
+pytestmark = pytest.mark.node
+
+RUN_S = 10.0
+"""Closed-loop run recorded after the torques first cross the link [s]: the 16 px step of
+config/experiments/constant.yaml settles below 0.1 px in about 7 s (the integral charging
+against the load)."""
+LOSS, DELAY_MS = 0.05, 1.0
+
+
+def recorded(summary_text: str) -> dict[str, tuple[int, int]]:
+    """``{topic: (messages, drops)}`` from the summary ``pprobot record`` prints at its close
+    (drops: gaps in the publisher's sequence numbers, i.e. samples lost on the way)."""
+    found = {}
+    for m in re.finditer(r'^\s+(/\S+)\s+(\d+)\s+(?:\S+ Hz|-)\s+drops (\d+)$', summary_text,
+                         re.MULTILINE):
+        found[m.group(1)] = (int(m.group(2)), int(m.group(3)))
+    return found
+
+
+def _loss(counts: tuple[int, int]) -> float:
+    return counts[1] / max(1, counts[0] + counts[1])
+
+
+def _statuses(series, name: str, after_ns: int) -> list[tuple[int, dict]]:
+    out = []
+    for stamp, array in series.diagnostics:
+        for status in array.status:
+            if status.name == name and stamp >= after_ns:
+                out.append((stamp, {kv.key: kv.value for kv in status.values}))
+    return sorted(out, key=lambda s: s[0])
+
+
+def _rate(statuses, key: str) -> float:
+    """``Δkey / Δstamp`` between the first and the last status [1/s]."""
+    (t0, v0), (t1, v1) = statuses[0], statuses[-1]
+    return (num(v1, key) - num(v0, key)) / ((t1 - t0) * 1e-9)
+
+
+@pytest.mark.parametrize('impaired', [False, True], ids=['clean', 'loss5pct_delay1ms'])
+def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_shows(
+        impaired, netns, rig, node_procs, ros_env, tmp_path):
+    from pprobot_tools.report import read_series
+
+    pair = netns(impaired)
+    env = {**ros_env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+           'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    method, forwarder = impair(pair, node_procs, LOSS, DELAY_MS) if impaired else ('none', None)
+    in_a, in_b = pair.exec_prefix(pair.a), pair.exec_prefix(pair.b)
+    bag = tmp_path / 'bag'
+    recorder = node_procs([*in_a, VENV_BIN / 'pprobot', 'record', bag, '--progress', '1'],
+                          env=env, name='recorder')
+    # what crosses a -> b, as received in b (the recorder's history never overflows: its drops
+    # are the link's losses)
+    counter_b = node_procs([*in_b, VENV_BIN / 'pprobot', 'record', tmp_path / 'bag_b',
+                            '--topics', 'joint_states', 'end_effector_px', '--progress', '0'],
+                           env=env, name='recorder_b')
+    # SCHED_FIFO for the controller, as the plant has by default: the figures are the link's,
+    # not the scheduling of other work on the two cores
+    graph = rig('constant', env=env, prefix={'plant': in_a, 'tracker': in_a,
+                                             'controller': in_b, 'reference': in_b},
+                params={'controller': {'realtime_priority': 20}})
+
+    def recorder_has(*topics):
+        out = node_procs.log(recorder, 'stdout')
+        return all(f'first message on /pprobot/{t}' in out for t in topics)
+
+    def wait(predicate, timeout_s):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            assert all(graph.alive().values()) and recorder.poll() is None, graph.logs()
+            time.sleep(0.05)
+        return False
+
+    for r in (recorder, counter_b):
+        assert wait(lambda: 'topics subscribed' in node_procs.log(r, 'stdout'), 20.0), \
+            node_procs.log(r)
+    graph.start()
+    # the loop is closed once the controller's torques, computed from the plant's joint states
+    # and the tracker's pixels, come back over the link
+    assert wait(lambda: recorder_has('ground_truth', 'end_effector_px', 'motor_torques'), 40.0), \
+        (node_procs.log(recorder, 'stdout')[-2000:], graph.logs())
+    closed_ns = time.time_ns()
+    assert not wait(lambda: False, RUN_S)
+    for r in (recorder, counter_b):
+        assert node_procs.stop(r) == 0, node_procs.log(r)
+    assert all(graph.alive().values()), graph.logs()
+    in_b_counts = recorded(node_procs.log(counter_b, 'stdout'))
+    in_a_counts = recorded(node_procs.log(recorder, 'stdout'))
+    stats = None
+    if forwarder is not None:
+        assert node_procs.stop(forwarder) == 0, node_procs.log(forwarder)
+        stats = json.loads(node_procs.log(forwarder, 'stdout'))
+
+    s = read_series(bag)
+    end_ns = int(s.gt_ns[-1])
+    e = errors_px(s.ref_ns, s.ref_px, s.gt_ns, s.gt_m)
+    t = s.gt_ns[np.searchsorted(s.gt_ns, s.ref_ns.min()):] if s.ref_ns.size else s.gt_ns
+    final = e[t >= end_ns - 500_000_000]
+    late = e[t >= end_ns - 2_000_000_000]
+    closed = e[t >= closed_ns]
+    settled = _statuses(s, 'pprobot/plant: mechanics', closed_ns)
+    control = _statuses(s, 'pprobot/controller: control', closed_ns + 1_000_000_000)
+    plant_loop = _statuses(s, 'pprobot/plant: loop', closed_ns + 1_000_000_000)
+    torque = _statuses(s, 'pprobot/plant: torque', closed_ns + 1_000_000_000)
+    figures = {
+        'impairment': method,
+        'final_error_px': round(float(final.mean()), 3),
+        'last_2s_max_error_px': round(float(late.max()), 3),
+        'max_error_px': round(float(closed.max()), 3),
+        'stops': num(settled[-1][1], 'stop_count') - num(settled[0][1], 'stop_count'),
+        'peak_torque_nm': round(float(np.abs(s.tau_nm[s.tau_ns >= closed_ns]).max()), 3),
+        'link_loss_a_to_b': round(_loss(in_b_counts['/pprobot/joint_states']), 4),
+        'link_loss_b_to_a': round(_loss(in_a_counts['/pprobot/motor_torques']), 4),
+        'controller_takes_of_plant_ticks': round(_rate(control, 'joint_states_taken')
+                                                 / _rate(plant_loop, 'ticks'), 4),
+        'joint_states_age_ms_median': round(float(np.median(
+            [num(v, 'joint_states_age_ms') for _, v in control])), 2),
+        'vision_age_ms_median': round(float(np.median(
+            [num(v, 'vision_age_ms') for _, v in control])), 2),
+        'plant_commands_hz_median': round(float(np.median(
+            [num(v, 'commands_hz') for _, v in torque]))),
+        'damping_entries': num(control[-1][1], 'transitions_running_to_damping'),
+        'modes': sorted({v['mode'] for _, v in control}),
+        'forwarder': stats,
+    }
+    print(f'two computers ({method}): {figures}')
+    print('error per 0.5 s [px]:', [round(float(e[(t >= a) & (t < a + 500_000_000)].mean()), 2)
+                                    for a in range(int(t[0]), end_ns - 250_000_000, 500_000_000)])
+    assert final.size > 500 and figures['final_error_px'] < 1.0, figures
+    assert figures['last_2s_max_error_px'] < 2.0, figures
+    assert figures['max_error_px'] < 20.0, figures        # the step is 15.6 px
+    assert figures['stops'] == 0, figures
+    assert control[-1][1]['mode'] == 'running', figures
+    if impaired:
+        # 5 % of the frames lost each way; the controller's joint states a millisecond older
+        for way in ('link_loss_a_to_b', 'link_loss_b_to_a'):
+            assert 0.02 <= figures[way] <= 0.10, figures
+        assert figures['controller_takes_of_plant_ticks'] <= 0.98, figures
+        assert figures['joint_states_age_ms_median'] >= DELAY_MS, figures
+    else:
+        for way in ('link_loss_a_to_b', 'link_loss_b_to_a'):
+            assert figures[way] <= 0.01, figures
