@@ -37,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
-import signal
 import struct
 import sys
 import threading
@@ -45,15 +44,9 @@ import time
 from types import SimpleNamespace
 from typing import Any, Sequence
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from rclpy.callback_groups import CallbackGroup
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces import (
@@ -64,9 +57,11 @@ from pprobot_interfaces import (
     make_diagnostic_status, make_joint_state, point_to_pixel, sensor_qos,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, apply_realtime_priority,
+                                         run_polled_node)
 from pprobot_model.control_law import CONTROLLER_PARAMS
 from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
-from pprobot_model.timing import LoopStats
+from pprobot_model.timing import LoopStats, set_realtime_priority
 
 from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
                               WAITING, ControllerCore, CoreConfig)
@@ -108,19 +103,6 @@ _MESSAGES = {RUNNING: 'running: eq. 44',
              WAITING: 'waiting for every input: publishing nothing',
              DAMPING: 'damping: vision stale, tau = -(S^T)^+ K_D Xdot, integral frozen',
              FAULT: 'fault: zero torque'}
-
-
-class PolledCallbackGroup(CallbackGroup):
-    """Callback group of the subscriptions the loop polls itself: an executor never takes them."""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
 
 
 _LE = struct.Struct('<iI')
@@ -246,51 +228,20 @@ def parse_point_stamped(raw: bytes) -> SimpleNamespace:
     return SimpleNamespace(header=header, point=SimpleNamespace(x=x, y=y, z=z))
 
 
-class RawTorques:
+def _set_effort(msg: JointState, values: tuple) -> None:
+    msg.effort = list(values)
+
+
+class RawTorques(RawTemplate):
     """``motor_torques`` serialized once; each tick patches the stamp and the three efforts.
 
-    The template is rclpy's own serialization of the message, with sentinel values located
-    byte for byte, so what is published is exactly what ``publish(msg)`` would send, for
-    about half its cost (no Python-to-C message conversion).
+    A :class:`~pprobot_interfaces.realtime.RawTemplate` of the JointState ``theta1..3`` with
+    three efforts: what is published is exactly what ``publish(msg)`` would send, for about
+    half its cost (no Python-to-C message conversion).  ``fill(stamp_ns, tau)``.
     """
 
     def __init__(self):
-        sentinels = (-1.2345678901234567e-300, -2.4691357802469134e-300, -3.7037036703703701e-300)
-        msg = make_joint_state(0, ACTIVE_JOINTS, effort=sentinels)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A5A1234, 0x3C3C5678
-        raw = serialize_message(msg)
-        o = '<' if raw[1] == 1 else '>'
-        stamp = struct.pack(o + 'iI', 0x5A5A1234, 0x3C3C5678)
-        values = struct.pack(o + '3d', *sentinels)
-        if raw.count(stamp) != 1 or raw.count(values) != 1:
-            raise RuntimeError('cannot locate the stamp and the efforts in a serialized JointState')
-        self._buf = bytearray(raw)
-        self._stamp_at, self._values_at = raw.index(stamp), raw.index(values)
-        self._stamp, self._values = struct.Struct(o + 'iI'), struct.Struct(o + '3d')
-
-    def fill(self, stamp_ns: int, tau: Sequence[float]) -> bytes:
-        """The serialized message stamped ``stamp_ns`` [ns] with efforts ``tau`` (3,) [N m]."""
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        self._stamp.pack_into(self._buf, self._stamp_at, sec, nanosec)
-        self._values.pack_into(self._buf, self._values_at, tau[0], tau[1], tau[2])
-        return bytes(self._buf)
-
-
-def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` for the calling thread (0: back to normal scheduling).
-
-    Returns None on success, else why not (e.g. no CAP_SYS_NICE).  Only the calling thread
-    changes: the parameter thread started before keeps normal scheduling.
-    """
-    import os
-    try:
-        if priority > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        else:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (OSError, AttributeError) as exc:
-        return str(exc)
-    return None
+        super().__init__(make_joint_state(0, ACTIVE_JOINTS, effort=(0.0,) * 3), _set_effort, 3)
 
 
 def gain_check_report(check, config) -> str:
@@ -416,10 +367,7 @@ class ControllerNode(Node):
             self._apply_realtime(priority)
 
     def _apply_realtime(self, priority: int) -> None:
-        error = set_realtime_priority(priority)
-        if error is not None:
-            self.get_logger().warning(f'realtime_priority {priority} refused ({error}): '
-                                      'the loop keeps its scheduling')
+        apply_realtime_priority(self.get_logger(), priority)
 
     @property
     def refused_changes(self) -> int:
@@ -669,11 +617,12 @@ class ControllerNode(Node):
         return make_diagnostic_array(now_ns, (loop, control))
 
 
-def _spin_services(executor: SingleThreadedExecutor) -> None:
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
+def _check_gains(node: ControllerNode) -> None:
+    # with the parameter services up: the ~3 s scan does not delay them
+    if node.check_gains_at_start:
+        node.log_gain_check()
+    else:
+        node.gain_check = 'not evaluated (check_gains_at_start is false)'
 
 
 def main(args=None) -> int:
@@ -681,44 +630,10 @@ def main(args=None) -> int:
 
     Exit codes: 0 after a normal shutdown (SIGINT, SIGTERM, Ctrl-C); 2 when the arguments or a
     parameter are bad, with ``controller: <why>`` on stderr.  SIGINT and SIGTERM stop the loop
-    at a tick boundary (rclpy's own handlers would shut the context down in mid-tick).
+    at a tick boundary (rclpy's own handlers would shut the context down in mid-tick); the
+    Proposition 2 check runs before the loop (:func:`~pprobot_interfaces.realtime.run_polled_node`).
     """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except _rclpy.RCLError as exc:    # e.g. a parameter file that does not parse
-        print(f'{CONTROLLER_NODE}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = executor = spinner = None
-    try:
-        try:
-            node = ControllerNode()
-        except ParameterError as exc:
-            print(f'{CONTROLLER_NODE}: {exc}', file=sys.stderr)
-            return 2
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: node.stop())
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin_services, args=(executor,),
-                                   name='controller-parameters', daemon=True)
-        spinner.start()
-        if node.check_gains_at_start:
-            node.log_gain_check()
-        else:
-            node.gain_check = 'not evaluated (check_gains_at_start is false)'
-        if not node._stop.is_set():
-            node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if spinner is not None:
-            spinner.join(timeout=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_polled_node(CONTROLLER_NODE, ControllerNode, args, before_run=_check_gains)
 
 
 if __name__ == '__main__':

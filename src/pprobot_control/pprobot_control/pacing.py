@@ -9,32 +9,17 @@ advances by the time that really elapsed.
 
 This differs on purpose from the plant's ``pprobot_sim.rig_clock.Pacer``, which must run every
 missed tick because simulated time has to advance tick by tick; the two share the deadline
-arithmetic only.
+wait only (:func:`pprobot_model.timing.sleep_until`).  ``set_timer_slack_ns`` is re-exported
+from :mod:`pprobot_model.timing`.
 """
 from __future__ import annotations
 
-import ctypes
 import time
 from typing import Callable
 
+from pprobot_model.timing import set_timer_slack_ns, sleep_until
+
 __all__ = ['DeadlineClock', 'set_timer_slack_ns']
-
-
-def set_timer_slack_ns(slack_ns: int) -> bool:
-    """Set the calling thread's Linux timer slack [ns] (``prctl(PR_SET_TIMERSLACK)``).
-
-    The default slack of 50 µs lets the kernel wake a sleeping thread up to 50 µs after its
-    deadline; a 2 kHz loop wants ~1 µs.  Returns False where the call is unavailable
-    (non-Linux) or refused; the loop then still works, with the default slack.
-    """
-    if slack_ns < 1:
-        raise ValueError(f'slack_ns must be >= 1, got {slack_ns}')
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_timerslack = 29
-        return libc.prctl(pr_set_timerslack, ctypes.c_ulong(int(slack_ns)), 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
 
 
 class DeadlineClock:
@@ -103,15 +88,7 @@ class DeadlineClock:
         """
         period = self.period_ns
         deadline = self.deadline_ns + period
-        now = self._clock()
-        remaining = deadline - now
-        if remaining > 0:
-            sleep_ns = remaining - self.busy_wait_ns
-            if sleep_ns > 0:
-                self._sleep(sleep_ns * 1e-9)
-                now = self._clock()
-            while now < deadline:
-                now = self._clock()
+        now = sleep_until(deadline, self.busy_wait_ns, self._clock, self._sleep)
         late = now - deadline
         advance = 1
         if late >= period:

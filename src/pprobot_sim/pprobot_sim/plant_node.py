@@ -30,26 +30,19 @@ parameters of :data:`pprobot_sim.rig_clock.PLANT_PARAMS`, changeable at runtime,
 """
 from __future__ import annotations
 
-import ctypes
 import gc
 import math
-import os
-import signal
 import struct
 import sys
 import threading
 import time
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from rclpy.callback_groups import CallbackGroup
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.signals import SignalHandlerOptions
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 
 from pprobot_interfaces import (
@@ -60,10 +53,12 @@ from pprobot_interfaces import (
     make_joint_state, position_to_point, sensor_qos,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, apply_realtime_priority,
+                                         run_polled_node)
 from pprobot_model.kinematics import WorkspaceError
 from pprobot_model.params import ParameterError
 from pprobot_model.rig import RIG_PARAMS, Rig
-from pprobot_model.timing import LoopStats
+from pprobot_model.timing import LoopStats, set_timer_slack_ns
 
 from .rig_clock import (ABSOLUTE, ACTIVE, DIAGNOSTICS as DIAGNOSTICS_DUE, PLANT_DEFAULTS,
                         PLANT_PARAMS, TRIPPED, FrameSlot, Pacer, PlantConfig, RigClock)
@@ -72,91 +67,6 @@ __all__ = ['PlantNode', 'PolledCallbackGroup', 'RawTemplate', 'effort_from_cdr',
 
 _STATS_WINDOW = 2000
 """Samples kept for the percentiles of /diagnostics: the last 2000 ticks (1 s at 2 kHz)."""
-
-_PR_SET_TIMERSLACK = 29
-
-
-def _set_timer_slack(ns: int) -> bool:
-    """Linux: wake-ups of this thread at most ``ns`` after their deadline (default 50 µs).
-
-    Halves the median oversleep of a 0.5 ms deadline and cuts its p99 from ~400 µs to ~90 µs on
-    the project's machine.  Returns False where prctl is unavailable.
-    """
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def _set_realtime(priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` (0: normal scheduling) for the calling thread; None or why not.
-
-    Threads started later inherit it: call it from the loop thread once the others exist.
-    """
-    try:
-        if priority > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        else:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (OSError, AttributeError) as exc:
-        return str(exc)
-    return None
-
-
-class PolledCallbackGroup(CallbackGroup):
-    """Callback group of entities the node's own loop polls: an executor never runs them."""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
-
-
-class RawTemplate:
-    """A message serialized once, whose stamp and float64 fields are then patched in place.
-
-    ``publish(bytes)`` skips rclpy's serialization of the message (``publish_raw``): on the
-    project's machine a paced 2 kHz JointState publish to a subscriber in another process costs
-    ~24 µs raw against ~45 µs as a message.  The layout is rclpy's own: the template is
-    ``serialize_message`` of ``msg`` with sentinel values, located byte for byte, so it is exactly
-    what rclpy would send (including its padding).
-
-    Parameters
-    ----------
-    msg : message with a ``header``
-        Filled with the fixed fields (names, frame id); its stamp and values are overwritten.
-    fields : callable(msg, values)
-        Writes a tuple of ``n`` floats into ``msg`` (the fields patched at every fill).
-    n : int
-        Number of float64 values, contiguous in the serialized message.
-    """
-
-    def __init__(self, msg, fields: Callable[[Any, tuple], None], n: int):
-        sentinels = tuple(-1.2345678901234567e-300 * (i + 1) for i in range(n))
-        fields(msg, sentinels)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A5A1234, 0x3C3C5678
-        raw = serialize_message(msg)
-        order = '<' if raw[1] == 1 else '>'     # CDR encapsulation: 0x0001 little endian
-        stamp = struct.pack(order + 'iI', 0x5A5A1234, 0x3C3C5678)
-        values = struct.pack(order + f'{n}d', *sentinels)
-        if raw.count(stamp) != 1 or raw.count(values) != 1:
-            raise ValueError(f'cannot locate the stamp and {n} values in {type(msg).__name__}')
-        self._buf = bytearray(raw)
-        self._stamp_at, self._values_at = raw.index(stamp), raw.index(values)
-        self._stamp = struct.Struct(order + 'iI')
-        self._values = struct.Struct(order + f'{n}d')
-
-    def fill(self, stamp_ns: int, values: Sequence[float]) -> bytes:
-        """The serialized message with ``header.stamp`` = ``stamp_ns`` [ns] and ``values``."""
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        self._stamp.pack_into(self._buf, self._stamp_at, sec, nanosec)
-        self._values.pack_into(self._buf, self._values_at, *values)
-        return bytes(self._buf)
-
 
 _U32 = struct.Struct('<I')
 _EFFORT = struct.Struct('<3d')
@@ -311,10 +221,7 @@ class PlantNode(Node):
         self.get_logger().info(f'node parameters changed: {config}')
 
     def _apply_realtime(self, priority: int) -> None:
-        error = _set_realtime(priority)
-        if error is not None:
-            self.get_logger().warning(f'realtime_priority {priority} refused ({error}): '
-                                      'the loop keeps its scheduling')
+        apply_realtime_priority(self.get_logger(), priority)
 
     # --- commands -------------------------------------------------------------------------------
     def on_torque(self, msg: JointState) -> None:
@@ -350,7 +257,7 @@ class PlantNode(Node):
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
         """Run the master clock until shutdown (or :meth:`stop`)."""
-        _set_timer_slack(1)
+        set_timer_slack_ns(1)
         if self.config.realtime_priority > 0:
             self._apply_realtime(self.config.realtime_priority)
         gc.collect()
@@ -498,48 +405,14 @@ class PlantNode(Node):
         return make_diagnostic_array(stamp_ns, (loop, streams, torque, mechanics))
 
 
-def _spin_services(executor: SingleThreadedExecutor) -> None:
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
-
-
 def main(args=None):
     """Entry point of ``plant_node``: exit code 2 on a bad parameter, 0 on a clean shutdown.
 
     SIGINT and SIGTERM stop the loop at a tick boundary (rclpy's own signal handlers would shut
-    the context down in the middle of a tick), then the node is destroyed and rclpy shut down.
+    the context down in the middle of a tick), then the node is destroyed and rclpy shut down
+    (:func:`~pprobot_interfaces.realtime.run_polled_node`).
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    executor = None
-    spinner = None
-    try:
-        try:
-            node = PlantNode()
-        except ParameterError as exc:
-            print(f'{PLANT_NODE}: {exc}', file=sys.stderr)
-            return 2
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: node.stop())
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin_services, args=(executor,),
-                                   name='plant-parameters', daemon=True)
-        spinner.start()
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if spinner is not None:
-            spinner.join(timeout=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_polled_node(PLANT_NODE, PlantNode, args)
 
 
 if __name__ == '__main__':

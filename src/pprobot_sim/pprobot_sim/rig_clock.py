@@ -34,6 +34,7 @@ from pprobot_model.camera import MarkerRenderer
 from pprobot_model.params import ParamSpec, validate_params
 from pprobot_model.plant import Plant, StepInfo
 from pprobot_model.rig import Rig
+from pprobot_model.timing import sleep_until
 
 __all__ = ['PLANT_PARAMS', 'PLANT_DEFAULTS', 'PlantConfig', 'Schedule', 'Watchdog', 'WAITING',
            'ACTIVE', 'TRIPPED', 'Frame', 'FrameSlot', 'RigClock', 'Pacer', 'ABSOLUTE', 'EXPOSURE',
@@ -525,16 +526,7 @@ class Pacer:
         silently and calls :meth:`skip` with ``n``, then runs the due tick.
         """
         deadline = self.deadline_ns
-        now = self._clock()
-        remaining = deadline - now
-        if remaining > 0:
-            sleep_ns = remaining - self.busy_wait_ns
-            if sleep_ns > 0:
-                self._sleep(sleep_ns * 1e-9)
-            now = self._clock()
-            while now < deadline:
-                now = self._clock()
-        late = now - deadline
+        late = sleep_until(deadline, self.busy_wait_ns, self._clock, self._sleep) - deadline
         self.lateness_ns = late
         if late >= self.period_ns:
             if late > self.max_catchup_ns:
