@@ -16,3 +16,10 @@
       min_jacobian_conditioning: 0.05    # [-] fault below this sigma_min/sigma_max of S
     velocity:
       filter_cutoff_hz: 0.0      # [Hz] 0 = plain backward difference (the paper)
+    # node parameters (defaults in pprobot_control.controller_node.NODE_DEFAULTS)
+    vision_timeout_frames: 3     # [frames] no new vision for 3 vision periods -> damping, integral frozen
+    joint_state_timeout_s: 0.01  # [s] incremental encoders older than this -> fault, zero torque
+    absolute_timeout_s: 0.05     # [s] absolute encoders older than this -> fault, zero torque
+    # [-] SCHED_FIFO priority of the 2 kHz loop (as the plant's; refused with a warning without
+    # CAP_SYS_NICE): measured 1998.7 Hz with it against 1938 Hz without, the graph on 2 cores
+    realtime_priority: 50

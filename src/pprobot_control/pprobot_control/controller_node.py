@@ -89,7 +89,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
 
 NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
                                  'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-                                 'realtime_priority': 0, 'check_gains_at_start': True}
+                                 'realtime_priority': 50, 'check_gains_at_start': True}
 """Defaults of the parameters the files may omit (the law's have none: config/controller.yaml)."""
 
 _READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'diagnostics_period_s',
