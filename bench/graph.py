@@ -1,0 +1,464 @@
+#!/usr/bin/env python3
+"""Benchmark of the whole rig with its recorder; prints ONE JSON object on stdout.
+
+Starts ``pprobot record`` and the four nodes (controller, plant, tracker, reference) from the
+repository's configuration (``config/*.yaml`` and ``config/experiments/<--experiment>.yaml``),
+each in its own process group on a ROS_DOMAIN_ID of its own with discovery on the local host;
+once the controller runs eq. 44 it waits ``--warmup`` s, measures for ``--duration`` s, stops
+everything by process id (SIGINT, SIGTERM, SIGKILL) and runs ``pprobot report`` on the bag.
+This process is a probe: it polls ``joint_states``, ``joint_states_absolute``,
+``end_effector_px``, ``motor_torques`` and ``/diagnostics`` raw, with the middleware's receive
+stamps.  The figures (``bench/README.md`` says how to read each):
+
+- ``controller_loop``: from the controller's own ``/diagnostics`` (``bench/controller.py``'s
+  ``loop_figures``): mean rate, period deviation p50/p99/p99.9/max, overruns (periods > 1 ms)
+  and per 10^5 ticks, compute time, lateness;
+- ``cpu_percent``: per process over the window (``/proc/<pid>/stat`` utime + stime, all
+  threads, % of one core), the four nodes' total and with the recorder;
+- ``joint_states_hop_us``: header stamp (the plant's tick) to receipt in this process, p50/p99
+  (the controller does not report its own receive times; the hop to this probe is the same
+  kind of hop, plant -> another process);
+- ``exposure_to_torque_ms``: exposure stamp of a camera frame to the first torque that used its
+  measurement, found by matching the jump of the torque to the one eq. 44 predicts for the
+  change of the measured pixel, ``(S^T)^+ K_P R^T (Xi_prev - Xi)`` (frames whose jump is too
+  small to stand out, or ambiguous, are not matched; ``matched`` says how many were);
+  ``exposure_to_measurement_ms``: exposure stamp to the receipt of its ``end_effector_px`` here;
+- ``tracker``: its processing time and image age (exposure to the end of processing), medians of
+  its diagnostics windows, lost frames and rejected images;
+- ``recorder``: messages and drops (sequence-number gaps) per topic, from its closing summary;
+- ``closed_loop``: ``pprobot report`` metrics of the bag (steady-state error, settling, ...);
+- ``targets``: the issue 7 targets with the measured value and whether it holds.
+
+Usage: ``.venv/bin/python bench/graph.py [--duration 60] [--experiment paper]``.  Exit code 0
+after a complete run (targets met or not), 2 when a process failed or a figure could not be
+measured.  Needs the project's .venv (scripts/setup.sh).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent
+sys.path.insert(0, str(BENCH))
+
+from controller import (CONFIG, VENV_BIN, Processes, _cpu_s, _median, _node,  # noqa: E402
+                        _point_from_cdr, _round, loop_figures)
+
+NODES = ('controller', 'plant', 'tracker', 'reference')
+"""Start order: the controller first, so it is waiting when the plant starts moving."""
+PARAM_FILES = {'plant': ('rig.yaml', 'plant.yaml'), 'tracker': ('rig.yaml', 'vision.yaml'),
+               'controller': ('rig.yaml', 'controller.yaml'), 'reference': ('reference.yaml',)}
+T_NS = 500_000
+
+TARGETS = {
+    'controller_mean_rate_hz': ('>=', 1999.0),
+    'period_deviation_p99_us': ('<=', 50.0),
+    'period_deviation_p99_9_us': ('<=', 200.0),
+    'overruns_per_1e5_ticks': ('<=', 1.0),
+    'graph_cores': ('<=', 1.0),
+    'joint_states_hop_p50_us': ('<=', 150.0),
+}
+"""Issue 7, part 2 (all with the full graph and the recorder running); the exposure -> torque
+target (camera delay + 0.5 ms) depends on the configuration and is added at run time."""
+
+
+# --- serialized messages ------------------------------------------------------------------------
+
+def _stamp_of_cdr(raw: bytes) -> int:
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def joint_state_values(raw: bytes, field: int) -> tuple[float, ...]:
+    """``position`` (0), ``velocity`` (1) or ``effort`` (2) of a serialized JointState."""
+    o = '<' if raw[1] == 1 else '>'
+    u32 = struct.Struct(o + 'I')
+    pos = 12
+    pos += 4 + u32.unpack_from(raw, pos)[0]
+    pos += -(pos - 4) % 4
+    count = u32.unpack_from(raw, pos)[0]
+    pos += 4
+    for _ in range(count):
+        pos += -(pos - 4) % 4
+        pos += 4 + u32.unpack_from(raw, pos)[0]
+    for i in range(3):
+        pos += -(pos - 4) % 4
+        n = u32.unpack_from(raw, pos)[0]
+        pos += 4
+        if n:
+            pos += -(pos - 4) % 8
+        if i == field:
+            return struct.unpack_from(f'{o}{n}d', raw, pos)
+        pos += 8 * n
+    raise ValueError(field)
+
+
+# --- the run ----------------------------------------------------------------------------------
+
+class GraphRun:
+    """The rig's processes and a polling probe of its topics, on a domain of their own.
+
+    Parameters
+    ----------
+    experiment : str
+        ``config/experiments/<experiment>.yaml``.
+    domain_id : int
+        ROS domain of the run.
+    log_dir : Path
+        One log file per process.
+    bag : Path or None
+        Record into this bag (``pprobot record``), or no recorder.
+    streams : iterable of str
+        Streams the probe keeps: ``joint_states``, ``absolute``, ``vision``, ``torques``
+        (diagnostics always).
+    node_params : dict of str to list of str
+        Extra ``name:=value`` per node (``-p``; a value the node's own file sets needs a file).
+    """
+
+    def __init__(self, experiment: str, domain_id: int, log_dir: Path, bag: Path | None,
+                 streams=('joint_states', 'absolute', 'vision', 'torques'), node_params=None):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        from pprobot_interfaces import (DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
+                                        JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE)
+
+        self.experiment = CONFIG / 'experiments' / f'{experiment}.yaml'
+        self.bag = bag
+        self.node_params = dict(node_params or {})
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        env.pop('ROS_LOCALHOST_ONLY', None)
+        self.procs = Processes(env, log_dir)
+        self.log_dir = log_dir
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('graph_bench', namespace=NAMESPACE, context=self.context,
+                                      start_parameter_services=False)
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
+                          reliability=ReliabilityPolicy.BEST_EFFORT)
+        table = {'joint_states': (JointState, JOINT_STATES), 'absolute': (JointState, JOINT_STATES_ABSOLUTE),
+                 'vision': (PointStamped, END_EFFECTOR_PX), 'torques': (JointState, MOTOR_TORQUES)}
+        self.subs = {name: (table[name][0], self.node.create_subscription(
+            table[name][0], table[name][1], lambda _: None, deep, raw=True)) for name in streams}
+        self.diag_sub = self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS, lambda _: None,
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+                       reliability=ReliabilityPolicy.RELIABLE))
+        self._diag_type = DiagnosticArray
+        self.raw: dict[str, list] = {name: [] for name in self.subs}   # (receive ns, bytes)
+        self.statuses: list[dict] = []     # {'name', 'stamp_ns', 'rx_ns', 'values'}
+
+    def start(self) -> None:
+        """Start the recorder (when recording) and the nodes; raises RuntimeError on failure."""
+        if self.bag is not None:
+            self.procs.start('recorder', [VENV_BIN / 'pprobot', 'record', self.bag,
+                                          '--progress', '0'])
+            if not self._wait(lambda: 'topics subscribed' in self.procs.log('recorder'), 30.0):
+                raise RuntimeError(f'recorder did not start: {self.procs.log("recorder")[-2000:]}')
+        for name in NODES:
+            files = [CONFIG / f for f in PARAM_FILES[name]]
+            if name != 'tracker':
+                files.append(self.experiment)
+            params = list(self.node_params.get(name, ()))
+            if name == 'controller':
+                params.append('check_gains_at_start:=false')
+            self.procs.start(name, _node(f'{name}_node', *files, params=params))
+
+    def _wait(self, predicate, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.poll()
+            if predicate():
+                return True
+            self.check_alive()
+            time.sleep(0.005)
+        return False
+
+    def check_alive(self) -> None:
+        """Raise RuntimeError naming a process that exited."""
+        for name, proc in self.procs.procs.items():
+            if proc.poll() is not None:
+                raise RuntimeError(f'{name} exited with {proc.returncode}: '
+                                   f'{self.procs.log(name)[-2000:]}')
+
+    def poll(self) -> None:
+        """Take everything pending."""
+        for name, (msg_type, sub) in self.subs.items():
+            take, out = sub.handle.take_message, self.raw[name]
+            while (r := take(msg_type, True)) is not None:
+                out.append((r[1]['received_timestamp'], r[0]))
+        while (r := self.diag_sub.handle.take_message(self._diag_type, False)) is not None:
+            msg, rx = r[0], time.time_ns()
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            for st in msg.status:
+                self.statuses.append({'name': st.name, 'stamp_ns': stamp, 'rx_ns': rx,
+                                      'level': st.level[0],
+                                      'values': {kv.key: kv.value for kv in st.values}})
+
+    def wait_running(self, timeout_s: float = 60.0) -> bool:
+        """Until the controller reports ``running``."""
+        return self._wait(lambda: any(s['name'] == 'pprobot/controller: control' and
+                                      s['values'].get('mode') == 'running'
+                                      for s in self.statuses[-20:]), timeout_s)
+
+    def run_for(self, duration_s: float, every_s: float = 0.0, sample=None) -> None:
+        """Poll for ``duration_s``; call ``sample()`` every ``every_s`` s (when given)."""
+        end = time.monotonic() + duration_s
+        next_sample = time.monotonic()
+        while time.monotonic() < end:
+            self.poll()
+            self.check_alive()
+            if sample is not None and time.monotonic() >= next_sample:
+                sample()
+                next_sample += every_s
+            time.sleep(0.002)
+
+    def cpu(self) -> dict[str, float]:
+        """CPU time of every process so far [s]."""
+        return {n: _cpu_s(p.pid) for n, p in self.procs.procs.items()}
+
+    def rss_kib(self) -> dict[str, int]:
+        """Resident memory of every process [KiB] (``VmRSS``)."""
+        out = {}
+        for n, p in self.procs.procs.items():
+            for line in Path(f'/proc/{p.pid}/status').read_text().splitlines():
+                if line.startswith('VmRSS:'):
+                    out[n] = int(line.split()[1])
+        return out
+
+    def stop(self) -> dict:
+        """Stop the recorder first (the bag closes while the nodes still publish), then the
+        nodes, newest first; shut the probe down.  Returns the exit codes."""
+        from controller import _stop
+
+        codes = {}
+        if 'recorder' in self.procs.procs:
+            codes['recorder'] = _stop(self.procs.procs['recorder'])
+        for name in reversed(NODES):
+            if name in self.procs.procs:
+                codes[name] = _stop(self.procs.procs[name])
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        return codes
+
+
+# --- figures ------------------------------------------------------------------------------------
+
+def _percentiles(values, qs=(50, 99)) -> dict:
+    import numpy as np
+
+    values = np.asarray([v for v in values if v is not None and math.isfinite(v)])
+    if values.size == 0:
+        return {f'p{q}': None for q in qs}
+    return {f'p{q}'.replace('.', '_'): round(float(np.percentile(values, q)), 3) for q in qs}
+
+
+def hop_figures(raw, t0_ns: int, t1_ns: int) -> dict:
+    """joint_states header stamp to receipt here [µs], over the window."""
+    hops = [(rx - _stamp_of_cdr(b)) * 1e-3 for rx, b in raw if t0_ns <= rx < t1_ns]
+    out = _percentiles(hops, (50, 99, 99.9))
+    out.update(samples=len(hops), max=round(max(hops), 1) if hops else None)
+    return out
+
+
+def exposure_to_torque(run: GraphRun, setup, t0_ns: int, t1_ns: int) -> dict:
+    """Exposure -> first torque using the frame (see the module doc), and exposure -> receipt."""
+    import numpy as np
+
+    from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
+    from pprobot_model.kinematics import SingularityError
+
+    law = setup.controller
+    vision = sorted((_stamp_of_cdr(b), rx, _point_from_cdr(b)[1:]) for rx, b in run.raw['vision'])
+    vision = [v for v in vision if t0_ns <= v[1] < t1_ns]
+    absolute = sorted((rx, joint_state_values(b, 0)) for rx, b in run.raw['absolute'])
+    taus = sorted((_stamp_of_cdr(b), joint_state_values(b, 2)) for _, b in run.raw['torques'])
+    t_tau = np.array([t for t, _ in taus], dtype=np.int64)
+    tau = np.array([v for _, v in taus])
+    d_tau = np.diff(tau, axis=0)             # d_tau[i] = tau[i + 1] - tau[i], at t_tau[i + 1]
+    t_abs = np.array([rx for rx, _ in absolute], dtype=np.int64)
+    received = [(rx - e) * 1e-6 for e, rx, _ in vision]
+    latencies = []
+    tried = 0
+    for (e_prev, _, xi_prev), (e, rx, xi) in zip(vision, vision[1:]):
+        if e - e_prev > 6_000_000:           # a frame lost in between: no clean step
+            continue
+        k = int(np.searchsorted(t_abs, rx, side='right')) - 1
+        if k < 0:
+            continue
+        angles = absolute[k][1]
+        try:
+            P = PseudoInverses(jacobian_from_angles(law.link_length_m, angles[:3], angles[3:]))
+        except (SingularityError, ValueError):
+            continue
+        dY = rotated_error(xi_prev, xi, law.rotation_rad)       # = R^T (Xi_prev - Xi)
+        expected = np.array(P.torques((law.kp[0] * dY[0], law.kp[1] * dY[1])))
+        lo = int(np.searchsorted(t_tau, rx - 2_000_000)) - 1
+        hi = int(np.searchsorted(t_tau, rx + 8_000_000)) - 1
+        if lo < 0 or hi <= lo + 2:
+            continue
+        window = d_tau[lo:hi]
+        floor = float(np.median(np.linalg.norm(window, axis=1)))
+        size = float(np.linalg.norm(expected))
+        if size < 10.0 * max(floor, 1e-9):
+            continue                         # the jump would not stand out
+        tried += 1
+        err = np.linalg.norm(window - expected, axis=1) / size
+        order = np.argsort(err)
+        if err[order[0]] < 0.3 and err[order[1]] > 0.6:
+            latencies.append((t_tau[lo + order[0] + 1] - e) * 1e-6)
+    out = {'exposure_to_torque_ms': {**_percentiles(latencies), 'matched': len(latencies),
+                                     'candidates': tried, 'frames': len(vision)},
+           'exposure_to_measurement_ms': _percentiles(received)}
+    return out
+
+
+def tracker_figures(statuses: list[dict]) -> dict:
+    """Medians of the tracker's diagnostics windows; counters over the window."""
+    tr = [s['values'] for s in statuses if s['name'] == 'pprobot/tracker: tracking']
+    if len(tr) < 2:
+        return {'error': f'{len(tr)} tracker statuses in the window'}
+    f = lambda v, k: float(v[k]) if k in v else math.nan   # noqa: E731
+    return {
+        'processing_us': {'p50': _round(_median(f(v, 'processing_p50_us') for v in tr)),
+                          'p99': _round(_median(f(v, 'processing_p99_us') for v in tr))},
+        'image_age_ms': {'p50': _round(_median(f(v, 'image_age_p50_ms') for v in tr), 3),
+                         'p99': _round(_median(f(v, 'image_age_p99_ms') for v in tr), 3)},
+        'frames': int(f(tr[-1], 'frames') - f(tr[0], 'frames')),
+        'lost_frames': int(f(tr[-1], 'lost_frames') - f(tr[0], 'lost_frames')),
+        'rejected_images': int(f(tr[-1], 'rejected_total') - f(tr[0], 'rejected_total')),
+    }
+
+
+def recorder_summary(text: str) -> dict:
+    """Messages and drops per topic from ``pprobot record``'s closing summary."""
+    topics = {}
+    for m in re.finditer(r'^\s+(/\S+)\s+(\d+)\s+(?:\S+ Hz|-)\s+drops (\d+)$', text, re.MULTILINE):
+        topics[m.group(1)] = {'messages': int(m.group(2)), 'drops': int(m.group(3))}
+    total = re.search(r'record: closed .* (\d+) messages, (\d+) dropped', text)
+    return {'messages': int(total.group(1)) if total else None,
+            'drops': int(total.group(2)) if total else None, 'topics': topics}
+
+
+def closed_loop(bag: Path, out_dir: Path, warmup_s: float) -> dict:
+    """``pprobot report`` of the bag: the DESIGN.md §6 metrics."""
+    proc = subprocess.run([str(VENV_BIN / 'pprobot'), 'report', str(bag), '--out', str(out_dir),
+                           '--warmup', str(warmup_s)], capture_output=True, text=True,
+                          timeout=600)
+    if proc.returncode != 0:
+        return {'error': f'pprobot report exited {proc.returncode}: {proc.stderr[-1000:]}'}
+    metrics = json.loads((out_dir / 'metrics.json').read_text())
+    keys = ('steady_state_error_px', 'steady_state_error_measured_px', 'settling_time_s',
+            'overshoot_px', 'rms_error_px', 'peak_torque_nm', 'segments', 'duration_s')
+    return {k: (round(metrics[k], 4) if isinstance(metrics.get(k), float) else metrics.get(k))
+            for k in keys}
+
+
+def _check(value, op: str, target: float) -> dict:
+    holds = None if value is None else (value >= target if op == '>=' else value <= target)
+    return {'value': value, 'target': f'{op} {target:g}', 'holds': holds}
+
+
+def measure(args) -> dict:
+    """One run of the graph; the JSON object (see the module doc)."""
+    from pprobot_model.experiment import load_experiment
+
+    setup = load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml')
+    work = Path(tempfile.mkdtemp(prefix='bench_graph_'))
+    bag = work / 'bag'
+    run = GraphRun(args.experiment, args.domain_id, work, bag)
+    out: dict = {'log_dir': str(work)}
+    try:
+        run.start()
+        if not run.wait_running(60.0):
+            raise RuntimeError('the controller never reached running')
+        run.run_for(args.warmup)
+        cpu0, wall0, t0 = run.cpu(), time.monotonic(), time.time_ns()
+        run.run_for(args.duration)
+        cpu1, wall1, t1 = run.cpu(), time.monotonic(), time.time_ns()
+        run.check_alive()
+    finally:
+        codes = run.stop()
+    out['exit_codes'] = codes
+    span_s = wall1 - wall0
+    cpu = {n: round(100.0 * (cpu1[n] - cpu0[n]) / span_s, 1) for n in cpu1}
+    cpu['graph_total'] = round(sum(cpu[n] for n in NODES), 1)
+    cpu['with_recorder'] = round(cpu['graph_total'] + cpu.get('recorder', 0.0), 1)
+    out['cpu_percent'] = cpu
+
+    ctl = [s for s in run.statuses if s['name'].startswith('pprobot/controller') and
+           t0 <= s['rx_ns'] <= t1]
+    loop = loop_figures(ctl)
+    if 'error' not in loop:
+        first = next(s for s in ctl if s['name'].endswith('loop'))
+        last = [s for s in ctl if s['name'].endswith('loop')][-1]
+        ticks = float(last['values']['ticks_total']) - float(first['values']['ticks_total'])
+        loop['ticks'] = int(ticks)
+        loop['overruns_per_1e5_ticks'] = round(loop['overruns_period_gt_1ms'] * 1e5 / ticks, 2)
+    out['controller_loop'] = loop
+    out['joint_states_hop_us'] = hop_figures(run.raw['joint_states'], t0, t1)
+    out.update(exposure_to_torque(run, setup, t0, t1))
+    out['tracker'] = tracker_figures([s for s in run.statuses if t0 <= s['rx_ns'] <= t1])
+    out['recorder'] = recorder_summary(run.procs.log('recorder'))
+    out['recorder']['bag_mb'] = round(sum(f.stat().st_size for f in bag.rglob('*')) / 1e6, 1)
+    out['closed_loop'] = closed_loop(bag, work / 'report', args.report_warmup)
+    if not args.keep_bag:
+        shutil.rmtree(bag, ignore_errors=True)
+
+    camera_delay_ms = setup.rig['timing.vision_delay_s'] * 1e3
+    values = {
+        'controller_mean_rate_hz': loop.get('mean_rate_hz'),
+        'period_deviation_p99_us': loop.get('period_deviation_us', {}).get('p99'),
+        'period_deviation_p99_9_us': loop.get('period_deviation_us', {}).get('p99_9'),
+        'overruns_per_1e5_ticks': loop.get('overruns_per_1e5_ticks'),
+        'graph_cores': round(cpu['graph_total'] / 100.0, 3),
+        'joint_states_hop_p50_us': out['joint_states_hop_us'].get('p50'),
+    }
+    targets = {k: _check(values[k], *TARGETS[k]) for k in TARGETS}
+    targets['exposure_to_torque_p99_ms'] = _check(
+        out['exposure_to_torque_ms'].get('p99'), '<=', camera_delay_ms + 0.5)
+    out['targets'] = targets
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--duration', type=float, default=60.0, help='measurement window [s]')
+    parser.add_argument('--warmup', type=float, default=3.0,
+                        help='after the controller runs, before the window [s]')
+    parser.add_argument('--experiment', default='paper', help='config/experiments/<name>.yaml')
+    parser.add_argument('--report-warmup', type=float, default=5.0,
+                        help='pprobot report --warmup: segments starting earlier are not scored [s]')
+    parser.add_argument('--domain-id', type=int, default=140 + os.getpid() % 60)
+    parser.add_argument('--keep-bag', action='store_true', help='keep the recorded bag')
+    args = parser.parse_args(argv)
+    result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
+              'domain_id': args.domain_id,
+              'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}
+    try:
+        result.update(measure(args))
+    except (RuntimeError, OSError) as exc:
+        result['error'] = str(exc)
+        print(json.dumps(result, indent=2))
+        return 2
+    result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
