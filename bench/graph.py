@@ -29,7 +29,9 @@ stamps.  The figures (``bench/README.md`` says how to read each):
 - ``closed_loop``: ``pprobot report`` metrics of the bag (steady-state error, settling, ...);
 - ``targets``: the issue 7 targets with the measured value and whether it holds.
 
-Usage: ``.venv/bin/python bench/graph.py [--duration 60] [--experiment paper]``.  Exit code 0
+The domain is checked to be free first (no node appears on it within 1.5 s), and again during
+the run (a second publisher of ``joint_states`` aborts it).  Usage: ``.venv/bin/python
+bench/graph.py [--duration 60] [--experiment paper] [--domain-id N]``.  Exit code 0
 after a complete run (targets met or not), 2 when a process failed or a figure could not be
 measured.  Needs the project's .venv (scripts/setup.sh).
 """
@@ -104,6 +106,41 @@ def joint_state_values(raw: bytes, field: int) -> tuple[float, ...]:
 
 
 # --- the run ----------------------------------------------------------------------------------
+
+def domain_is_free(domain_id: int, listen_s: float = 1.5) -> bool:
+    """True when no ROS node shows up on ``domain_id`` (local host) within ``listen_s``."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        node = rclpy.create_node('domain_check', context=context, start_parameter_services=False)
+        end = time.monotonic() + listen_s
+        while time.monotonic() < end:
+            if [n for n, _ in node.get_node_names_and_namespaces() if n != 'domain_check']:
+                return False
+            time.sleep(0.1)
+        node.destroy_node()
+        return True
+    finally:
+        context.try_shutdown()
+
+
+DOMAINS = range(150, 215)
+"""Where the graph and soak benches look for a free domain: clear of the test suite (1-100),
+run_graph.sh (42) and bench/controller.py (215-232)."""
+
+
+def pick_domain(tries: int = 8) -> int:
+    """The first free domain of :data:`DOMAINS`, starting at one derived from the process id."""
+    start = os.getpid() % len(DOMAINS)
+    for k in range(tries):
+        d = DOMAINS[(start + k) % len(DOMAINS)]
+        if domain_is_free(d):
+            return d
+    raise RuntimeError(f'no free ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1} '
+                       f'after {tries} tries')
+
 
 class GraphRun:
     """The rig's processes and a polling probe of its topics, on a domain of their own.
@@ -194,6 +231,14 @@ class GraphRun:
             if proc.poll() is not None:
                 raise RuntimeError(f'{name} exited with {proc.returncode}: '
                                    f'{self.procs.log(name)[-2000:]}')
+
+    def check_alone(self) -> None:
+        """Raise RuntimeError when another graph publishes on the domain too."""
+        from pprobot_interfaces import END_EFFECTOR_PX, JOINT_STATES
+
+        foreign = {t: self.node.count_publishers(t) for t in (JOINT_STATES, END_EFFECTOR_PX)}
+        if any(n > 1 for n in foreign.values()):
+            raise RuntimeError(f'the domain is shared with another graph (publishers: {foreign})')
 
     def poll(self) -> None:
         """Take everything pending."""
@@ -387,10 +432,12 @@ def measure(args) -> dict:
         if not run.wait_running(60.0):
             raise RuntimeError('the controller never reached running')
         run.run_for(args.warmup)
+        run.check_alone()
         cpu0, wall0, t0 = run.cpu(), time.monotonic(), time.time_ns()
         run.run_for(args.duration)
         cpu1, wall1, t1 = run.cpu(), time.monotonic(), time.time_ns()
         run.check_alive()
+        run.check_alone()
     finally:
         codes = run.stop()
     out['exit_codes'] = codes
@@ -443,9 +490,20 @@ def main(argv=None) -> int:
     parser.add_argument('--experiment', default='paper', help='config/experiments/<name>.yaml')
     parser.add_argument('--report-warmup', type=float, default=5.0,
                         help='pprobot report --warmup: segments starting earlier are not scored [s]')
-    parser.add_argument('--domain-id', type=int, default=140 + os.getpid() % 60)
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS domain (default: a free one of 150-214)')
     parser.add_argument('--keep-bag', action='store_true', help='keep the recorded bag')
     args = parser.parse_args(argv)
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # this probe, as the nodes
+    try:
+        if args.domain_id is None:
+            args.domain_id = pick_domain()
+        elif not domain_is_free(args.domain_id):
+            raise RuntimeError(f'domain {args.domain_id} is in use: pass another --domain-id')
+    except RuntimeError as exc:
+        print(json.dumps({'bench': 'graph', 'error': str(exc)}, indent=2))
+        return 2
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
               'domain_id': args.domain_id,
               'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}

@@ -35,7 +35,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from graph import NODES, GraphRun  # noqa: E402
+from graph import NODES, GraphRun, domain_is_free, pick_domain  # noqa: E402
 
 MIB = 1024.0
 
@@ -165,10 +165,21 @@ def main(argv=None) -> int:
     parser.add_argument('--experiment', default='paper', help='config/experiments/<name>.yaml')
     parser.add_argument('--record', action='store_true', help='run pprobot record too')
     parser.add_argument('--keep-bag', action='store_true', help='keep the bag (with --record)')
-    parser.add_argument('--domain-id', type=int, default=200 + os.getpid() % 30)
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS domain (default: a free one of 150-214)')
     args = parser.parse_args(argv)
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # this probe, as the nodes
     if not (args.duration > 0 and args.every > 0 and args.segment > 0):
         parser.error('--duration, --every and --segment must be > 0')
+    try:
+        if args.domain_id is None:
+            args.domain_id = pick_domain()
+        elif not domain_is_free(args.domain_id):
+            raise RuntimeError(f'domain {args.domain_id} is in use: pass another --domain-id')
+    except RuntimeError as exc:
+        print(json.dumps({'bench': 'soak', 'error': str(exc)}, indent=2))
+        return 2
     work = Path(tempfile.mkdtemp(prefix='bench_soak_'))
     bag = work / 'bag' if args.record else None
     result = {'bench': 'soak', 'duration_s': args.duration, 'experiment': args.experiment,
@@ -181,11 +192,13 @@ def main(argv=None) -> int:
         if not run.wait_running(60.0):
             raise RuntimeError('the controller never reached running')
         run.run_for(args.warmup)
+        run.check_alone()
         run.statuses.clear()
         sampler = Sampler(run, time.monotonic())
         run.run_for(args.duration, args.every, sampler)      # samples at once, then every --every
         sampler()
         run.check_alive()
+        run.check_alone()
     except (RuntimeError, OSError) as exc:
         result['error'] = str(exc)
         code = 2
