@@ -322,10 +322,8 @@ class HostileRig:
 @pytest.fixture(scope='module')
 def hostile(module_node_procs, module_ros_env, module_ros_probe, tmp_path_factory):
     """The rig of the module, running and converged, with its hostile publishers."""
-    # SCHED_FIFO for the controller too (the plant has it by default): what is measured is the
-    # hostile traffic's effect on the loop, not the scheduling of other work on the two cores
     graph = Graph(module_node_procs, module_ros_env, tmp_path_factory.mktemp('hostile'),
-                  'constant', params={'controller': {'realtime_priority': 20}})
+                  'constant')
     monitor = Monitor(module_ros_probe('hostile'), ())       # diagnostics only
     rig = HostileRig(graph, monitor)
     graph.start()

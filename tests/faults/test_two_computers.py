@@ -85,11 +85,8 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
     counter_b = node_procs([*in_b, VENV_BIN / 'pprobot', 'record', tmp_path / 'bag_b',
                             '--topics', 'joint_states', 'end_effector_px', '--progress', '0'],
                            env=env, name='recorder_b')
-    # SCHED_FIFO for the controller, as the plant has by default: the figures are the link's,
-    # not the scheduling of other work on the two cores
     graph = rig('constant', env=env, prefix={'plant': in_a, 'tracker': in_a,
-                                             'controller': in_b, 'reference': in_b},
-                params={'controller': {'realtime_priority': 20}})
+                                             'controller': in_b, 'reference': in_b})
 
     def recorder_has(*topics):
         out = node_procs.log(recorder, 'stdout')
