@@ -252,21 +252,8 @@ KINDS = {
 }
 
 
-XFAIL = {
-    'torque_cdr_cut_short':
-        'plant_node bug: PlantNode._poll_commands hands a motor_torques sample its CDR fast path '
-        'cannot read to rclpy.serialization.deserialize_message unguarded; bytes that do not '
-        'deserialize raise RMWError out of the loop and the plant exits with code 1',
-    'joints_stamp_an_hour_ahead':
-        'controller_node bug: stamps are checked with check_stamp(stamp) and no now_ns, so a '
-        'joint_states stamp 1 h ahead of the node clock is accepted (fed to the velocity '
-        'estimate; the next real sample then counts as a stamp_reset) instead of rejected as '
-        'bad_stamp',
-    'joints_huge_array':
-        'controller_node bug: RawJointState.parse unpacks every position (about 2 ms for 10^5 '
-        'values) before joint_state_to_array rejects the length, so each huge sample costs the '
-        'loop about four ticks and its rate falls to about 1550 Hz',
-}
+XFAIL: dict[str, str] = {}
+"""Kinds a node is known to mishandle (strict xfail); the three found so far are fixed."""
 """Kinds a node mishandles today (strict: the test fails once the node is fixed)."""
 BURSTS_MAY_DAMP = {'vision_burst_20khz'}
 """Kinds after which damping is a correct reaction: 100 hostile samples per real one evict the

@@ -50,7 +50,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces import (
-    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CONTROLLER_NODE, DIAGNOSTICS, END_EFFECTOR_PX,
+    DEFAULT_STAMP_TOLERANCE_S, ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CONTROLLER_NODE, DIAGNOSTICS, END_EFFECTOR_PX,
     JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, REFERENCE_PX,
     MessageRejected, RejectCounter, check_stamp, command_qos, diagnostic_name, diagnostics_qos,
     joint_state_to_array, latched_qos, make_diagnostic_array,
@@ -133,8 +133,13 @@ class RawJointState:
     """
 
     @staticmethod
-    def parse(raw: bytes) -> SimpleNamespace:
-        """The fields of a serialized JointState; raises MessageRejected('wrong_length') if malformed."""
+    def parse(raw: bytes, strict: bool = False) -> SimpleNamespace:
+        """The fields of a serialized JointState; raises MessageRejected('wrong_length') if malformed.
+
+        ``strict``: a position array whose length is not the number of names is refused before
+        it is unpacked (``joint_state_to_array`` would refuse it anyway; a hostile 10^5-value
+        array would otherwise cost ~2 ms), and other fields of the wrong length are skipped.
+        """
         try:
             little = raw[1] == 1
             o = '<' if little else '>'
@@ -160,6 +165,12 @@ class RawJointState:
                 pos += 4
                 if n:
                     pos += -(pos - 4) % 8
+                    if strict and n != count:
+                        if i == 0:
+                            raise MessageRejected('wrong_length', f'{n} positions for {count} names')
+                        fields.append(())
+                        pos += 8 * n
+                        continue
                     if i == 0:
                         positions_at = pos
                     fields.append(struct.unpack_from(f'{o}{n}d', raw, pos))
@@ -198,7 +209,7 @@ class RawJointState:
                     self.fast += 1
                     return list(values), sec * 1_000_000_000 + nanosec
         self.slow += 1
-        m = RawJointState.parse(raw)
+        m = RawJointState.parse(raw, strict=True)
         theta = joint_state_to_array(m, self.names).tolist()
         stamp = check_stamp(m.header.stamp)
         if tuple(m.name) == self.names and m.position_at is not None:
@@ -501,22 +512,38 @@ class ControllerNode(Node):
         stamp_of, to_pixel, parse_point = check_stamp, point_to_pixel, parse_point_stamped
         feed_js, feed_ab, feed_vi, feed_rf = core.joint_state, core.absolute, core.vision, core.reference
 
-        def newest_point(take, stream):
+        def newest_point(take, stream, now_ns=None):
+            """Newest valid sample; with ``now_ns`` its stamp must be near the node clock (the
+            reference is exempt: transient-local, a late joiner gets it with its old stamp)."""
             latest = None
             while (taken := take(PointStamped, True)) is not None:
                 stream.taken += 1
                 try:
                     m = parse_point(taken[0])
-                    latest = (to_pixel(m, CAMERA_FRAME).tolist(), stamp_of(m.header.stamp))
+                    sample = (to_pixel(m, CAMERA_FRAME).tolist(), stamp_of(m.header.stamp))
+                    if now_ns is not None:
+                        near(sample[1], now_ns)
+                    latest = sample
                 except MessageRejected as exc:
                     reject(stream, exc)
             return latest
+
+        tol_ns = int(DEFAULT_STAMP_TOLERANCE_S * 1e9)
+
+        def near(stamp: int, now_ns: int) -> int:
+            # a stamp far from the node's clock (a sender with a wrong clock, a forged message)
+            # would corrupt the velocity estimate and the staleness checks: refuse it
+            if not -tol_ns <= now_ns - stamp <= tol_ns:
+                raise MessageRejected('bad_stamp', f'stamp {(stamp - now_ns) * 1e-9:+.3f} s from the '
+                                      f'node clock (tolerance {DEFAULT_STAMP_TOLERANCE_S:g} s)')
+            return stamp
 
         def poll(now_ns: int, tick: int) -> None:
             while (taken := take_js(JointState, True)) is not None:
                 js.taken += 1
                 try:
                     theta, stamp = read_js(taken[0])
+                    near(stamp, now_ns)
                 except MessageRejected as exc:
                     reject(js, exc)
                     continue
@@ -526,12 +553,12 @@ class ControllerNode(Node):
                 ab.taken += 1
                 try:
                     angles, stamp = read_ab(taken[0])
-                    latest = (angles[:3], angles[3:], stamp)
+                    latest = (angles[:3], angles[3:], near(stamp, now_ns))
                 except MessageRejected as exc:
                     reject(ab, exc)
             if latest is not None:
                 feed_ab(latest[0], latest[1], latest[2], now_ns)
-            latest = newest_point(take_vi, vi)
+            latest = newest_point(take_vi, vi, now_ns)
             if latest is not None:
                 feed_vi(latest[0], latest[1], now_ns)
             if tick % _REFERENCE_POLL_TICKS == 0:

@@ -252,7 +252,14 @@ class PlantNode(Node):
                 self.clock.feed(tau)
                 self.counts['commands'] += 1
             else:     # not the canonical layout, or bad: the conversions say why
-                self.on_torque(deserialize_message(raw, JointState))
+                try:
+                    msg = deserialize_message(raw, JointState)
+                except Exception as exc:      # bytes that are no JointState (rclpy RMWError)
+                    if self.rejects.record('wrong_length'):
+                        self.get_logger().warning(f'rejected {MOTOR_TORQUES}: undecodable CDR '
+                                                  f'({exc}) ({self.rejects.total} so far)')
+                    continue
+                self.on_torque(msg)
 
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
