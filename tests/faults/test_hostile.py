@@ -201,8 +201,10 @@ KINDS = {
     'joints_negative_stamp': Kind('joint_states', joints(stamp=(-5, 0)), 'bad_stamp'),
     'joints_stamp_an_hour_ahead': Kind('joint_states', joints(stamp=far_stamp(HOUR_NS)), 'bad_stamp'),
     'joints_cdr_cut_short': Kind('joint_states', cut(joints(), 40), 'wrong_length'),
+    # 800 kB a sample: at 20 Hz (16 MB/s) a robustness test; at 200 Hz the 160 MB/s of DDS
+    # reassembly alone takes the cores the 2 kHz loop needs
     'joints_huge_array': Kind('joint_states', huge(joints(values=np.zeros(100_000))), 'wrong_length',
-                              rate_hz=200.0),
+                              rate_hz=20.0),
     'joints_burst_20khz': Kind('joint_states', joints(values=(NAN,) * 3), 'non_finite',
                                rate_hz=20000.0, duration_s=1.0),
     # controller: joint_states_absolute
