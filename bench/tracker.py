@@ -315,7 +315,7 @@ def main(argv=None) -> int:
                         help='comma-separated executors of the node runs')
     parser.add_argument('--skip-node', action='store_true', help='only the ROS-free figures')
     parser.add_argument('--domain', type=int, default=None,
-                        help='ROS_DOMAIN_ID (default 101 + pid % 100)')
+                        help='ROS_DOMAIN_ID (default 101 + pid %% 100)')
     args = parser.parse_args(argv)
 
     result = {'machine': {'cpus': os.cpu_count(), 'loadavg_1min_start': os.getloadavg()[0]}}
