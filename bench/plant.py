@@ -40,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchproc import cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
 
@@ -91,28 +93,6 @@ def _number(text):
         return None if text is None else round(float(text), 1)
     except ValueError:
         return text
-
-
-def _cpu_s(pid: int) -> float:
-    """utime + stime of process ``pid`` (all its threads) [s]."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def _stop(proc: subprocess.Popen) -> int | None:
-    """SIGINT the process group of ``proc`` (it leads it), then SIGTERM, then SIGKILL."""
-    for sig, wait_s in ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-        if proc.poll() is not None:
-            break
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(timeout=wait_s)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.returncode
 
 
 def measure(args, env) -> dict:

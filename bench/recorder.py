@@ -25,12 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchproc import cpu_s as _cpu_s  # bench/ is on sys.path
+
 BIN = Path(sys.executable).parent
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _wait_text(path: Path, text: str, timeout_s: float) -> bool:

@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchproc import cpu_s as _cpu_s, stop as _stop_group  # bench/ is on sys.path
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
 TARGETS = {'tracker_p99_us': 100.0, 'rms_noiseless_px': 0.05, 'rms_noise_sigma2_px': 0.1,
@@ -110,11 +112,9 @@ def _median_of(runs: list[dict]) -> dict:
     return {k: round(statistics.median(r[k] for r in runs), 1) for k in runs[0]}
 
 
-def _cpu_s(pid: int) -> float:
-    """utime + stime of ``pid`` (all its threads) [s]."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+def _stop(proc: subprocess.Popen) -> int:
+    """SIGINT, 3 s, SIGTERM, 2 s, SIGKILL to the process group of ``proc`` while it lives."""
+    return _stop_group(proc, (3.0, 2.0, None))
 
 
 def _start(argv, env, log_dir: Path, name: str) -> subprocess.Popen:
@@ -125,22 +125,6 @@ def _start(argv, env, log_dir: Path, name: str) -> subprocess.Popen:
     out.close()
     err.close()
     return proc
-
-
-def _stop(proc: subprocess.Popen) -> int:
-    """SIGINT, 3 s, SIGTERM, 2 s, SIGKILL to the process group of ``proc`` while it lives."""
-    for sig, wait_s in ((signal.SIGINT, 3.0), (signal.SIGTERM, 2.0), (signal.SIGKILL, None)):
-        if proc.poll() is not None:
-            break
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(timeout=wait_s)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.wait()
 
 
 # --- the ROS-free tracker ---------------------------------------------------------------------
