@@ -11,7 +11,10 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
 from pprobot_control.reference_node import segment_value
-from pprobot_interfaces import CAMERA_FRAME, REFERENCE_PX, latched_qos
+from sensor_msgs.msg import JointState
+
+from pprobot_interfaces import (ACTIVE_JOINTS, CAMERA_FRAME, MOTOR_TORQUES, REFERENCE_PX,
+                                command_qos, latched_qos, make_joint_state)
 from pprobot_model.params import merge_params_files
 from pprobot_model.reference import Reference, ReferenceConfig
 
@@ -79,7 +82,8 @@ def test_given_a_late_subscriber_then_it_receives_the_current_reference(node_pro
 
 def test_given_square_waves_then_one_message_per_change_stamped_at_the_change(
         node_procs, ros_probe, tmp_path):
-    f = overlay(tmp_path, frequency_hz=[2.0, 4.0])          # a change every 0.125 s
+    # timed from the node's start (no controller here)
+    f = overlay(tmp_path, frequency_hz=[2.0, 4.0], start_on_first_command=False)   # every 0.125 s
     probe = ros_probe()
     got = probe.collect(PointStamped, REFERENCE_PX, latched_qos())
     proc = node_procs(reference_argv(f), name='reference')
@@ -101,7 +105,7 @@ def test_given_square_waves_then_one_message_per_change_stamped_at_the_change(
 
 
 def test_given_a_step_then_two_messages_and_nothing_after(node_procs, ros_probe, tmp_path):
-    f = overlay(tmp_path, kind='step', step_time_s=2.0)
+    f = overlay(tmp_path, kind='step', step_time_s=2.0, start_on_first_command=False)
     probe = ros_probe()
     proc = node_procs(reference_argv(f), name='reference')
     wait_ready(probe, node_procs, proc)
@@ -143,6 +147,37 @@ def test_given_runtime_changes_then_published_at_once_or_refused_with_the_reason
     assert xy(got[2]) == (86.0, 66.0)        # centre (70, 50) + amplitude (16, 16)
     late = probe.collect(PointStamped, REFERENCE_PX, latched_qos())
     assert probe.wait_for_messages(late, 1, 3.0) and xy(late[0]) == (86.0, 66.0)
+    assert node_procs.stop(proc) == 0
+
+
+def test_given_the_default_then_the_reference_starts_with_the_first_motor_torques(
+        node_procs, ros_probe, tmp_path):
+    f = overlay(tmp_path, frequency_hz=[2.0, 4.0])          # a change every 0.125 s
+    probe = ros_probe()
+    got = probe.collect(PointStamped, REFERENCE_PX, latched_qos())
+    torques = probe.publisher(JointState, MOTOR_TORQUES, command_qos())
+    proc = node_procs(reference_argv(f), name='reference')
+    assert probe.wait_for_messages(got, 1, 8.0), node_procs.log(proc)
+    assert xy(got[0]) == (80.0, 80.0)
+    probe.spin_until(lambda: False, 0.6)
+    assert len(got) == 1, [xy(m) for m in got]            # held: no loop yet
+    assert probe.wait_for_match(torques, 1, 5.0)
+    msg = make_joint_state(0, ACTIVE_JOINTS, effort=(0.0, 0.0, 0.0))
+    sent_ns = time.time_ns()
+    torques.publish(msg)
+    assert probe.wait_for_messages(got, 4, 3.0), node_procs.log(proc)
+    ref = Reference(ReferenceConfig.from_params(
+        merge_params_files([CONFIG / 'reference.yaml', f], 'reference')))
+    assert [xy(m) for m in got[1:4]] == [segment_value(ref, k * 0.125) for k in (1, 2, 3)]
+    # the first change comes half a period (0.125 s) after the command, then on the schedule
+    assert stamp_ns(got[1]) - sent_ns == pytest.approx(0.125 * NS, abs=0.02 * NS)
+    for k, m in enumerate(got[1:4]):
+        assert stamp_ns(m) - stamp_ns(got[1]) == pytest.approx(k * 0.125 * NS, abs=2)
+    # a later command (a restarted controller) does not restart it
+    torques.publish(msg)
+    assert probe.wait_for_messages(got, 6, 3.0)
+    assert (stamp_ns(got[5]) - stamp_ns(got[1])) == pytest.approx(4 * 0.125 * NS, abs=2)
+    assert 'closed loop started' in node_procs.log(proc)
     assert node_procs.stop(proc) == 0
 
 

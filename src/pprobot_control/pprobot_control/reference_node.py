@@ -7,10 +7,18 @@ Publishes the desired image position ``X_i*`` (``reference_px``, PointStamped, x
 y = row [px], frame ``pprobot_camera``) with reliable, transient-local QoS, so a controller
 started later still receives the current set-point.  The shapes are
 :class:`pprobot_model.reference.Reference`'s (the paper's square waves, a step, a constant),
-timed from the node's start: the first value is published at once, each later one at the
-instant it takes effect (``header.stamp`` = that instant on the node's clock).  Between two
+timed from the closed loop's start: the first value is published at once, each later one at
+the instant it takes effect (``header.stamp`` = that instant on the node's clock).  Between two
 changes the node sleeps: a one-shot timer is armed for the next change
 (:meth:`~pprobot_model.reference.Reference.next_change_s`), never a fast periodic timer.
+
+The time origin (``start_on_first_command``, default true) is the arrival of the first
+``motor_torques``: the controller starts when it has every input, the reference's among them,
+so the reference and the loop start together as in the offline experiment (where both start at
+``t = 0``), whatever the order and the start-up times of the processes.  Until then the node
+holds the value at ``t = 0``; it then drops its ``motor_torques`` subscription (a controller
+restart later does not restart the reference).  With ``start_on_first_command: false`` the
+origin is the node's own start.
 
 Every parameter of :data:`~pprobot_model.reference.REFERENCE_PARAMS` is changeable at runtime
 (validated by a :class:`~pprobot_interfaces.parameters.ParameterGuard`, refused with the reason
@@ -33,9 +41,12 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
+from sensor_msgs.msg import JointState
+
 from pprobot_interfaces import (
-    CAMERA_FRAME, DIAGNOSTICS, NAMESPACE, REFERENCE_NODE, REFERENCE_PX, diagnostic_name,
-    diagnostics_qos, fill_point, latched_qos, make_diagnostic_array, make_diagnostic_status,
+    CAMERA_FRAME, DIAGNOSTICS, MOTOR_TORQUES, NAMESPACE, REFERENCE_NODE, REFERENCE_PX,
+    command_qos, diagnostic_name, diagnostics_qos, fill_point, latched_qos,
+    make_diagnostic_array, make_diagnostic_status,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
@@ -46,10 +57,13 @@ __all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segme
 NODE_PARAMS: tuple[ParamSpec, ...] = REFERENCE_PARAMS + (
     ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
               0.0, 3600.0, True),
+    ParamSpec('start_on_first_command', 'bool',
+              'true: the time origin is the first motor_torques received (the closed loop\'s '
+              'start); false: the node\'s start [-]'),
 )
 """Every parameter of the node: the reference's, then the node's own."""
 
-NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0}
+NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0, 'start_on_first_command': True}
 """Defaults of the node's own parameters (the reference's come from config/reference.yaml)."""
 
 RESTARTING = ('kind', 'frequency_hz', 'step_time_s')
@@ -87,7 +101,7 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__(REFERENCE_NODE, namespace=NAMESPACE, **kwargs)
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS,
-                                  read_only=('diagnostics_period_s',))
+                                  read_only=('diagnostics_period_s', 'start_on_first_command'))
         self.reference = Reference(ReferenceConfig.from_params(values))
         self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
         self._clock = self.get_clock()
@@ -101,6 +115,10 @@ class ReferenceNode(Node):
         self.value_px: tuple[float, float] = (math.nan, math.nan)
         self.next_change_s = math.inf
         self.t0_ns = self._clock.now().nanoseconds
+        # waiting for the loop: the first motor_torques (raw: nothing is decoded) sets the origin
+        self._start_sub = (self.create_subscription(JointState, MOTOR_TORQUES, self._on_first_command,
+                                                    command_qos(), raw=True)
+                           if values['start_on_first_command'] else None)
         self._publish_segment(0.0, self.t0_ns)
         self._diag_timer = self.create_timer(values['diagnostics_period_s'],
                                              self._publish_diagnostics)
@@ -126,11 +144,30 @@ class ReferenceNode(Node):
         self.next_change_s = ref.next_change_s(t_s)
         self._arm()
 
+    @property
+    def waiting_for_loop(self) -> bool:
+        """True until the first ``motor_torques`` (with ``start_on_first_command``)."""
+        return self._start_sub is not None
+
+    def _on_first_command(self, _raw: bytes) -> None:
+        if self._start_sub is None:
+            return
+        self._stop_waiting()
+        self.t0_ns = self._clock.now().nanoseconds
+        self.next_change_s = self.reference.next_change_s(0.0)
+        self._arm()
+        self.get_logger().info('closed loop started (first motor_torques): reference time origin set')
+
+    def _stop_waiting(self) -> None:
+        sub, self._start_sub = self._start_sub, None
+        if sub is not None:
+            self.destroy_subscription(sub)
+
     def _arm(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
-        if math.isinf(self.next_change_s):
+        if math.isinf(self.next_change_s) or self.waiting_for_loop:
             return
         due_ns = self.t0_ns + int(round(self.next_change_s * _NS))
         delay_ns = max(due_ns - self._clock.now().nanoseconds, 1)
@@ -162,7 +199,9 @@ class ReferenceNode(Node):
         if restart:
             self.t0_ns = now_ns
             self.restarts += 1
-        self._publish_segment((now_ns - self.t0_ns) / _NS, now_ns)
+            self._stop_waiting()          # an explicit restart starts the reference now
+        t_s = 0.0 if self.waiting_for_loop else (now_ns - self.t0_ns) / _NS
+        self._publish_segment(t_s, now_ns)
         self.get_logger().info(f'{"restarted" if restart else "re-evaluated"}: {self._describe()}; '
                                f'now {self.value_px} px')
 
@@ -170,10 +209,12 @@ class ReferenceNode(Node):
     def diagnostic_values(self) -> dict[str, object]:
         """Current value [px], timing [s], counters (the /diagnostics key/values)."""
         c = self.reference.config
-        t_s = (self._clock.now().nanoseconds - self.t0_ns) / _NS
+        # while waiting for the loop the reference's clock stands at 0
+        t_s = 0.0 if self.waiting_for_loop else (self._clock.now().nanoseconds - self.t0_ns) / _NS
         return {
             'kind': c.kind, 'x_px': self.value_px[0], 'y_px': self.value_px[1],
             'time_since_start_s': t_s,
+            'waiting_for_loop': self.waiting_for_loop,
             'next_change_in_s': self.next_change_s - t_s if math.isfinite(self.next_change_s) else -1.0,
             'publications': self.publications, 'restarts': self.restarts,
             'refused_parameter_changes': self._guard.refused,
@@ -181,8 +222,10 @@ class ReferenceNode(Node):
         }
 
     def _publish_diagnostics(self) -> None:
+        message = self._describe() + (' (waiting for the first motor_torques to start)'
+                                      if self.waiting_for_loop else '')
         status = make_diagnostic_status(diagnostic_name(REFERENCE_NODE, 'reference'), 'OK',
-                                        self.diagnostic_values(), message=self._describe())
+                                        self.diagnostic_values(), message=message)
         self._pub_diag.publish(make_diagnostic_array(self._clock.now(), [status]))
 
 
