@@ -29,7 +29,8 @@ A set-up whose domain carries a second publisher of ``joint_states`` or ``end_ef
   from the reference's first message (the run lasts long enough): ``steady_state_error_px``
   and the other DESIGN.md §6 metrics, and ``rms_vs_offline_px``, the RMS distance after the
   warm-up between the true image trajectory and the offline experiment's for the same
-  configuration, both on the reference's time base (its start, from its diagnostics).
+  configuration, both on the reference's time base (its start, from its diagnostics: the
+  controller's first torque with the default ``start_on_first_command``).
 
 ``--acceptance`` (issue 5): ``graph.loop.mean_rate_hz >= 1995``.  ``--repeats n`` runs each
 set-up n times and reports the run of median rate, with every run's rate.  Exit code 0 when
@@ -260,13 +261,14 @@ def run_setup(kind: str, args, domain_id: int) -> dict:
             now = time.monotonic()
             while (r := diag_sub.handle.take_message(DiagnosticArray, False)) is not None:
                 for st in r[0].status:
-                    if st.name == 'pprobot/reference: reference' and ref_t0 is None:
-                        since = next(float(kv.value) for kv in st.values
-                                     if kv.key == 'time_since_start_s')
+                    values = {kv.key: kv.value for kv in st.values}
+                    if (st.name == 'pprobot/reference: reference' and ref_t0 is None
+                            and values.get('waiting_for_loop') != 'true'):
+                        since = float(values['time_since_start_s'])
                         ref_t0 = stamp_to_ns(r[0].header.stamp) - int(since * 1e9)
                     if st.name.startswith('pprobot/controller') and cpu0 is not None:
                         statuses.append({'name': st.name, 'stamp_ns': stamp_to_ns(r[0].header.stamp),
-                                         'values': {kv.key: kv.value for kv in st.values}})
+                                         'values': values})
             if truth_sub is not None:
                 while (r := truth_sub.handle.take_message(PointStamped, True)) is not None:
                     truth.append(_point_from_cdr(r[0]))

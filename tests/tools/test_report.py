@@ -27,13 +27,27 @@ DURATION_S = 11.0
 
 
 @pytest.fixture(scope='module')
-def run_bag(tmp_path_factory):
-    """(bag path, experiment result): the paper's experiment, 11 s, written as a bag."""
+def run_result():
+    """(setup, result) of the paper's experiment, 11 s."""
     from pprobot_model.experiment import load_experiment, run_experiment
 
     setup = load_experiment(ROOT / 'config' / 'experiments' / 'paper.yaml')
-    result = run_experiment(setup, DURATION_S)
+    return setup, run_experiment(setup, DURATION_S)
+
+
+@pytest.fixture(scope='module')
+def run_bag(tmp_path_factory, run_result):
+    """(bag path, experiment result): the paper's experiment, 11 s, written as a bag."""
+    setup, result = run_result
     bag = tmp_path_factory.mktemp('report') / 'bag'
+    write_run_bag(bag, setup, result)
+    return bag, result
+
+
+def write_run_bag(bag, setup, result, first_reference: bool = True, missed_s: float = 0.0):
+    """Write ``result`` as the graph would publish it; ``first_reference=False`` leaves out the
+    reference's first value, ``missed_s`` the first seconds of torques (a recorder that
+    discovered ``reference_px`` or the controller late)."""
     writer = CheckpointWriter(bag, 'mcap')
     writer.open()
     conns = {}
@@ -50,24 +64,25 @@ def run_bag(tmp_path_factory):
     T = setup.rig['timing.control_period_s']
     t_tick = result.t_s - T
     rows = []
-    for i in reference_changes(t_tick, result.Xi_ref_px):
+    for i in reference_changes(t_tick, result.Xi_ref_px)[0 if first_reference else 1:]:
         rows.append((ns(t_tick[i]), REFERENCE_PX, pixel_to_point(result.Xi_ref_px[i], ns(t_tick[i]))))
     for t, X in zip(result.t_s, result.X_m):
         rows.append((ns(t), GROUND_TRUTH, position_to_point(X, ns(t))))
     for t, tau in zip(t_tick, result.tau_nm):
+        if t < missed_s:
+            continue
         rows.append((ns(t), MOTOR_TORQUES, make_joint_state(ns(t), ACTIVE_JOINTS, effort=tau)))
     for t, xi in zip(result.t_exposure_s, result.Xi_meas_px):
         rows.append((ns(t + 0.005), END_EFFECTOR_PX, pixel_to_point(xi, ns(t))))
     for k in range(1, int(DURATION_S)):
         status = make_diagnostic_status(diagnostic_name(CONTROLLER_NODE, 'loop'), 'OK',
                                         {'rate_hz': 2000.0 - k, 'deadline_misses': k,
-                                         'mode': 'running'})
+                                         'mode': 'running', 'loop_start_stamp_ns': ns(t_tick[0])})
         rows.append((ns(k), DIAGNOSTICS, make_diagnostic_array(ns(k), [status])))
     rows.sort(key=lambda r: r[0])
     for t, name, msg in rows:
         writer.write(conns[name], t, serialize_message(msg))
     writer.close()
-    return bag, result
 
 
 def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(run_bag, tmp_path):
@@ -95,6 +110,20 @@ def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(ru
     assert {p.name for p in plots} == {'positions.png', 'errors.png', 'errors_true.png',
                                        'torques.png'}
     assert all(p.stat().st_size > 10_000 for p in plots)
+
+
+def test_given_a_bag_missing_the_loop_start_then_the_origin_is_the_controllers_first_torque(
+        run_result, tmp_path):
+    setup, result = run_result
+    bag = tmp_path / 'bag'
+    write_run_bag(bag, setup, result, first_reference=False, missed_s=1.5)
+    metrics, _ = make_report(bag, tmp_path / 'out', [ROOT / 'config' / 'rig.yaml'], warmup_s=5.0)
+    assert metrics['time_origin_ns'] == T0_NS                  # from the controller's diagnostics
+    assert 'loop_start_stamp_ns' in metrics['time_origin']
+    expected = result.metrics
+    assert metrics['segments'] == expected['segments']
+    assert metrics['steady_state_error_px'] == pytest.approx(expected['steady_state_error_px'],
+                                                             abs=1e-6)
 
 
 def test_given_the_cli_when_reporting_then_it_prints_the_metrics_and_paths(run_bag, tmp_path):

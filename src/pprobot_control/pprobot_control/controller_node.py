@@ -342,6 +342,8 @@ class ControllerNode(Node):
         self.ticks = 0
         self.overruns = 0                     # tick periods longer than 2 T (1 ms)
         self.published = 0
+        self.loop_start_stamp_ns = 0
+        """Stamp of the first ``motor_torques`` published [ns on the node clock], 0 before it."""
         self.gain_check: str = 'not evaluated yet'
         self._stop = threading.Event()
         self._diag_job = None
@@ -465,6 +467,8 @@ class ControllerNode(Node):
                 tau = core.tick(now_ns, advance * T_s)
                 if tau is not None:
                     pub.publish(raw.fill(now_ns, tau))
+                    if not self.published:
+                        self.loop_start_stamp_ns = now_ns
                     self.published += 1
                 t_end = time.monotonic_ns()
                 compute.add((t_end - t_start) * 1e-9)
@@ -633,6 +637,7 @@ class ControllerNode(Node):
                 'overruns': window['overruns'], 'overruns_total': self.overruns,
                 'skipped_ticks': window['skipped'], 'skipped_ticks_total': self.pacer.skipped,
                 'ticks_total': self.ticks, 'torques_published_total': self.published,
+                'loop_start_stamp_ns': self.loop_start_stamp_ns,
                 'cpu_percent': window['cpu_percent'],
             }, message=f'{window["rate_hz"]:.1f} Hz')
         mode = self.core.mode

@@ -6,11 +6,16 @@ From the bag (DESIGN.md §6):
   of ``--rig`` (:func:`pprobot_model.camera.project`);
 - the measured image position ``end_effector_px`` (stamped with the exposure time), the
   reference ``reference_px`` (held until the next change) and ``motor_torques``;
-- the analysis window: the closed loop, from the later of the first ``reference_px`` and the
-  first ``motor_torques`` stamps (the ``t = 0`` of the offline experiment; ``warmup_s`` counts
-  from there) to the last ``motor_torques`` stamp plus one control period (after it the
-  controller has stopped and the plant drifts).  All times are the messages' header stamps (the
-  nodes' clocks); the plots show the whole bag on the same time axis.
+- the analysis window: the closed loop, from the controller's first ``motor_torques`` (the
+  ``t = 0`` of the offline experiment, and of the reference with its default
+  ``start_on_first_command``; ``warmup_s`` counts from there) to the last ``motor_torques``
+  stamp plus one control period (after it the controller has stopped and the plant drifts).
+  The origin is the controller's own ``loop_start_stamp_ns`` (/diagnostics) when the bag has
+  it, else the first ``motor_torques`` recorded: DDS discovery can take seconds, and a recorder
+  that matched the controller late misses its first torques (not its later diagnostics); the
+  controller publishes nothing before it has a reference, so the loop cannot start earlier.
+  All times are the messages' header stamps (the nodes' clocks); the plots show the whole bag
+  on the same time axis.
 
 Writes ``DIR/metrics.json``: the metrics of :func:`pprobot_model.metrics.compute_metrics`, plus
 ``streams`` (per topic: messages, first/last receive time, rate, the contract's nominal rate and
@@ -35,7 +40,7 @@ import numpy as np
 
 from .bagfile import open_reader, storage_files
 
-__all__ = ['BagSeries', 'read_series', 'diagnostics_summary', 'stream_summary',
+__all__ = ['BagSeries', 'read_series', 'loop_start_ns', 'diagnostics_summary', 'stream_summary',
            'verify_with_mcap', 'make_report', 'add_arguments', 'cmd_report']
 
 
@@ -132,6 +137,24 @@ def _numeric(value: str):
     except ValueError:
         return None
     return x if math.isfinite(x) else None
+
+
+def loop_start_ns(diagnostics) -> int | None:
+    """The earliest ``loop_start_stamp_ns`` the controller reported (its first ``motor_torques``
+    stamp [ns]), or None.  Exact where the bag's own first torque is not: a recorder that
+    discovered the controller late misses the first torques, never the later diagnostics."""
+    from pprobot_interfaces.contract import CONTROLLER_NODE
+    from pprobot_interfaces.conversions import diagnostic_name
+
+    name = diagnostic_name(CONTROLLER_NODE, 'loop')
+    found = []
+    for _, array in diagnostics:
+        for status in array.status:
+            if status.name == name:
+                for kv in status.values:
+                    if kv.key == 'loop_start_stamp_ns' and kv.value.isdigit() and int(kv.value) > 0:
+                        found.append(int(kv.value))
+    return min(found) if found else None
 
 
 def diagnostics_summary(diagnostics) -> dict:
@@ -277,12 +300,18 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
     for kind, topic in (('gt', GROUND_TRUTH), ('ref', REFERENCE_PX)):
         if len(getattr(s, f'{kind}_ns')) == 0:
             raise ValueError(f'{bag}: no {topic} messages, cannot compute the metrics')
-    # the closed loop runs from the later of the reference's and the controller's starts to the
-    # controller's last torque (held one control period); outside it the plant is not controlled
+    # the closed loop runs from the controller's first torque (it needs a reference to start) to
+    # its last torque (held one control period); outside it the plant is not controlled
     # (start-up, shutdown) and the metrics would score the drift, not the controller
-    if len(s.tau_ns):
-        t0_ns = max(int(s.ref_ns[0]), int(s.tau_ns[0]))
-        origin = 'closed-loop start: the later of the first reference_px and motor_torques stamps'
+    reported = loop_start_ns(s.diagnostics)
+    if reported is not None and (not len(s.tau_ns) or reported <= int(s.tau_ns[0])):
+        t0_ns = reported
+        origin = 'closed-loop start: the controller\'s loop_start_stamp_ns (its first motor_torques)'
+        end_ns = (int(s.tau_ns[-1]) if len(s.tau_ns) else int(s.gt_ns[-1])) + \
+            int(round(rig['timing.control_period_s'] * 1e9))
+    elif len(s.tau_ns):
+        t0_ns = int(s.tau_ns[0])
+        origin = 'closed-loop start: the first motor_torques stamp'
         end_ns = int(s.tau_ns[-1]) + int(round(rig['timing.control_period_s'] * 1e9))
     else:
         t0_ns, origin = int(s.ref_ns[0]), 'first reference_px stamp (no motor_torques)'
