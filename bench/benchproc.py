@@ -1,5 +1,6 @@
 """Process helpers shared by the benchmarks (run as ``python bench/<name>.py``, so this folder
-is on ``sys.path``): the CPU time of a process and its stop by process group."""
+is on ``sys.path``): the CPU time of a process, its stop by process group, and the machine's
+steal time (the hypervisor running someone else on our virtual CPUs)."""
 from __future__ import annotations
 
 import os
@@ -7,13 +8,42 @@ import signal
 import subprocess
 from pathlib import Path
 
-__all__ = ['cpu_s', 'stop']
+__all__ = ['cpu_s', 'stop', 'steal_s', 'StealWindow']
 
 
 def cpu_s(pid: int) -> float:
     """utime + stime of process ``pid`` (all its threads) [s], from ``/proc/<pid>/stat``."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def steal_s() -> float:
+    """Steal time of all CPUs since boot [s], from ``/proc/stat`` (0 where not reported)."""
+    for line in Path('/proc/stat').read_text().splitlines():
+        if line.startswith('cpu '):
+            fields = line.split()
+            return int(fields[8]) / os.sysconf('SC_CLK_TCK') if len(fields) > 8 else 0.0
+    return 0.0
+
+
+class StealWindow:
+    """Steal time over a window, in % of the machine's CPUs (100 = every CPU stolen).
+
+    A few tenths of a percent is the normal background of the project's VM; a percent or more
+    means the host is busy and every timing figure of the window is suspect.
+    """
+
+    def __init__(self):
+        self.start()
+
+    def start(self) -> None:
+        import time
+        self._t0, self._s0 = time.monotonic(), steal_s()
+
+    def percent(self) -> float:
+        import time
+        elapsed = max(time.monotonic() - self._t0, 1e-9)
+        return round(100.0 * (steal_s() - self._s0) / (elapsed * (os.cpu_count() or 1)), 3)
 
 
 def stop(proc: subprocess.Popen, grace_s: tuple = (5.0, 3.0, 3.0)) -> int | None:

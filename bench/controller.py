@@ -50,7 +50,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchproc import cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
+from benchproc import StealWindow, cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
@@ -367,6 +367,7 @@ def main(argv=None) -> int:
     parser.add_argument('--domain-id', type=int, default=215 + os.getpid() % 17)
     args = parser.parse_args(argv)
     kinds = ('synthetic', 'graph') if args.mode == 'both' else (args.mode,)
+    steal = StealWindow()
     result = {'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)},
               'duration_s': args.duration, 'experiment': args.experiment, 'params': args.param,
               'plant_params': args.plant_param}
@@ -381,6 +382,7 @@ def main(argv=None) -> int:
         print(json.dumps(result, indent=2))
         return 2
     result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
+    result['machine']['steal_percent'] = steal.percent()
     ok = True
     if 'graph' in result:
         rate = result['graph']['loop'].get('mean_rate_hz') or 0.0

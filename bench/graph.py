@@ -418,6 +418,18 @@ def _check(value, op: str, target: float) -> dict:
     return {'value': value, 'target': f'{op} {target:g}', 'holds': holds}
 
 
+def node_params(specs) -> dict:
+    """``['controller:busy_wait_s:=5e-05', ...]`` -> ``{'controller': ['busy_wait_s:=5e-05']}``."""
+    out: dict = {}
+    for spec in specs:
+        node, sep, param = spec.partition(':')
+        if not sep or node not in NODES or ':=' not in param:
+            raise SystemExit(f'--param {spec!r}: expected NODE:NAME:=VALUE with NODE one of '
+                             f'{", ".join(NODES)}')
+        out.setdefault(node, []).append(param)
+    return out
+
+
 def measure(args) -> dict:
     """One run of the graph; the JSON object (see the module doc)."""
     from pprobot_model.experiment import load_experiment
@@ -425,8 +437,10 @@ def measure(args) -> dict:
     setup = load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml')
     work = Path(tempfile.mkdtemp(prefix='bench_graph_'))
     bag = work / 'bag'
-    run = GraphRun(args.experiment, args.domain_id, work, bag)
+    run = GraphRun(args.experiment, args.domain_id, work, bag, node_params=node_params(args.param))
     out: dict = {'log_dir': str(work)}
+    if args.param:
+        out['node_params'] = list(args.param)
     try:
         run.start()
         if not run.wait_running(60.0):
@@ -493,7 +507,11 @@ def main(argv=None) -> int:
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS domain (default: a free one of 150-214)')
     parser.add_argument('--keep-bag', action='store_true', help='keep the recorded bag')
+    parser.add_argument('--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
+                        help='a node parameter (-p) for one run, e.g. controller:busy_wait_s:=5e-05 '
+                             '(repeatable; a value the node\'s parameter file sets needs a file)')
     args = parser.parse_args(argv)
+    node_params(args.param)                 # a bad spec stops here
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # this probe, as the nodes
     try:
@@ -504,6 +522,7 @@ def main(argv=None) -> int:
     except RuntimeError as exc:
         print(json.dumps({'bench': 'graph', 'error': str(exc)}, indent=2))
         return 2
+    steal = StealWindow()
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
               'domain_id': args.domain_id,
               'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}
@@ -514,6 +533,7 @@ def main(argv=None) -> int:
         print(json.dumps(result, indent=2))
         return 2
     result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
+    result['machine']['steal_percent'] = steal.percent()
     print(json.dumps(result, indent=2))
     return 0
 

@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchproc import cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
+from benchproc import StealWindow, cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
@@ -166,8 +166,10 @@ def measure(args, env) -> dict:
             elif window is None and now >= t_first + args.warmup:
                 window = (time.time_ns(), time.time_ns() + int(args.duration * 1e9))
                 cpu0, wall0 = _cpu_s(node_proc.pid), time.monotonic()
+                steal = StealWindow()
             elif window is not None and time.time_ns() >= window[1]:
                 cpu1, wall1 = _cpu_s(node_proc.pid), time.monotonic()
+                steal_percent = steal.percent()
                 break
             if not got:
                 time.sleep(0.0005)
@@ -219,6 +221,7 @@ def measure(args, env) -> dict:
         'subscriber_priority': args.subscriber_priority,
         'node_cmd': args.node_cmd or 'plant_node',
         'load_avg_1min': float(Path('/proc/loadavg').read_text().split()[0]),
+        'steal_percent': steal_percent,
         'rates_hz': rates,
         'joint_states_interarrival_us': _percentiles(arrivals), 'joint_states_lost': lost,
         'image_latency_us': _percentiles(image_latency),
@@ -280,6 +283,7 @@ def main(argv=None) -> int:
             'node_tick_period_p99_us': [r['node_diagnostics']['tick_period_p99_us'] for r in runs],
             'node_step_compute_p50_us': [r['node_diagnostics']['step_compute_p50_us'] for r in runs],
             'load_avg_1min': [r['load_avg_1min'] for r in runs],
+            'steal_percent': [r['steal_percent'] for r in runs],
             'accepted': [r['accepted'] for r in runs],
         }
         result['accepted'] = all(r['accepted'] for r in runs)

@@ -1,0 +1,43 @@
+"""Every benchmark script starts: ``--help`` exits 0 and describes it (a benchmark is not run in
+CI, so a crash in its argument parsing would otherwise go unnoticed until someone needs it),
+and the platform floor bench prints its JSON on a short run."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[2] / 'bench'
+SCRIPTS = sorted(p for p in BENCH.glob('*.py') if p.name != 'benchproc.py')
+
+
+def test_the_bench_folder_has_the_scripts_the_readme_lists():
+    readme = (BENCH / 'README.md').read_text()
+    assert SCRIPTS
+    for script in SCRIPTS:
+        assert f'`{script.name}`' in readme, f'{script.name} is not in bench/README.md'
+
+
+@pytest.mark.parametrize('script', SCRIPTS, ids=lambda p: p.name)
+def test_help_exits_0(script):
+    proc = subprocess.run([sys.executable, str(script), '--help'], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert 'usage:' in proc.stdout
+
+
+def test_platform_prints_the_floor_of_an_empty_loop():
+    proc = subprocess.run([sys.executable, str(BENCH / 'platform.py'), '--duration', '0.5',
+                           '--priority', '0'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    for mode in ('sleep', 'spin'):
+        m = out[mode]
+        assert 900 <= m['ticks'] <= 1001                # 0.5 s of 0.5 ms ticks, a few skipped
+        assert 0 <= m['lateness_us']['p50'] <= m['lateness_us']['p99'] <= m['lateness_us']['max']
+        assert len(m['worst_gaps']) == min(m['periods_gt_1ms'], 5)
+        assert m['steal_percent'] >= 0
+    assert out['spin']['spin_us'] == 100.0 and out['sleep']['spin_us'] == 0.0
