@@ -53,6 +53,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
+from benchproc import StealWindow  # noqa: E402
 from controller import (CONFIG, VENV_BIN, Processes, _cpu_s, _median, _node,  # noqa: E402
                         _point_from_cdr, _round, loop_figures)
 
@@ -418,6 +419,18 @@ def _check(value, op: str, target: float) -> dict:
     return {'value': value, 'target': f'{op} {target:g}', 'holds': holds}
 
 
+def claim_domain(requested: int | None) -> int:
+    """Discovery on the local host for this probe (as for the nodes) and a domain nobody uses:
+    ``requested``, or one picked by :func:`pick_domain`.  Raises RuntimeError if it is in use."""
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if requested is None:
+        return pick_domain()
+    if not domain_is_free(requested):
+        raise RuntimeError(f'domain {requested} is in use: pass another --domain-id')
+    return requested
+
+
 def node_params(specs) -> dict:
     """``['controller:busy_wait_s:=5e-05', ...]`` -> ``{'controller': ['busy_wait_s:=5e-05']}``."""
     out: dict = {}
@@ -512,13 +525,8 @@ def main(argv=None) -> int:
                              '(repeatable; a value the node\'s parameter file sets needs a file)')
     args = parser.parse_args(argv)
     node_params(args.param)                 # a bad spec stops here
-    os.environ.pop('ROS_LOCALHOST_ONLY', None)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # this probe, as the nodes
     try:
-        if args.domain_id is None:
-            args.domain_id = pick_domain()
-        elif not domain_is_free(args.domain_id):
-            raise RuntimeError(f'domain {args.domain_id} is in use: pass another --domain-id')
+        args.domain_id = claim_domain(args.domain_id)
     except RuntimeError as exc:
         print(json.dumps({'bench': 'graph', 'error': str(exc)}, indent=2))
         return 2

@@ -9,6 +9,14 @@ SCHED_FIFO ``--priority`` when permitted, else normal scheduling), for ``--durat
 - ``sleep``: sleeps to each deadline (the plant's and the controller's default);
 - ``spin``: sleeps to ``--spin-us`` before it, then spins (the nodes' ``busy_wait_s``).
 
+``--io`` adds a third mode, ``plant_io``: the same sleeping loop doing exactly the plant node's
+middleware work and nothing else — ``joint_states`` and ``ground_truth`` published every tick,
+``joint_states_absolute`` every 30 ticks and a 128 x 128 image every 10 (pre-serialized, as the
+node publishes them), one ``motor_torques`` taken every tick from a peer process that publishes
+them at 2 kHz and subscribes to the four streams (as the controller and the recorder do); no
+dynamics, no rendering.  Its ``cpu_percent`` (all threads) is what rclpy and the DDS cost the
+plant before it computes anything: the plant node's CPU minus it is the simulation's share.
+
 Per mode: ``lateness_us`` (wake-up minus deadline: p50, p99, p99_9, max), ``period_deviation_us``
 (``|period - 0.5 ms|``, as the controller reports it), ``periods_gt_1ms`` and
 ``periods_gt_1ms_per_1e5`` (what the graph bench counts as overruns), the longest gaps
@@ -31,8 +39,112 @@ from pprobot_model.timing import percentile, set_timer_slack_ns, sleep_until
 PERIOD_NS = 500_000
 
 
-def run(duration_s: float, spin_ns: int) -> dict:
-    """One loop of ``duration_s`` with a spin tail of ``spin_ns`` (0: sleep only)."""
+_PEER = r'''
+import sys, time, rclpy
+from rclpy.node import Node
+from geometry_msgs.msg import PointStamped
+from sensor_msgs.msg import Image, JointState
+from pprobot_interfaces import (ACTIVE_JOINTS, CAMERA_IMAGE, GROUND_TRUTH, JOINT_STATES,
+    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, command_qos, make_joint_state, sensor_qos)
+from rclpy.serialization import serialize_message
+rclpy.init()
+node = Node('platform_peer', namespace=NAMESPACE)
+subs = [node.create_subscription(t, n, lambda _: None, sensor_qos(), raw=True)
+        for t, n in ((JointState, JOINT_STATES), (PointStamped, GROUND_TRUTH),
+                     (JointState, JOINT_STATES_ABSOLUTE), (Image, CAMERA_IMAGE))]
+pub = node.create_publisher(JointState, MOTOR_TORQUES, command_qos())
+raw = serialize_message(make_joint_state(0, ACTIVE_JOINTS, effort=(0.0, 0.0, 0.0)))
+deadline = time.monotonic_ns()
+end = deadline + int(float(sys.argv[1]) * 1e9)
+while deadline < end:
+    deadline += 500_000
+    remaining = deadline - time.monotonic_ns()
+    if remaining > 0:
+        time.sleep(remaining * 1e-9)
+    pub.publish(raw)
+    for sub in subs:
+        while sub.handle.take_message(JointState, True) is not None:
+            pass
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
+class PlantIO:
+    """The plant node's per-tick middleware work (see the module docstring), in this process."""
+
+    def __init__(self, duration_s: float):
+        import subprocess
+
+        import rclpy
+        from geometry_msgs.msg import PointStamped
+        from rclpy.node import Node
+        from rclpy.serialization import serialize_message
+        from sensor_msgs.msg import Image, JointState
+
+        from pprobot_interfaces import (ACTIVE_JOINTS, ALL_JOINTS, CAMERA_IMAGE, GROUND_TRUTH,
+                                        JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES,
+                                        NAMESPACE, command_qos, make_image_buffer,
+                                        make_joint_state, position_to_point, sensor_qos)
+        from pprobot_interfaces.realtime import RawTemplate
+
+        domain = 141 + os.getpid() % 9             # free of the tests (1-100) and other benches
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+        env.pop('ROS_LOCALHOST_ONLY', None)
+        self.peer = subprocess.Popen([sys.executable, '-c', _PEER, str(duration_s + 20.0)], env=env,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)
+        os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+        os.environ.pop('ROS_LOCALHOST_ONLY', None)
+        rclpy.init(domain_id=domain)
+        self.node = Node('platform_io', namespace=NAMESPACE)
+        qos = sensor_qos()
+        self.pubs = [self.node.create_publisher(t, n, qos) for t, n in (
+            (JointState, JOINT_STATES), (PointStamped, GROUND_TRUTH),
+            (JointState, JOINT_STATES_ABSOLUTE), (Image, CAMERA_IMAGE))]
+        self.sub = self.node.create_subscription(JointState, MOTOR_TORQUES, lambda _: None,
+                                                 command_qos(), raw=True)
+        self.joints = RawTemplate(make_joint_state(0, ACTIVE_JOINTS, position=(0.0,) * 3),
+                                  lambda m, v: setattr(m, 'position', list(v)), 3)
+        self.absolute = RawTemplate(make_joint_state(0, ALL_JOINTS, position=(0.0,) * 6),
+                                    lambda m, v: setattr(m, 'position', list(v)), 6)
+
+        def set_point(m, v):
+            m.point.x, m.point.y, m.point.z = v
+        self.truth = RawTemplate(position_to_point((0.0, 0.0), 0), set_point, 3)
+        self.image = serialize_message(make_image_buffer(128, 128))
+        self.msg_type = JointState
+        self.k = 0
+        self.taken = 0
+        deadline = time.monotonic() + 20.0          # the peer publishes, discovery is done
+        while time.monotonic() < deadline and self.sub.handle.take_message(JointState, True) is None:
+            time.sleep(0.01)
+
+    def tick(self, stamp_ns: int) -> None:
+        if self.sub.handle.take_message(self.msg_type, True) is not None:
+            self.taken += 1
+        pub_j, pub_t, pub_a, pub_i = self.pubs
+        pub_j.publish(self.joints.fill(stamp_ns, (0.1, 0.2, 0.3)))
+        pub_t.publish(self.truth.fill(stamp_ns, (0.01, 0.02, 0.0)))
+        k = self.k
+        if k % 30 == 0:
+            pub_a.publish(self.absolute.fill(stamp_ns, (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)))
+        if k % 10 == 8:
+            pub_i.publish(bytes(self.image))
+        self.k = k + 1
+
+    def close(self) -> None:
+        import rclpy
+
+        from benchproc import stop
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+        stop(self.peer)
+
+
+def run(duration_s: float, spin_ns: int, work=None) -> dict:
+    """One loop of ``duration_s`` with a spin tail of ``spin_ns`` (0: sleep only); ``work(ns)``
+    runs every tick when given."""
     clock = time.monotonic_ns
     steal = StealWindow()
     cpu0 = time.process_time()
@@ -45,6 +157,8 @@ def run(duration_s: float, spin_ns: int) -> dict:
         deadline += PERIOD_NS
         now = sleep_until(deadline, spin_ns, clock)
         late.append(now - deadline)
+        if work is not None:
+            work(now)
         if prev is not None:
             period = now - prev
             dev.append(abs(period - PERIOD_NS))
@@ -75,6 +189,8 @@ def main(argv=None) -> int:
     parser.add_argument('--duration', type=float, default=30.0, help='per mode [s]')
     parser.add_argument('--mode', choices=('sleep', 'spin', 'both'), default='both')
     parser.add_argument('--spin-us', type=float, default=100.0, help='spin tail of --mode spin [µs]')
+    parser.add_argument('--io', action='store_true',
+                        help='also the plant_io mode: the plant node\'s middleware work, no simulation')
     parser.add_argument('--priority', type=int, default=50,
                         help='SCHED_FIFO priority (0: normal scheduling; the nodes use 50)')
     args = parser.parse_args(argv)
@@ -92,6 +208,13 @@ def main(argv=None) -> int:
     for mode in modes:
         spin_ns = int(args.spin_us * 1e3) if mode == 'spin' else 0
         out[mode] = dict(run(args.duration, spin_ns), spin_us=spin_ns / 1e3)
+    if args.io:
+        io = PlantIO(args.duration)
+        try:
+            out['plant_io'] = dict(run(args.duration, 0, io.tick), spin_us=0.0,
+                                   commands_taken_hz=round(io.taken / args.duration, 1))
+        finally:
+            io.close()
     out['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
     print(json.dumps(out, indent=2))
     return 0

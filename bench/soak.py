@@ -35,7 +35,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from graph import NODES, GraphRun, domain_is_free, pick_domain  # noqa: E402
+from graph import NODES, GraphRun, claim_domain  # noqa: E402
 
 MIB = 1024.0
 
@@ -168,15 +168,10 @@ def main(argv=None) -> int:
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS domain (default: a free one of 150-214)')
     args = parser.parse_args(argv)
-    os.environ.pop('ROS_LOCALHOST_ONLY', None)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # this probe, as the nodes
     if not (args.duration > 0 and args.every > 0 and args.segment > 0):
         parser.error('--duration, --every and --segment must be > 0')
     try:
-        if args.domain_id is None:
-            args.domain_id = pick_domain()
-        elif not domain_is_free(args.domain_id):
-            raise RuntimeError(f'domain {args.domain_id} is in use: pass another --domain-id')
+        args.domain_id = claim_domain(args.domain_id)
     except RuntimeError as exc:
         print(json.dumps({'bench': 'soak', 'error': str(exc)}, indent=2))
         return 2
