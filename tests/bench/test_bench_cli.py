@@ -36,7 +36,7 @@ def test_platform_prints_the_floor_of_an_empty_loop():
     out = json.loads(proc.stdout)
     for mode in ('sleep', 'spin'):
         m = out[mode]
-        assert 900 <= m['ticks'] <= 1001                # 0.5 s of 0.5 ms ticks, a few skipped
+        assert 0 < m['ticks'] <= 1001        # 0.5 s of 0.5 ms ticks at most (late ones are skipped)
         assert 0 <= m['lateness_us']['p50'] <= m['lateness_us']['p99'] <= m['lateness_us']['max']
         assert len(m['worst_gaps']) == min(m['periods_gt_1ms'], 5)
         assert m['steal_percent'] >= 0

@@ -216,11 +216,11 @@ def rig(ros_probe):
     feeder.stop()
 
 
-def control_values(diags):
-    """Key/values of the newest 'pprobot/controller: control' status, or {}."""
+def control_values(diags, name='pprobot/controller: control'):
+    """Key/values of the newest status ``name`` (default the control status), or {}."""
     for array in reversed(diags):
         for status in array.status:
-            if status.name == 'pprobot/controller: control':
+            if status.name == name:
                 return {kv.key: kv.value for kv in status.values}
     return {}
 
@@ -268,6 +268,10 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
     tau = latest_torque(probe, torques)
     assert max(abs(t) for t in tau) > 0.1                  # eq. 44 with a 4 px / 6 px error
     assert list(torques[-1].name) == list(ACTIVE_JOINTS)
+    # the loop's start (what pprobot report takes as t = 0): the first torque's stamp
+    first_ns = torques[0].header.stamp.sec * 10**9 + torques[0].header.stamp.nanosec
+    start_ns = int(control_values(diags, 'pprobot/controller: loop')['loop_start_stamp_ns'])
+    assert 0 < start_ns <= first_ns < start_ns + 500_000_000
 
     # the feeder is a Python thread of a busy test process: a late sample may cause an extra
     # damping or fault episode, so transitions are checked as increments, summed over the
