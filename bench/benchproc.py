@@ -8,7 +8,14 @@ import signal
 import subprocess
 from pathlib import Path
 
-__all__ = ['cpu_s', 'stop', 'steal_s', 'StealWindow']
+__all__ = ['cpu_s', 'stop', 'steal_s', 'StealWindow', 'DDS_PROFILE']
+
+DDS_PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'fastdds.xml'
+"""The rig's Fast DDS profile (fast re-discovery), as scripts/run_graph.sh uses it."""
+
+# every bench imports this module before it starts rclpy or a process: the bench itself and all
+# it starts run with the rig's profile, as the graph does (unless one is set already)
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(DDS_PROFILE))
 
 
 def cpu_s(pid: int) -> float:

@@ -101,8 +101,10 @@ unset ROS_LOCALHOST_ONLY
 if [[ $network == 1 ]]; then export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
 else export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; fi
 export PYTHONUNBUFFERED=1
-printf 'export ROS_DOMAIN_ID=%s\nexport ROS_AUTOMATIC_DISCOVERY_RANGE=%s\n' \
-    "$ROS_DOMAIN_ID" "$ROS_AUTOMATIC_DISCOVERY_RANGE" > "$log_dir/env.sh"
+# the rig's Fast DDS profile (fast re-discovery: see config/fastdds.xml) unless one is set
+export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$root/config/fastdds.xml}
+printf 'export ROS_DOMAIN_ID=%s\nexport ROS_AUTOMATIC_DISCOVERY_RANGE=%s\nexport FASTRTPS_DEFAULT_PROFILES_FILE=%s\n' \
+    "$ROS_DOMAIN_ID" "$ROS_AUTOMATIC_DISCOVERY_RANGE" "$FASTRTPS_DEFAULT_PROFILES_FILE" > "$log_dir/env.sh"
 
 declare -A package=([plant]=pprobot_sim [tracker]=pprobot_vision [controller]=pprobot_control
                     [reference]=pprobot_control)

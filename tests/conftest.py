@@ -97,6 +97,12 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.flaky(reruns=NODE_TEST_RERUNS, reruns_delay=1))
 
 
+# the rig's Fast DDS profile (config/fastdds.xml: fast re-discovery) for this process's probes
+# and every process a test starts, as scripts/run_graph.sh does
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE',
+                      str(Path(__file__).resolve().parent.parent / 'config' / 'fastdds.xml'))
+
+
 def make_ros_env() -> dict[str, str]:
     """A copy of ``os.environ`` for node processes on a new domain (see ``ros_env``)."""
     env = dict(os.environ)
