@@ -8,7 +8,7 @@ import signal
 import subprocess
 from pathlib import Path
 
-__all__ = ['cpu_s', 'stop', 'steal_s', 'StealWindow', 'DDS_PROFILE']
+__all__ = ['cpu_s', 'stop', 'steal_s', 'StealWindow', 'Machine', 'DDS_PROFILE']
 
 DDS_PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'fastdds.xml'
 """The rig's Fast DDS profile (fast re-discovery), as scripts/run_graph.sh uses it."""
@@ -51,6 +51,24 @@ class StealWindow:
         import time
         elapsed = max(time.monotonic() - self._t0, 1e-9)
         return round(100.0 * (steal_s() - self._s0) / (elapsed * (os.cpu_count() or 1)), 3)
+
+
+class Machine:
+    """The machine around a bench run, for its JSON's ``machine`` object.
+
+    ``figures`` holds ``cpus`` and ``load_avg_before`` (1-minute load average) from construction;
+    :meth:`finish` adds ``load_avg_after`` and ``steal_percent`` (:class:`StealWindow` over the
+    run) to the same dict, so a result that already holds it is complete.
+    """
+
+    def __init__(self):
+        self._steal = StealWindow()
+        self.figures = {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}
+
+    def finish(self) -> dict:
+        self.figures['load_avg_after'] = round(os.getloadavg()[0], 2)
+        self.figures['steal_percent'] = self._steal.percent()
+        return self.figures
 
 
 def stop(proc: subprocess.Popen, grace_s: tuple = (5.0, 3.0, 3.0)) -> int | None:

@@ -43,14 +43,12 @@ import argparse
 import json
 import math
 import os
-import signal
-import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from benchproc import StealWindow, cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
+from benchproc import Machine, cpu_s as _cpu_s, stop as _stop  # bench/ is on sys.path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
@@ -136,13 +134,12 @@ def _node(exe: str, *files, params=()):
 # --- measurement -----------------------------------------------------------------------------
 
 def _point_from_cdr(raw: bytes) -> tuple[int, float, float]:
-    """(stamp ns, x, y) of a serialized geometry_msgs/PointStamped (XCDR1, as rclpy writes it)."""
-    o = '<' if raw[1] == 1 else '>'
-    sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
-    pos = 16 + n
-    pos += -(pos - 4) % 8
-    x, y = struct.unpack_from(o + '2d', raw, pos)
-    return sec * 1_000_000_000 + nanosec, x, y
+    """(stamp ns, x, y) of a serialized geometry_msgs/PointStamped, read as the controller reads
+    it (:func:`pprobot_control.controller_node.parse_point_stamped`)."""
+    from pprobot_control.controller_node import parse_point_stamped
+
+    m = parse_point_stamped(raw)
+    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m.point.x, m.point.y
 
 
 def _median(values):
@@ -367,8 +364,8 @@ def main(argv=None) -> int:
     parser.add_argument('--domain-id', type=int, default=215 + os.getpid() % 17)
     args = parser.parse_args(argv)
     kinds = ('synthetic', 'graph') if args.mode == 'both' else (args.mode,)
-    steal = StealWindow()
-    result = {'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)},
+    machine = Machine()
+    result = {'machine': machine.figures,
               'duration_s': args.duration, 'experiment': args.experiment, 'params': args.param,
               'plant_params': args.plant_param}
     try:
@@ -381,8 +378,7 @@ def main(argv=None) -> int:
         result['error'] = str(exc)
         print(json.dumps(result, indent=2))
         return 2
-    result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
-    result['machine']['steal_percent'] = steal.percent()
+    machine.finish()
     ok = True
     if 'graph' in result:
         rate = result['graph']['loop'].get('mean_rate_hz') or 0.0

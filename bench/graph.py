@@ -53,7 +53,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from benchproc import StealWindow  # noqa: E402
+from benchproc import Machine  # noqa: E402
 from controller import (CONFIG, VENV_BIN, Processes, _cpu_s, _median, _node,  # noqa: E402
                         _point_from_cdr, _round, loop_figures)
 
@@ -83,27 +83,12 @@ def _stamp_of_cdr(raw: bytes) -> int:
 
 
 def joint_state_values(raw: bytes, field: int) -> tuple[float, ...]:
-    """``position`` (0), ``velocity`` (1) or ``effort`` (2) of a serialized JointState."""
-    o = '<' if raw[1] == 1 else '>'
-    u32 = struct.Struct(o + 'I')
-    pos = 12
-    pos += 4 + u32.unpack_from(raw, pos)[0]
-    pos += -(pos - 4) % 4
-    count = u32.unpack_from(raw, pos)[0]
-    pos += 4
-    for _ in range(count):
-        pos += -(pos - 4) % 4
-        pos += 4 + u32.unpack_from(raw, pos)[0]
-    for i in range(3):
-        pos += -(pos - 4) % 4
-        n = u32.unpack_from(raw, pos)[0]
-        pos += 4
-        if n:
-            pos += -(pos - 4) % 8
-        if i == field:
-            return struct.unpack_from(f'{o}{n}d', raw, pos)
-        pos += 8 * n
-    raise ValueError(field)
+    """``position`` (0), ``velocity`` (1) or ``effort`` (2) of a serialized JointState, read as
+    the controller reads it (:meth:`pprobot_control.controller_node.RawJointState.parse`)."""
+    from pprobot_control.controller_node import RawJointState
+
+    m = RawJointState.parse(raw)
+    return (m.position, m.velocity, m.effort)[field]
 
 
 # --- the run ----------------------------------------------------------------------------------
@@ -530,18 +515,16 @@ def main(argv=None) -> int:
     except RuntimeError as exc:
         print(json.dumps({'bench': 'graph', 'error': str(exc)}, indent=2))
         return 2
-    steal = StealWindow()
+    machine = Machine()
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
-              'domain_id': args.domain_id,
-              'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}
+              'domain_id': args.domain_id, 'machine': machine.figures}
     try:
         result.update(measure(args))
     except (RuntimeError, OSError) as exc:
         result['error'] = str(exc)
         print(json.dumps(result, indent=2))
         return 2
-    result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
-    result['machine']['steal_percent'] = steal.percent()
+    machine.finish()
     print(json.dumps(result, indent=2))
     return 0
 

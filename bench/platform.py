@@ -33,7 +33,7 @@ import os
 import sys
 import time
 
-from benchproc import StealWindow  # bench/ is on sys.path
+from benchproc import Machine, StealWindow  # bench/ is on sys.path
 from pprobot_model.timing import percentile, set_timer_slack_ns, sleep_until
 
 PERIOD_NS = 500_000
@@ -202,8 +202,9 @@ def main(argv=None) -> int:
             scheduling = f'SCHED_FIFO {args.priority}'
         except PermissionError:
             scheduling = 'normal (SCHED_FIFO refused)'
+    machine = Machine()
     out = {'bench': 'platform', 'period_us': PERIOD_NS / 1e3, 'scheduling': scheduling,
-           'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}
+           'machine': machine.figures}
     modes = ('sleep', 'spin') if args.mode == 'both' else (args.mode,)
     for mode in modes:
         spin_ns = int(args.spin_us * 1e3) if mode == 'spin' else 0
@@ -215,7 +216,7 @@ def main(argv=None) -> int:
                                    commands_taken_hz=round(io.taken / args.duration, 1))
         finally:
             io.close()
-    out['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
+    machine.finish()
     print(json.dumps(out, indent=2))
     return 0
 

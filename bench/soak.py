@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -35,7 +34,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
-from benchproc import StealWindow  # noqa: E402
+from benchproc import Machine  # noqa: E402
 from graph import NODES, GraphRun, claim_domain  # noqa: E402
 
 MIB = 1024.0
@@ -179,9 +178,9 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix='bench_soak_'))
     bag = work / 'bag' if args.record else None
     result = {'bench': 'soak', 'duration_s': args.duration, 'experiment': args.experiment,
-              'recording': args.record, 'domain_id': args.domain_id, 'log_dir': str(work),
-              'machine': {'cpus': os.cpu_count(), 'load_avg_before': round(os.getloadavg()[0], 2)}}
-    steal = StealWindow()
+              'recording': args.record, 'domain_id': args.domain_id, 'log_dir': str(work)}
+    machine = Machine()
+    result['machine'] = machine.figures
     run = GraphRun(args.experiment, args.domain_id, work, bag, streams=())
     code = 0
     try:
@@ -207,8 +206,7 @@ def main(argv=None) -> int:
         result['processes'] = sorted(expected)
     if bag is not None and not args.keep_bag:
         shutil.rmtree(bag, ignore_errors=True)
-    result['machine']['load_avg_after'] = round(os.getloadavg()[0], 2)
-    result['machine']['steal_percent'] = steal.percent()
+    machine.finish()
     print(json.dumps(result, indent=2))
     return code
 

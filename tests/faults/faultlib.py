@@ -22,6 +22,10 @@ from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from pprobot_control.controller_node import RawJointState, parse_point_stamped
+from pprobot_interfaces import MessageRejected
+from pprobot_interfaces.realtime import PolledCallbackGroup
+
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'
 VENV_BIN = Path(sys.executable).parent
@@ -51,60 +55,13 @@ def stamp_of_cdr(raw: bytes) -> int:
 
 
 def point_of_cdr(raw: bytes) -> tuple[float, float]:
-    """``(point.x, point.y)`` of a serialized ``geometry_msgs/PointStamped``."""
-    o = '<' if raw[1] == 1 else '>'
-    n = struct.unpack_from(o + 'I', raw, 12)[0]
-    pos = 16 + n
-    pos += -(pos - 4) % 8
-    return struct.unpack_from(o + '2d', raw, pos)
-
-
-def joint_state_of_cdr(raw: bytes) -> tuple[list[str], tuple, tuple, tuple]:
-    """``(name, position, velocity, effort)`` of a serialized ``sensor_msgs/JointState``."""
-    o = '<' if raw[1] == 1 else '>'
-    u32 = struct.Struct(o + 'I')
-    pos = 12
-    pos += 4 + u32.unpack_from(raw, pos)[0]
-    pos += -(pos - 4) % 4
-    count = u32.unpack_from(raw, pos)[0]
-    pos += 4
-    names = []
-    for _ in range(count):
-        pos += -(pos - 4) % 4
-        n = u32.unpack_from(raw, pos)[0]
-        names.append(raw[pos + 4:pos + 3 + n].decode())
-        pos += 4 + n
-    fields = []
-    for _ in range(3):
-        pos += -(pos - 4) % 4
-        n = u32.unpack_from(raw, pos)[0]
-        pos += 4
-        if n:
-            pos += -(pos - 4) % 8
-        fields.append(struct.unpack_from(f'{o}{n}d', raw, pos))
-        pos += 8 * n
-    return names, fields[0], fields[1], fields[2]
+    """``(point.x, point.y)`` of a serialized ``geometry_msgs/PointStamped`` (the controller's
+    reader, :func:`pprobot_control.controller_node.parse_point_stamped`)."""
+    point = parse_point_stamped(raw).point
+    return point.x, point.y
 
 
 # --- the monitor ----------------------------------------------------------------------------------
-
-def _polled_group():
-    from rclpy.callback_groups import CallbackGroup
-
-    class Polled(CallbackGroup):
-        """Subscriptions the monitor takes from itself: an executor never runs them."""
-
-        def can_execute(self, entity) -> bool:
-            return False
-
-        def beginning_execution(self, entity) -> bool:
-            return False
-
-        def ending_execution(self, entity) -> None:
-            pass
-
-    return Polled()
-
 
 class Status(NamedTuple):
     """One ``diagnostic_msgs/DiagnosticStatus`` as the monitor received it."""
@@ -159,7 +116,7 @@ class Monitor:
                                         MOTOR_TORQUES, REFERENCE_PX, latched_qos)
 
         self.probe = probe
-        group = _polled_group()
+        group = PolledCallbackGroup()
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                           reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
@@ -168,9 +125,9 @@ class Monitor:
                  'vision': (PointStamped, END_EFFECTOR_PX, deep, point_of_cdr),
                  'reference': (PointStamped, REFERENCE_PX, latched_qos(), point_of_cdr),
                  'torques': (JointState, MOTOR_TORQUES, deep,
-                             lambda raw: joint_state_of_cdr(raw)[3]),
+                             lambda raw: RawJointState.parse(raw).effort),
                  'joint_states': (JointState, JOINT_STATES, deep,
-                                  lambda raw: joint_state_of_cdr(raw)[1])}
+                                  lambda raw: RawJointState.parse(raw).position)}
         self._subs = {}
         for name in streams:
             msg_type, topic, qos, parse = table[name]
@@ -192,7 +149,7 @@ class Monitor:
                 raw = r[0]
                 try:
                     out.append((r[1]['received_timestamp'], stamp_of_cdr(raw), parse(raw)))
-                except (struct.error, IndexError, UnicodeDecodeError):
+                except (MessageRejected, struct.error, IndexError):
                     self.unreadable += 1       # a test's own hostile bytes
         while (r := self._diag.handle.take_message(self._diag_type, False)) is not None:
             msg, rx = r[0], time.time_ns()
