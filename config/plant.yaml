@@ -32,3 +32,22 @@
     # with its brakes engaged (the load torque would otherwise push it to a mechanical stop before
     # the controller starts); a later watchdog trip only zeroes the torque
     brake_until_first_command: true
+    # [-] lockstep simulated time (scripts/run_graph.sh --lockstep sets it through
+    # config/lockstep.yaml): publish /clock, step a tick only once the torque computed from it
+    # (and at a delivery tick the tracker's pixel) has arrived; read-only while running
+    lockstep: false
+    # [s] lockstep: wall time without the awaited input after which the plant logs what it waits
+    # for (also in /diagnostics) and applies lockstep_on_timeout
+    lockstep_timeout_s: 5.0
+    # [-] lockstep: zero_torque (step with zero torque, as the watchdog would, at wall-clock pace
+    # until the peer answers again) or stop (end the run, exit code 1)
+    lockstep_on_timeout: zero_torque
+    # [s] lockstep: publish the tick's samples again after this much wall time without an answer
+    # (a peer matched late, a sample lost)
+    lockstep_resend_s: 0.25
+    # [-] lockstep: subscribers joint_states must have before tick 0 (the controller; 2 when a
+    # recorder must see tick 0: run_graph.sh --record sets it)
+    lockstep_start_subscribers: 1
+    # [s] end the run after this much simulated time (exit code 0, real-time factor logged);
+    # 0 = until stopped.  run_graph.sh --lockstep --duration S sets it
+    stop_after_s: 0.0

@@ -11,6 +11,13 @@
 # file per process in the log directory, plus `pids` (name and process id of every process
 # started) and `env.sh` (the ROS environment of the run, to source in another shell).
 #
+# Two modes of time. Real time (default): the nodes pace themselves on wall-clock deadlines, as
+# the rig does, and --duration counts wall-clock seconds. --lockstep: config/lockstep.yaml goes
+# last, the plant owns simulated time (/clock) and steps a tick only when the controller's torque
+# for it has arrived; --duration then counts simulated seconds (the plant stops itself after
+# them, printing the real-time factor) and the recorder subscribes reliably (every tick in the
+# bag). A lockstep run computes what `pprobot experiment --vision rendered` computes.
+#
 # Health check: within --health-timeout seconds every node started must publish its streams
 # (pprobot health); otherwise everything is stopped and the failing node is named. During the
 # run, a process that exits ends the run: everything is stopped and the script exits non-zero
@@ -23,7 +30,8 @@
 # Usage: scripts/run_graph.sh [options]
 #   --config-dir DIR       parameter files (default: config/ of this repository)
 #   --experiment FILE|NAME overlay applied last (NAME: DIR/experiments/NAME.yaml), e.g. paper
-#   --duration S           run for S seconds (default: until Ctrl-C)
+#   --duration S           run for S seconds (simulated seconds with --lockstep; default: until Ctrl-C)
+#   --lockstep             lockstep simulated time (see above)
 #   --record BAG           record every /pprobot topic and /diagnostics into BAG (must not exist)
 #   --storage mcap|sqlite3 storage of the bag (default mcap)
 #   --log-dir DIR          log files (default: log/run_graph/<date-time>)
@@ -48,6 +56,7 @@ network=0
 health_timeout=10
 venv=$root/.venv
 extra_ros_args=()
+lockstep=0
 declare -A enabled=([plant]=1 [tracker]=1 [controller]=1 [reference]=1)
 
 die_usage() { echo "run_graph: $*" >&2; exit 2; }
@@ -58,6 +67,7 @@ while [[ $# -gt 0 ]]; do
         --config-dir) need_value "$@"; config_dir=$2; shift 2 ;;
         --experiment) need_value "$@"; experiment=$2; shift 2 ;;
         --duration) need_value "$@"; duration=$2; shift 2 ;;
+        --lockstep) lockstep=1; shift ;;
         --record) need_value "$@"; record=$2; shift 2 ;;
         --storage) need_value "$@"; storage=$2; shift 2 ;;
         --log-dir) need_value "$@"; log_dir=$2; shift 2 ;;
@@ -94,6 +104,20 @@ if [[ -n $record && -e $record ]]; then die_usage "$record exists: not overwriti
 log_dir=${log_dir:-$root/log/run_graph/$(date +%Y%m%d-%H%M%S)}
 mkdir -p "$log_dir"
 log_dir=$(cd "$log_dir" && pwd)
+record_args=()
+if [[ $lockstep == 1 ]]; then
+    [[ -f $config_dir/lockstep.yaml ]] || die_usage "no $config_dir/lockstep.yaml"
+    # the run's own overlay: the plant stops after --duration simulated seconds and waits for
+    # the recorder too before tick 0
+    {
+        echo "/**/plant:"
+        echo "  ros__parameters:"
+        echo "    stop_after_s: ${duration:-0.0}"
+        echo "    lockstep_start_subscribers: $(( ${#record} > 0 ? 2 : 1 ))"
+    } > "$log_dir/lockstep-run.yaml"
+    params+=(--params-file "$config_dir/lockstep.yaml" --params-file "$log_dir/lockstep-run.yaml")
+    record_args=(--lockstep)
+fi
 
 # --- environment of every process: own domain, local-host discovery unless --network --------
 export ROS_DOMAIN_ID=$domain_id
@@ -228,7 +252,7 @@ fail() {  # fail MESSAGE...: stop everything, print, exit 1
 echo "run_graph: ROS_DOMAIN_ID=$ROS_DOMAIN_ID discovery=$ROS_AUTOMATIC_DISCOVERY_RANGE logs=$log_dir"
 if [[ -n $record ]]; then
     pprobot_cmd
-    start recorder "${cmd[@]}" record "$record" --storage "$storage"
+    start recorder "${cmd[@]}" record "$record" --storage "$storage" "${record_args[@]}"
     # the recorder subscribes before the first node publishes
     for _ in $(seq 100); do
         if grep -q 'topics subscribed' "$log_dir/recorder.log" 2> /dev/null; then break; fi
@@ -253,8 +277,17 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
     setsid env --default-signal=INT "${cmd[@]}" health --nodes "${nodes[@]}" --timeout "$health_timeout" \
         > "$health_out" 2>&1 < /dev/null &
     health_pid=$!
+    plant_done() {  # lockstep: the plant ended its run (stop_after_s) with code 0
+        [[ $lockstep == 1 && $gone == plant ]] || return 1
+        reap plant
+        [[ ${status_of[plant]} == 0 ]]
+    }
     while alive "$health_pid"; do
         died
+        if plant_done; then
+            kill -s TERM -- "-$health_pid" 2> /dev/null || true
+            break
+        fi
         if [[ -n $gone || $interrupted == 1 ]]; then
             kill -s TERM -- "-$health_pid" 2> /dev/null || true
             wait "$health_pid" 2> /dev/null || true
@@ -272,6 +305,9 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
     health_rc=0
     wait "$health_pid" || health_rc=$?
     cat "$health_out" || true
+    if plant_done; then
+        health_rc=0      # a short lockstep run may end before the check does
+    fi
     if [[ $health_rc != 0 ]]; then
         bad=$(sed -n 's/^unhealthy: \([a-z]*\):.*/\1/p' "$health_out" | tr '\n' ' ') || true
         died
@@ -279,7 +315,7 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
         [[ -z $gone ]] || report_dead $gone
         fail "health check failed: ${gone:+exited: $gone; }not publishing: ${bad:-unknown}"
     fi
-    if [[ -n $record ]]; then
+    if [[ -n $record ]] && ! plant_done; then
         # the recorder must receive what the nodes publish (DDS discovery can lag under load)
         read -r -a streams <<< "$(sed -n 's/^healthy: [a-z]*: \(.*\) (after .*/\1/p' "$health_out" \
             | tr '\n' ' ')" || true
@@ -301,6 +337,25 @@ fi
 echo "run_graph: all up: ${names[*]}${duration:+ (running ${duration} s)}"
 
 # --- run (the duration counts from here) ------------------------------------------------------
+if [[ $lockstep == 1 && -n $duration && ${enabled[plant]} == 1 ]]; then
+    # the plant ends the run after --duration simulated seconds; the others are stopped after it
+    while [[ $interrupted == 0 ]]; do
+        died
+        if [[ " $gone " == *" plant "* ]]; then
+            reap plant
+            [[ ${status_of[plant]} == 0 ]] || { report_dead plant; fail "plant ended with code ${status_of[plant]}"; }
+            break
+        fi
+        if [[ -n $gone ]]; then
+            # shellcheck disable=SC2086
+            report_dead $gone
+            fail "$gone died during the run"
+        fi
+        nap 0.2
+    done
+    grep -o 'lockstep: .*real-time factor [0-9.]*' "$log_dir/plant.log" | sed 's/^/run_graph: /' || true
+    interrupted=1    # the run is over: straight to the stop
+fi
 if [[ -n $duration ]]; then
     whole=${duration%.*}
     frac=${duration#"$whole"}; frac=${frac#.}000000; frac=${frac:0:6}

@@ -42,6 +42,7 @@ def test_given_the_paper_files_then_the_setup_has_the_papers_gains_and_reference
     assert paper_setup.reference.frequency_hz == (0.2, 0.4)
     assert paper_setup.duration_s == 20.0 and paper_setup.warmup_s == 5.0
     assert [Path(f).name for f in paper_setup.files] == ['rig.yaml', 'controller.yaml', 'reference.yaml',
+                                                         'plant.yaml', 'vision.yaml',
                                                          'paper.yaml']
     no_ki = load_experiment(EXPERIMENTS / 'paper_no_integral.yaml')
     assert no_ki.controller.ki == (0.0, 0.0) and no_ki.controller.kp == (0.22, 0.22)

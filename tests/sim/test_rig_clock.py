@@ -49,10 +49,10 @@ def test_given_random_commands_when_stepped_then_trajectory_equals_a_bare_plant(
             held = tuple(rnd.uniform(-1.5, 1.5) for _ in range(3))
             clock.feed(held)
         clock.begin_tick()
-        assert clock.tau == held
         # the sensors read between begin and end are the state at t_k
         assert clock.plant.incremental_encoders() == plant.incremental_encoders()
         clock.end_tick()
+        assert clock.tau == held          # the torque held during the tick just stepped
         plant.step(held)
         assert clock.plant.state == plant.state, k
     assert clock.k == plant.ticks == 3000
@@ -232,8 +232,8 @@ def test_given_commands_stop_when_older_than_the_timeout_then_zero_torque_until_
     assert clock.watchdog.state == TRIPPED and clock.watchdog.trips == 1
     clock.feed(tau)
     clock.begin_tick()
-    assert clock.tau == tau and clock.watchdog.state == ACTIVE
     clock.end_tick()
+    assert clock.tau == tau and clock.watchdog.state == ACTIVE
     assert clock.watchdog.trips == 1
 
 

@@ -24,6 +24,14 @@ never executable.  A runtime parameter change is validated by a
 :class:`~pprobot_interfaces.parameters.ParameterGuard` and handed over as one new frozen
 configuration, which the loop swaps in between two ticks.
 
+In lockstep (``lockstep: true``, with the plant's) the node does not pace itself: it waits on its
+subscriptions and computes tick ``k`` the moment it holds everything the tick needs, through
+:class:`pprobot_model.lockstep.LockstepInputs` (the offline experiment's own feeder, so the two
+compute the same torques); it answers every tick, zero while it waits for its first inputs,
+stamped with the tick's simulated time, and answers a tick the plant sends again with the same
+torque.  Timeouts then count simulated time.  The streams are reliable
+(:func:`~pprobot_interfaces.contract.lockstep_qos`).
+
 Before the loop starts the node logs the Proposition 2 verdict (eq. 47-48) for its gains on the
 rig of its parameter files (about 3 s: the workspace is scanned; ``check_gains_at_start:=false``
 skips it).  Parameters: :data:`NODE_PARAMS` (the law's from ``config/controller.yaml``, L, beta
@@ -57,8 +65,10 @@ from pprobot_interfaces import (
     make_diagnostic_status, make_joint_state, point_to_pixel, sensor_qos,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
-from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, apply_realtime_priority,
-                                         run_polled_node)
+from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos, stream_qos, torque_qos
+from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, Waiter,
+                                         apply_realtime_priority, run_polled_node)
+from pprobot_model.lockstep import LockstepInputs
 from pprobot_model.control_law import CONTROLLER_PARAMS
 from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
 from pprobot_model.timing import LoopStats, set_realtime_priority
@@ -84,16 +94,20 @@ NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
               0, 99),
     ParamSpec('check_gains_at_start', 'bool',
               'evaluate and log Proposition 2 (eq. 47-48) before the loop starts, ~3 s [-]'),
+    ParamSpec('lockstep', 'bool',
+              'lockstep simulated time: compute each tick when its inputs have arrived, paced by '
+              'the plant, instead of on wall-clock deadlines [-]'),
 )
 """Every parameter of the node: the law's, the mode machine's, the rig's timing, the node's own."""
 
 NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
                                  'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-                                 'realtime_priority': 50, 'check_gains_at_start': True}
+                                 'realtime_priority': 50, 'check_gains_at_start': True,
+                                 'lockstep': False}
 """Defaults of the parameters the files may omit (the law's have none: config/controller.yaml)."""
 
-_READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'diagnostics_period_s',
-              'check_gains_at_start')
+_READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'timing.absolute_period_s',
+              'timing.vision_delay_s', 'diagnostics_period_s', 'check_gains_at_start', 'lockstep')
 _INPUTS = {'joint_states': JOINT_STATES, 'absolute': JOINT_STATES_ABSOLUTE,
            'vision': END_EFFECTOR_PX, 'reference': REFERENCE_PX}
 _REFERENCE_POLL_TICKS = 8
@@ -320,19 +334,23 @@ class ControllerNode(Node):
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self.pacer = DeadlineClock(self.period_ns, int(round(values['busy_wait_s'] * 1e9)))
 
+        self.lockstep = values['lockstep']
+        self.exit_code = 0
         polled = PolledCallbackGroup()
         throttle = values['reject_warn_throttle_s']
         self._streams = {}
+        lockstep = self.lockstep
         for name, topic, msg_type, qos in (
-                ('joint_states', JOINT_STATES, JointState, sensor_qos()),
-                ('absolute', JOINT_STATES_ABSOLUTE, JointState, sensor_qos()),
-                ('vision', END_EFFECTOR_PX, PointStamped, sensor_qos()),
-                ('reference', REFERENCE_PX, PointStamped, latched_qos())):
+                ('joint_states', JOINT_STATES, JointState, stream_qos(lockstep)),
+                ('absolute', JOINT_STATES_ABSOLUTE, JointState, stream_qos(lockstep)),
+                ('vision', END_EFFECTOR_PX, PointStamped, stream_qos(lockstep)),
+                ('reference', REFERENCE_PX, PointStamped, reference_qos(lockstep))):
             sub = self.create_subscription(msg_type, topic, lambda msg: None, qos,
                                            callback_group=polled, raw=True)
             self._streams[name] = _Stream(name, topic, sub, msg_type, throttle)
         self._torque_raw = RawTorques()
-        self._pub_torque = self.create_publisher(JointState, MOTOR_TORQUES, command_qos())
+        self._pub_torque = self.create_publisher(JointState, MOTOR_TORQUES, torque_qos(lockstep))
+        self.inputs: LockstepInputs | None = None
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
 
         window = max(16, int(round(self.diagnostics_period_s * 1e9 / self.period_ns)))
@@ -380,6 +398,8 @@ class ControllerNode(Node):
             self._apply_realtime(priority)
 
     def _apply_realtime(self, priority: int) -> None:
+        if self.lockstep:       # no deadline to keep: normal scheduling (see run_lockstep)
+            return
         apply_realtime_priority(self.get_logger(), priority)
 
     @property
@@ -424,9 +444,14 @@ class ControllerNode(Node):
     def stop(self) -> None:
         """Ask :meth:`run` to return after the current tick (thread-safe, signal-safe)."""
         self._stop.set()
+        waiter = getattr(self, '_waiter', None)
+        if waiter is not None:
+            waiter.wake()
 
     def run(self) -> None:
         """Run the 2 kHz loop until :meth:`stop` or the context's shutdown."""
+        if self.lockstep:
+            return self.run_lockstep()
         set_timer_slack_ns(1000)
         if self._config_used[3] > 0:
             self._apply_realtime(self._config_used[3])
@@ -491,6 +516,98 @@ class ControllerNode(Node):
                         self._diag_job = None
         finally:
             handles.close()
+
+    def run_lockstep(self) -> None:
+        """Lockstep: compute each tick once its inputs are held, until :meth:`stop`.
+
+        At normal scheduling whatever ``realtime_priority`` says (no deadline to keep).
+        """
+        gc.collect()
+        gc.freeze()
+        core = self.core
+        inputs = self.inputs = LockstepInputs(core, core.config.schedule(), SIM_EPOCH_NS)
+        pub, raw = self._pub_torque, self._torque_raw
+        streams = self._streams
+        self._waiter = Waiter(self, [st.sub for st in streams.values()])
+        poll = self._make_lockstep_poll(inputs)
+        diag_period_ns = int(round(self.diagnostics_period_s * 1e9))
+        start = time.monotonic_ns()
+        next_diag = start + diag_period_ns
+        self._diag_window = (start, time.process_time(), 0, 0, 0)
+        ctx, stop = self.context, self._stop
+        while not stop.is_set() and ctx.ok():
+            resend = poll()
+            while inputs.ready():
+                built = self._config_next
+                if built is not self._config_used:
+                    self._take_config(built)
+                k, tau = inputs.step()
+                stamp = inputs.stamp_ns(k)
+                self.tick_now_ns = stamp
+                pub.publish(raw.fill(stamp, tau))
+                if not self.published:
+                    self.loop_start_stamp_ns = stamp
+                self.published += 1
+                self.ticks += 1
+                resend = False
+            if resend and inputs.last_tick is not None:
+                pub.publish(raw.fill(inputs.stamp_ns(inputs.last_tick), inputs.last_tau))
+            now = time.monotonic_ns()
+            if now >= next_diag:
+                next_diag = now + diag_period_ns
+                for _ in self._diagnostics_job(now):
+                    pass
+            if not inputs.ready():
+                self._waiter.wait(0.1)
+
+    def _make_lockstep_poll(self, inputs: LockstepInputs):
+        """The lockstep input stage: ``poll() -> bool`` takes every queued sample of every input
+        and offers it to ``inputs`` (a pixel that is NaN is the tracker's "lost" answer); True
+        when the plant sent the last computed tick again (it did not get its torque)."""
+        streams = self._streams
+        js, ab, vi, rf = (streams[n] for n in ('joint_states', 'absolute', 'vision', 'reference'))
+        read_js, read_ab = RawJointState(ACTIVE_JOINTS).read, RawJointState(ALL_JOINTS).read
+        reject = self._reject
+
+        def points(stream):
+            take = stream.sub.handle.take_message
+            while (taken := take(PointStamped, True)) is not None:
+                stream.taken += 1
+                try:
+                    m = parse_point_stamped(taken[0])
+                    stamp = check_stamp(m.header.stamp)
+                    if math.isnan(m.point.x) and math.isnan(m.point.y) and stream is vi:
+                        yield None, stamp
+                    else:
+                        yield point_to_pixel(m, CAMERA_FRAME).tolist(), stamp
+                except MessageRejected as exc:
+                    reject(stream, exc)
+
+        def joints(stream, read):
+            take = stream.sub.handle.take_message
+            while (taken := take(JointState, True)) is not None:
+                stream.taken += 1
+                try:
+                    yield read(taken[0])
+                except MessageRejected as exc:
+                    reject(stream, exc)
+
+        def poll() -> bool:
+            resend = False
+            for theta, stamp in joints(js, read_js):
+                if inputs.last_tick is not None and stamp == inputs.stamp_ns(inputs.last_tick):
+                    resend = True
+                else:
+                    inputs.offer_joint_state(theta, stamp)
+            for angles, stamp in joints(ab, read_ab):
+                inputs.offer_absolute(angles[:3], angles[3:], stamp)
+            for Xi, stamp in points(vi):
+                inputs.offer_vision(Xi, stamp)
+            for Xi, stamp in points(rf):
+                inputs.offer_reference(Xi, stamp)
+            return resend
+
+        return poll
 
     def _reject(self, stream: _Stream, exc: MessageRejected) -> None:
         if stream.rejects.record(exc):
@@ -613,6 +730,10 @@ class ControllerNode(Node):
         values.update(core.counters)
         if core.singular_reason:
             values['singular_reason'] = core.singular_reason
+        values['lockstep'] = self.lockstep
+        if self.inputs is not None:
+            values['lockstep_waiting_for'] = self.inputs.missing()
+            values.update((f'lockstep_{k}', v) for k, v in self.inputs.counters.items())
         for stream in self._streams.values():
             counts = stream.rejects.counts
             values[f'{stream.name}_taken'] = stream.taken

@@ -20,6 +20,12 @@ holds the value at ``t = 0``; it then drops its ``motor_torques`` subscription (
 restart later does not restart the reference).  With ``start_on_first_command: false`` the
 origin is the node's own start.
 
+In lockstep (``lockstep: true``, which needs ``use_sim_time: true``) the origin is the
+simulated time of tick 0 (:data:`~pprobot_interfaces.contract.SIM_EPOCH_NS`) and every
+set-point is published one segment ahead, stamped with the instant it takes effect
+(:func:`pprobot_model.reference.set_points`, the offline experiment's own): the controller
+applies it at that tick whatever the delays of this node.  QoS then keeps the last 10.
+
 Every parameter of :data:`~pprobot_model.reference.REFERENCE_PARAMS` is changeable at runtime
 (validated by a :class:`~pprobot_interfaces.parameters.ParameterGuard`, refused with the reason
 otherwise).  A change of ``kind``, ``frequency_hz`` or ``step_time_s`` restarts the reference
@@ -45,43 +51,40 @@ from sensor_msgs.msg import JointState
 
 from pprobot_interfaces import (
     CAMERA_FRAME, DIAGNOSTICS, MOTOR_TORQUES, NAMESPACE, REFERENCE_NODE, REFERENCE_PX,
-    command_qos, diagnostic_name, diagnostics_qos, fill_point, latched_qos,
+    command_qos, diagnostic_name, diagnostics_qos, fill_point,
     make_diagnostic_array, make_diagnostic_status,
 )
+from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos
+from rclpy.clock import Clock, ClockType
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
-from pprobot_model.reference import REFERENCE_PARAMS, Reference, ReferenceConfig
+from pprobot_model.reference import (REFERENCE_PARAMS, Reference, ReferenceConfig, segment_value,
+                                     set_points)
 
 __all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segment_value', 'main']
 
 NODE_PARAMS: tuple[ParamSpec, ...] = REFERENCE_PARAMS + (
     ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
               0.0, 3600.0, True),
+    ParamSpec('lockstep', 'bool',
+              'lockstep simulated time: publish each set-point one segment ahead, stamped with '
+              'the simulated instant it takes effect (needs use_sim_time) [-]'),
     ParamSpec('start_on_first_command', 'bool',
               'true: the time origin is the first motor_torques received (the closed loop\'s '
               'start); false: the node\'s start [-]'),
 )
 """Every parameter of the node: the reference's, then the node's own."""
 
-NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0, 'start_on_first_command': True}
+NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0, 'start_on_first_command': True,
+                                 'lockstep': False}
 """Defaults of the node's own parameters (the reference's come from config/reference.yaml)."""
 
 RESTARTING = ('kind', 'frequency_hz', 'step_time_s')
 """Parameters whose change restarts the reference's time origin."""
 
 _NS = 1_000_000_000
-
-
-def segment_value(reference: Reference, t_s: float) -> tuple[float, float]:
-    """The value ``X_i*`` [px] held from ``t_s`` [s] until the next change.
-
-    Evaluated in the middle of the segment, so a change instant that floating point puts a
-    hair early or late never yields the previous segment's value.
-    """
-    t_next = reference.next_change_s(t_s)
-    t_eval = t_s if math.isinf(t_next) else 0.5 * (t_s + t_next)
-    x, y = reference.at(t_eval)
-    return float(x), float(y)
+_AHEAD_CHECK_S = 0.01
+"""Lockstep: how often (wall time) the node checks whether the next set-point is due out [s]."""
 
 
 class ReferenceNode(Node):
@@ -101,13 +104,18 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__(REFERENCE_NODE, namespace=NAMESPACE, **kwargs)
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS,
-                                  read_only=('diagnostics_period_s', 'start_on_first_command'))
+                                  read_only=('diagnostics_period_s', 'start_on_first_command',
+                                             'lockstep'))
+        self.lockstep = values['lockstep']
+        if self.lockstep and not self.get_parameter('use_sim_time').value:
+            raise ParameterError('lockstep', 'lockstep needs use_sim_time: true (the set-points '
+                                 'are timed in simulated time)')
         self.reference = Reference(ReferenceConfig.from_params(values))
         self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
         self._clock = self.get_clock()
         self._msg = PointStamped()
         self._msg.header.frame_id = CAMERA_FRAME
-        self._pub = self.create_publisher(PointStamped, REFERENCE_PX, latched_qos())
+        self._pub = self.create_publisher(PointStamped, REFERENCE_PX, reference_qos(self.lockstep))
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._timer = None
         self.publications = 0
@@ -115,11 +123,21 @@ class ReferenceNode(Node):
         self.value_px: tuple[float, float] = (math.nan, math.nan)
         self.next_change_s = math.inf
         self.t0_ns = self._clock.now().nanoseconds
-        # waiting for the loop: the first motor_torques (raw: nothing is decoded) sets the origin
-        self._start_sub = (self.create_subscription(JointState, MOTOR_TORQUES, self._on_first_command,
-                                                    command_qos(), raw=True)
-                           if values['start_on_first_command'] else None)
-        self._publish_segment(0.0, self.t0_ns)
+        self._start_sub = None
+        if self.lockstep:
+            self.t0_ns = SIM_EPOCH_NS
+            self._ahead = set_points(self.reference, self.t0_ns)
+            self._queued: list = []          # published set-points not yet in force
+            self._publish_ahead()
+            self._ahead_timer = self.create_timer(_AHEAD_CHECK_S, self._publish_ahead,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            # waiting for the loop: the first motor_torques (raw: nothing is decoded) sets the origin
+            self._start_sub = (self.create_subscription(JointState, MOTOR_TORQUES,
+                                                        self._on_first_command, command_qos(),
+                                                        raw=True)
+                               if values['start_on_first_command'] else None)
+            self._publish_segment(0.0, self.t0_ns)
         self._diag_timer = self.create_timer(values['diagnostics_period_s'],
                                              self._publish_diagnostics)
         self.get_logger().info(f'{self._describe()} -> {self._pub.topic_name}')
@@ -144,6 +162,26 @@ class ReferenceNode(Node):
         self.next_change_s = ref.next_change_s(t_s)
         self._arm()
 
+    def _publish_ahead(self) -> None:
+        """Lockstep: publish set-points until one not yet in force is out (one segment ahead)."""
+        now_ns = self._clock.now().nanoseconds
+        while self._queued and self._queued[0][0] <= now_ns:
+            self.value_px = self._queued.pop(0)[1]
+        while len(self._queued) < 1:
+            item = next(self._ahead, None)
+            if item is None:
+                break
+            stamp_ns, value = item
+            fill_point(self._msg, value, stamp_ns)
+            self._pub.publish(self._msg)
+            self.publications += 1
+            if stamp_ns <= now_ns or self.publications == 1:
+                self.value_px = value
+            else:
+                self._queued.append(item)
+        self.next_change_s = ((self._queued[0][0] - self.t0_ns) / _NS if self._queued
+                              else math.inf)
+
     @property
     def waiting_for_loop(self) -> bool:
         """True until the first ``motor_torques`` (with ``start_on_first_command``)."""
@@ -167,7 +205,7 @@ class ReferenceNode(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
-        if math.isinf(self.next_change_s) or self.waiting_for_loop:
+        if math.isinf(self.next_change_s) or self.waiting_for_loop or self.lockstep:
             return
         due_ns = self.t0_ns + int(round(self.next_change_s * _NS))
         delay_ns = max(due_ns - self._clock.now().nanoseconds, 1)
@@ -196,6 +234,18 @@ class ReferenceNode(Node):
         config, restart = built
         self.reference = Reference(config)
         now_ns = self._clock.now().nanoseconds
+        if self.lockstep:
+            # from the next tick of simulated time on; a restart moves the origin there
+            if restart:
+                self.t0_ns = now_ns
+                self.restarts += 1
+            t_s = (now_ns - self.t0_ns) / _NS
+            self._queued = []
+            self._ahead = set_points(self.reference, self.t0_ns, t_s)
+            self._publish_ahead()
+            self.get_logger().info(f'{"restarted" if restart else "re-evaluated"}: '
+                                   f'{self._describe()} (lockstep)')
+            return
         if restart:
             self.t0_ns = now_ns
             self.restarts += 1

@@ -18,7 +18,8 @@ from .contract import (
     JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, NODE_NAMES, PASSIVE_JOINTS,
     PLANT_NODE, REFERENCE_NODE, REFERENCE_PX, ROBOT_FRAME, SENSOR_QOS_DEPTH, TOPICS,
     TRACKER_NODE, TopicSpec, command_qos, diagnostics_qos, latched_qos, resolve_topic,
-    sensor_qos,
+    sensor_qos, CLOCK, SIM_EPOCH_NS, LOCKSTEP_QOS_DEPTH, lockstep_qos, lockstep_latched_qos,
+    clock_qos, stream_qos, torque_qos, reference_qos,
 )
 from .conversions import (
     DEFAULT_STAMP_TOLERANCE_S, DIAGNOSTIC_LEVELS, NS_PER_S, REASONS, MessageRejected,
@@ -35,7 +36,9 @@ __all__ = [
     'PASSIVE_JOINTS', 'ALL_JOINTS', 'ROBOT_FRAME', 'CAMERA_FRAME', 'PLANT_NODE', 'TRACKER_NODE',
     'CONTROLLER_NODE', 'REFERENCE_NODE', 'NODE_NAMES', 'EVERY_NODE', 'IMAGE_WIDTH',
     'IMAGE_HEIGHT', 'IMAGE_ENCODING', 'SENSOR_QOS_DEPTH', 'sensor_qos', 'command_qos',
-    'latched_qos', 'diagnostics_qos', 'TopicSpec', 'TOPICS', 'resolve_topic',
+    'latched_qos', 'diagnostics_qos', 'CLOCK', 'SIM_EPOCH_NS', 'LOCKSTEP_QOS_DEPTH', 'lockstep_qos',
+    'lockstep_latched_qos', 'clock_qos', 'stream_qos', 'torque_qos', 'reference_qos',
+    'TopicSpec', 'TOPICS', 'resolve_topic',
     # conversions
     'MessageRejected', 'REASONS', 'joint_state_to_array', 'make_joint_state', 'fill_joint_state',
     'image_to_array', 'array_to_image', 'make_image_buffer', 'fill_image', 'point_to_pixel',

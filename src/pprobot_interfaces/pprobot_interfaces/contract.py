@@ -21,6 +21,8 @@ from geometry_msgs.msg import PointStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
+from pprobot_model.lockstep import SIM_EPOCH_NS
+
 __all__ = [
     'NAMESPACE',
     'JOINT_STATES', 'JOINT_STATES_ABSOLUTE', 'CAMERA_IMAGE', 'END_EFFECTOR_PX',
@@ -31,6 +33,8 @@ __all__ = [
     'EVERY_NODE',
     'IMAGE_WIDTH', 'IMAGE_HEIGHT', 'IMAGE_ENCODING',
     'SENSOR_QOS_DEPTH', 'sensor_qos', 'command_qos', 'latched_qos', 'diagnostics_qos',
+    'CLOCK', 'SIM_EPOCH_NS', 'LOCKSTEP_QOS_DEPTH', 'lockstep_qos', 'lockstep_latched_qos',
+    'clock_qos', 'stream_qos', 'torque_qos', 'reference_qos',
     'TopicSpec', 'TOPICS', 'resolve_topic',
 ]
 
@@ -47,6 +51,8 @@ REFERENCE_PX = 'reference_px'
 MOTOR_TORQUES = 'motor_torques'
 GROUND_TRUTH = 'ground_truth'
 DIAGNOSTICS = '/diagnostics'
+CLOCK = '/clock'
+"""Simulated time (rosgraph_msgs/Clock), published by the plant in lockstep only."""
 
 ACTIVE_JOINTS = ('theta1', 'theta2', 'theta3')
 """Active (motor) joints, in leg order; positions in rad, efforts in N·m."""
@@ -135,6 +141,56 @@ def diagnostics_qos() -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
     )
+
+
+# --- lockstep --------------------------------------------------------------------------------
+
+LOCKSTEP_QOS_DEPTH = 10000
+"""Keep-last depth of the streams in lockstep (5 s of the 2 kHz streams): a recorder that falls
+behind the loop for seconds (it is not part of the step condition) still gets every tick."""
+
+
+def lockstep_qos(depth: int = LOCKSTEP_QOS_DEPTH) -> QoSProfile:
+    """QoS of every stream in lockstep: reliable, keep-last ``depth``, volatile.
+
+    In lockstep simulated time waits for the samples, so a lost one would stall the loop and a
+    bag must hold every tick: the streams are reliable, with room for a recorder that falls
+    behind.  A best-effort subscriber still matches.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def lockstep_latched_qos() -> QoSProfile:
+    """QoS of ``reference_px`` in lockstep: reliable, transient-local, keep-last 10.
+
+    The reference publishes each set-point ahead of the instant it takes effect, so two may be
+    in flight: the controller must get both, a late joiner the last few.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def clock_qos() -> QoSProfile:
+    """QoS of ``/clock``: reliable, keep-last 10 (rclpy's time source subscribes best-effort)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def stream_qos(lockstep: bool, depth: int = LOCKSTEP_QOS_DEPTH) -> QoSProfile:
+    """The sensor streams' QoS: :func:`sensor_qos`, or :func:`lockstep_qos` in lockstep."""
+    return lockstep_qos(depth) if lockstep else sensor_qos()
+
+
+def torque_qos(lockstep: bool) -> QoSProfile:
+    """``motor_torques``' QoS: :func:`command_qos`, or :func:`lockstep_qos` in lockstep."""
+    return lockstep_qos() if lockstep else command_qos()
+
+
+def reference_qos(lockstep: bool) -> QoSProfile:
+    """``reference_px``' QoS: :func:`latched_qos`, or :func:`lockstep_latched_qos` in lockstep."""
+    return lockstep_latched_qos() if lockstep else latched_qos()
 
 
 # --- the topic table --------------------------------------------------------------------------

@@ -9,6 +9,9 @@ holds the pieces of that plumbing that are the same for both:
   executor never runs;
 - :class:`RawTemplate`: a message serialized once and refilled in place (stamp and floats);
 - :func:`apply_realtime_priority`: SCHED_FIFO for the loop thread, a refusal logged as a warning;
+- :class:`Waiter`: block until one of the polled subscriptions holds a sample (the lockstep
+  loops wait on it instead of sleeping to a deadline);
+- :func:`header_stamp_ns`: the ``header.stamp`` of a serialized stamped message;
 - :func:`run_polled_node`: the shape of both nodes' ``main()``.
 
 The OS helpers without ROS (timer slack, scheduling, the deadline wait) are in
@@ -32,7 +35,8 @@ from rclpy.signals import SignalHandlerOptions
 from pprobot_model.params import ParameterError
 from pprobot_model.timing import set_realtime_priority
 
-__all__ = ['PolledCallbackGroup', 'RawTemplate', 'apply_realtime_priority', 'run_polled_node']
+__all__ = ['PolledCallbackGroup', 'RawTemplate', 'Waiter', 'header_stamp_ns',
+           'apply_realtime_priority', 'run_polled_node']
 
 
 class PolledCallbackGroup(CallbackGroup):
@@ -90,6 +94,55 @@ class RawTemplate:
         return bytes(self._buf)
 
 
+_STAMP_LE = struct.Struct('<iI')
+_STAMP_BE = struct.Struct('>iI')
+
+
+def header_stamp_ns(raw: bytes) -> int | None:
+    """``header.stamp`` [ns] of a serialized message whose first field is a ``std_msgs/Header``
+    (JointState, PointStamped, Image ...): the 8 bytes after the CDR encapsulation, in either
+    byte order; None for bytes too short or a stamp out of range."""
+    if len(raw) < 12:
+        return None
+    sec, nanosec = (_STAMP_LE if raw[1] == 1 else _STAMP_BE).unpack_from(raw, 4)
+    if sec < 0 or nanosec >= 1_000_000_000:
+        return None
+    return sec * 1_000_000_000 + nanosec
+
+
+class Waiter:
+    """Blocks until one of ``subscriptions`` holds a sample (an rcl wait set), or a timeout.
+
+    The lockstep loops wait on it for the sample that lets them go on; :meth:`wake` (from a
+    signal handler) ends a wait early.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    subscriptions : sequence of rclpy Subscription
+    """
+
+    def __init__(self, node, subscriptions: Sequence[Any]):
+        from rclpy.guard_condition import GuardCondition
+        self._subs = list(subscriptions)
+        self._guard = GuardCondition(None, None, node.context)
+        self._ws = _rclpy.WaitSet(len(self._subs), 1, 0, 0, 0, 0, node.context.handle)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait at most ``timeout_s`` [s]; True when a subscription has a sample."""
+        ws = self._ws
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.add_guard_condition(self._guard.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        return bool(ws.get_ready_entities('subscription'))
+
+    def wake(self) -> None:
+        """End the current (or the next) wait now."""
+        self._guard.trigger()
+
+
 def apply_realtime_priority(logger, priority: int) -> str | None:
     """:func:`~pprobot_model.timing.set_realtime_priority`, a refusal logged as a warning.
 
@@ -122,7 +175,8 @@ def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
     ``<node_name>-parameters`` serves the node's parameter services; ``before_run(node)``, if
     given, runs with those services up; then ``node.run()``, unless a signal came first.
     Finally the executor is shut down, its thread joined, the node destroyed and rclpy shut
-    down.  Returns 0 after a normal shutdown.
+    down.  Returns the node's ``exit_code`` attribute (0 when it has none) after a normal
+    shutdown or the end of its run.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -163,4 +217,4 @@ def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return int(getattr(node, 'exit_code', 0) or 0)

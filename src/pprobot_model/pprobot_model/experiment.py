@@ -1,19 +1,28 @@
 """The offline closed-loop experiment: the rig's timing, much faster than real time.
 
-Per control tick ``k`` (``t = k T``, ``T = timing.control_period_s``):
+The offline driver of the one closed-loop core: the plant side is the
+:class:`~pprobot_model.rig_clock.RigClock` the plant node steps, the controller side the
+:class:`~pprobot_model.controller_core.ControllerCore` the controller node ticks, fed through
+the :class:`~pprobot_model.lockstep.LockstepInputs` of the lockstep controller node.  Only the
+carrier differs from the lockstep graph: samples go by function call instead of DDS.  Per
+control tick ``k`` (simulated time ``SIM_EPOCH_NS + k T``, ``T = timing.control_period_s``):
 
-1. the incremental encoders are sampled (quantised) and the active joint velocities estimated
-   by backward difference;
-2. every ``timing.absolute_period_s`` the absolute encoders (theta, alpha; quantised) are read
-   and S rebuilt from them;
-3. every ``timing.vision_period_s`` the camera exposes; the measured pixel position (the true
-   projection plus optional Gaussian noise of ``vision_noise_px``) reaches the controller
-   ``timing.vision_delay_s`` later;
-4. the controller (waiting until its first vision sample) computes eq. 44; the plant holds the
-   torque for one period.
+1. the incremental encoders are sampled (quantised), every ``timing.absolute_period_s`` the
+   absolute encoders (theta, alpha; quantised) too, and the camera exposes every
+   ``timing.vision_period_s``;
+2. the controller gets them, plus the measurement of the exposure ``timing.vision_delay_s``
+   earlier and the set-points in force, and computes eq. 44 (zero torque while it waits for
+   its first inputs);
+3. the plant holds that torque for one period, and the frames whose camera latency
+   (``camera_latency_s`` of the plant section) has elapsed are measured: with ``vision:
+   projected`` (the default) the true projection plus Gaussian noise of ``vision_noise_px``,
+   with ``vision: rendered`` the rendered image measured by the ROS-free tracker, as on the
+   graph.
 
-Deterministic for a seed.  The same :class:`~pprobot_model.plant.Plant` is stepped by the
-real-time plant node.
+Deterministic for a seed.  The metrics come from the same stamped series a bag of the graph
+holds, through the same function as ``pprobot report``
+(:func:`~pprobot_model.metrics.metrics_from_stamps`), so a lockstep graph run and
+``pprobot experiment --vision rendered`` on the same files give the same metrics.
 """
 from __future__ import annotations
 
@@ -24,33 +33,50 @@ from typing import Mapping
 
 import numpy as np
 
-from .control_law import (CONTROLLER_NODE, ControllerConfig, PseudoInverses, VelocityEstimator,
-                          VisualPID, jacobian_from_angles, rotated_error)
-from .kinematics import SingularityError
-from .metrics import compute_metrics
+from .camera import project
+from .control_law import CONTROLLER_NODE, ControllerConfig
+from .controller_core import CORE_DEFAULTS, CORE_PARAMS, ControllerCore, CoreConfig, WAITING
+from .lockstep import SIM_EPOCH_NS, LockstepInputs
+from .metrics import metrics_from_stamps
 from .params import ParamSpec, merge_params_files, validate_params
-from .plant import Plant
-from .reference import REFERENCE_NODE, Reference, ReferenceConfig
+from .reference import REFERENCE_NODE, Reference, ReferenceConfig, set_points
 from .rig import RIG_PARAMS, Rig
+from .rig_clock import ABSOLUTE, PlantConfig, RigClock
 
-__all__ = ['EXPERIMENT_PARAMS', 'EXPERIMENT_NODE', 'ExperimentSetup', 'ExperimentResult',
-           'load_experiment', 'run_experiment', 'experiment_files']
+__all__ = ['EXPERIMENT_PARAMS', 'EXPERIMENT_NODE', 'VISION_MODES', 'ExperimentSetup',
+           'ExperimentResult', 'core_config', 'load_experiment', 'run_experiment',
+           'experiment_files']
 
 EXPERIMENT_NODE = 'experiment'
+PLANT_NODE = 'plant'
+TRACKER_NODE = 'tracker'
+VISION_MODES = ('projected', 'rendered')
+"""How the offline experiment measures an exposure: the true projection plus Gaussian noise,
+or the rendered image through the ROS-free tracker (as the graph does)."""
 
 _P = ParamSpec
 EXPERIMENT_PARAMS: tuple[ParamSpec, ...] = (
     _P('duration_s', 'float', 'length of the run [s]', 0.0, None, True),
     _P('warmup_s', 'float', 'segments starting before this time are not scored [s]', 0.0),
     _P('seed', 'int', 'seed of the measurement noise [-]', 0),
-    _P('vision_noise_px', 'float', 'standard deviation of the vision measurement noise [px]', 0.0, 10.0),
+    _P('vision_noise_px', 'float',
+       'standard deviation of the projected vision measurement noise [px]', 0.0, 10.0),
+    _P('vision', 'str', 'projected (true projection + noise) or rendered (image + tracker) [-]',
+       choices=VISION_MODES),
 )
-_EXPERIMENT_DEFAULTS = {'duration_s': 20.0, 'warmup_s': 5.0, 'seed': 0, 'vision_noise_px': 0.02}
+_EXPERIMENT_DEFAULTS = {'duration_s': 20.0, 'warmup_s': 5.0, 'seed': 0, 'vision_noise_px': 0.02,
+                        'vision': 'projected'}
 
 
 @dataclass(frozen=True)
 class ExperimentSetup:
-    """Everything a run needs, validated."""
+    """Everything a run needs, validated.
+
+    ``controller`` is the law (gains, saturation, limits); ``core_params`` the controller's
+    mode-machine parameters (:data:`~pprobot_model.controller_core.CORE_PARAMS`), ``plant``
+    the plant node's (camera latency, watchdog, brake), ``tracker_params`` the tracker's
+    section (``vision: rendered``).
+    """
 
     rig: Rig
     controller: ControllerConfig
@@ -60,6 +86,10 @@ class ExperimentSetup:
     seed: int
     vision_noise_px: float
     files: tuple = ()
+    vision: str = 'projected'
+    plant: PlantConfig = PlantConfig()
+    core_params: Mapping = None
+    tracker_params: Mapping = None
 
     def replace(self, **changes) -> 'ExperimentSetup':
         d = dict(self.__dict__)
@@ -72,8 +102,9 @@ def experiment_files(path: str | Path, config_dir: str | Path | None = None) -> 
 
     The base files ``rig.yaml``, ``controller.yaml`` and ``reference.yaml`` of ``config_dir``
     (default: the parent of the experiment file's folder, i.e. ``config/`` for
-    ``config/experiments/x.yaml``), then the experiment file, which overrides them: the same
-    files, in the same order, as the nodes' ``--params-file`` arguments.
+    ``config/experiments/x.yaml``), ``plant.yaml`` and ``vision.yaml`` when there, then the
+    experiment file, which overrides them: the same files, in the same order, as the nodes'
+    ``--params-file`` arguments (scripts/run_graph.sh).
     """
     path = Path(path)
     base = Path(config_dir) if config_dir is not None else path.resolve().parent.parent
@@ -81,6 +112,7 @@ def experiment_files(path: str | Path, config_dir: str | Path | None = None) -> 
     for f in files:
         if not f.is_file():
             raise FileNotFoundError(f'{f}: base parameter file of {path} not found (use --config-dir)')
+    files += [f for f in (base / 'plant.yaml', base / 'vision.yaml') if f.is_file()]
     return files + [path]
 
 
@@ -88,14 +120,22 @@ def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> E
     """Read an experiment file and its base files; raises ParameterError naming a bad parameter."""
     files = experiment_files(path, config_dir)
     rig = Rig.from_file(*files)
-    controller = ControllerConfig.from_params(merge_params_files(files, CONTROLLER_NODE))
+    controller_params = merge_params_files(files, CONTROLLER_NODE)
+    controller = ControllerConfig.from_params(controller_params)
+    core_names = {s.name for s in CORE_PARAMS}
+    core_params = dict(CORE_DEFAULTS)
+    core_params.update({k: x for k, x in controller_params.items() if k in core_names})
     reference = ReferenceConfig.from_params(merge_params_files(files, REFERENCE_NODE))
+    plant = PlantConfig.from_params(merge_params_files(files, PLANT_NODE))
+    tracker_params = {k: x for k, x in merge_params_files(files, TRACKER_NODE).items()
+                      if k not in _RIG_NAMES}
     exp = dict(_EXPERIMENT_DEFAULTS)
     # the /** section of rig.yaml reaches every node name, this one too: leave the rig's names out
     exp.update({k: x for k, x in merge_params_files(files, EXPERIMENT_NODE).items() if k not in _RIG_NAMES})
     v = validate_params(EXPERIMENT_PARAMS, exp)
     return ExperimentSetup(rig, controller, reference, v['duration_s'], v['warmup_s'], v['seed'],
-                           v['vision_noise_px'], tuple(str(f) for f in files))
+                           v['vision_noise_px'], tuple(str(f) for f in files), v['vision'], plant,
+                           core_params, tracker_params)
 
 
 _RIG_NAMES = frozenset(s.name for s in RIG_PARAMS)
@@ -105,116 +145,141 @@ _RIG_NAMES = frozenset(s.name for s in RIG_PARAMS)
 class ExperimentResult:
     """Time series of a run (one row per control tick unless noted) and its metrics."""
 
-    t_s: np.ndarray             # (n,) [s]
-    X_m: np.ndarray             # (n, 2) true end-effector position [m]
+    t_s: np.ndarray             # (n,) end of each tick, where X_m is [s]
+    X_m: np.ndarray             # (n, 2) true end-effector position at the end of each tick [m]
     Xi_true_px: np.ndarray      # (n, 2) true image position [px]
-    Xi_ref_px: np.ndarray       # (n, 2) reference [px]
+    Xi_ref_px: np.ndarray       # (n, 2) reference in force during each tick [px]
     Xi_used_px: np.ndarray      # (n, 2) measurement the controller used (NaN while waiting) [px]
-    tau_nm: np.ndarray          # (n, 3) applied torque [N m]
+    tau_nm: np.ndarray          # (n, 3) commanded torque of each tick (as motor_torques) [N m]
     integral_px_s: np.ndarray   # (n, 2) integral of f(Y) [px s]
-    t_exposure_s: np.ndarray    # (m,) exposure times of the vision samples [s]
-    Xi_meas_px: np.ndarray      # (m, 2) measured image positions [px]
+    t_exposure_s: np.ndarray    # (m,) exposure times of the measured frames [s]
+    Xi_meas_px: np.ndarray      # (m, 2) measured image positions (NaN: tracker lost it) [px]
     min_abs_sin_alpha: float    # smallest |sin alpha_i| along the run [-]
     stops: int                  # ticks spent at a mechanical stop
     faults: int                 # absolute-encoder samples giving a near-singular S (zero torque until the next)
     metrics: dict
+    modes: dict = None          # ticks per controller mode (waiting, running, damping, fault)
 
     def as_dict(self) -> dict:
         return dict(self.metrics, min_abs_sin_alpha=self.min_abs_sin_alpha, stops=self.stops,
                     faults=self.faults)
 
 
-def run_experiment(setup: ExperimentSetup, duration_s: float | None = None) -> ExperimentResult:
-    """Run the closed loop offline; see the module docstring for the timing."""
-    rig, cfg = setup.rig, setup.controller
+def _tracker(setup: ExperimentSetup):
+    """The ROS-free tracker of the graph's tracker_node, configured from the vision section."""
+    try:
+        from pprobot_vision.tracker import MarkerTracker, TrackerConfig
+    except ImportError as exc:      # pragma: no cover - pprobot_vision is installed with the model
+        raise RuntimeError('vision: rendered needs the pprobot_vision package (its tracker)') from exc
+    return MarkerTracker(TrackerConfig.from_params(dict(setup.tracker_params or {})))
+
+
+def core_config(setup: ExperimentSetup) -> CoreConfig:
+    """The controller core's configuration of ``setup``: its law, mode machine and the rig's timing."""
+    params = dict(CORE_DEFAULTS)
+    params.update(setup.core_params or {})
+    v = validate_params(CORE_PARAMS, params)
+    rig = setup.rig
+    return CoreConfig(setup.controller, rig['timing.control_period_s'], rig['timing.vision_period_s'],
+                      v['vision_timeout_frames'], v['joint_state_timeout_s'], v['absolute_timeout_s'],
+                      rig['timing.absolute_period_s'], rig['timing.vision_delay_s'])
+
+
+def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
+                   tracker=None) -> ExperimentResult:
+    """Run the closed loop offline; see the module docstring for the timing.
+
+    Parameters
+    ----------
+    setup : ExperimentSetup
+    duration_s : float, optional
+        Overrides ``setup.duration_s`` [s].
+    tracker : object with ``update(image) -> result``, optional
+        For ``vision: rendered``: the tracker measuring each image (default: the graph's
+        :class:`pprobot_vision.tracker.MarkerTracker` with the vision section's parameters).
+    """
+    rig = setup.rig
     duration = setup.duration_s if duration_s is None else duration_s
-    T = rig['timing.control_period_s']
-    n = int(round(duration / T))
-    vision_every = max(1, int(round(rig['timing.vision_period_s'] / T)))
-    vision_delay = int(round(rig['timing.vision_delay_s'] / T))
-    abs_every = max(1, int(round(rig['timing.absolute_period_s'] / T)))
+    rendered = setup.vision == 'rendered'
+    clock = RigClock(rig, setup.plant, render=rendered)
+    schedule = clock.schedule
+    if rendered:
+        schedule.check_lockstep()
+        tracker = tracker if tracker is not None else _tracker(setup)
+    core = ControllerCore(core_config(setup))
+    inputs = LockstepInputs(core, core.config.schedule(), SIM_EPOCH_NS)
+    plant = clock.plant
+    T_ns = schedule.period_ns
+    n = int(round(duration / schedule.period_s))
     rng = np.random.default_rng(setup.seed)
     noise = setup.vision_noise_px
-    beta = cfg.rotation_rad
-    L = cfg.link_length_m
-
-    plant = Plant(rig)
-    pid = VisualPID(cfg)
-    vel = VelocityEstimator(cfg.filter_cutoff_hz)
-    ref = Reference(setup.reference)
-    project = _fast_projector(rig)
-
-    t = np.arange(n) * T
+    refs = set_points(Reference(setup.reference), SIM_EPOCH_NS)
+    next_ref = next(refs, None)
+    ref_log = []                  # (stamp, Xi*) as reference_px would carry them
     # per-tick logs as Python lists (a numpy row store costs ~1 us each in this loop)
     X, Xi_ref, Xi_used, tau_log, integ = [], [], [], [], []
     nan2 = (math.nan, math.nan)
     exposures, meas = [], []
-    pending = []          # (deliver_tick, (x, y))
-    latest = None
-    S = None
     faults = 0
     min_sin = math.inf
-    zero = (0.0, 0.0, 0.0)
-    next_change = -math.inf
-    xr = None
+    horizon = SIM_EPOCH_NS + n * T_ns
     for k in range(n):
-        tk = k * T
-        if tk >= next_change:
-            xr = ref.at(tk)
-            next_change = ref.next_change_s(tk)
-        theta_q = plant.incremental_encoders()
-        qdot = vel.update(theta_q, T)
-        if k % abs_every == 0:
+        now = SIM_EPOCH_NS + k * T_ns
+        # set-points are offered ahead of time, as the lockstep reference node publishes them
+        while next_ref is not None and next_ref[0] <= now + T_ns and next_ref[0] < horizon:
+            inputs.offer_reference(next_ref[1], next_ref[0])
+            ref_log.append(next_ref)
+            next_ref = next(refs, None)
+        flags = clock.begin_tick()
+        inputs.offer_joint_state(plant.incremental_encoders(), now)
+        if flags & ABSOLUTE:
             th_abs, al_abs = plant.absolute_encoders()
+            inputs.offer_absolute(th_abs, al_abs, now)
             min_sin = min(min_sin, min(abs(math.sin(a)) for a in plant.alpha()))
-            try:
-                S = PseudoInverses(jacobian_from_angles(L, th_abs, al_abs), cfg.min_jacobian_conditioning)
-            except SingularityError:
-                S = None
-                faults += 1
-        if k % vision_every == 0:
-            xi = project(plant.state[0], plant.state[1])
-            if noise > 0.0:
-                e = rng.normal(0.0, noise, 2)
-                xi = (xi[0] + e[0], xi[1] + e[1])
-            exposures.append(tk)
-            meas.append(xi)
-            pending.append((k + vision_delay, xi))
-        while pending and pending[0][0] <= k:
-            latest = pending.pop(0)[1]
-        if latest is not None and S is not None:
-            tau = pid.step(rotated_error(xr, latest, beta), qdot, S, T)
-            Xi_used.append(latest)
-        else:
-            tau = zero
-            Xi_used.append(nan2)
-        info = plant.step(tau)
+            singular = core.counters['singular_samples']
+        _, tau = inputs.step()
+        if flags & ABSOLUTE and core.counters['singular_samples'] > singular:
+            faults += 1
+        clock.feed(tau)
+        clock.end_tick()
         state = plant.state
         X.append((state[0], state[1]))          # state at the end of the tick
-        Xi_ref.append(xr)
-        tau_log.append(info.tau_applied)
-        integ.append(pid.integral)
-    # positions logged at the end of each tick belong to time t + T
-    t_state = t + T
-    Xi_true = np.array([project(x, y) for x, y in X]).reshape(-1, 2)
-    X, Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (X, Xi_ref, Xi_used))
+        Xi_ref.append(core.Xi_ref_px or nan2)
+        Xi_used.append(nan2 if core.mode == WAITING or core.Xi_px is None else core.Xi_px)
+        tau_log.append(tau)
+        integ.append(core.pid.integral)
+        frame = clock.pop_released()
+        while frame is not None:
+            exposure_ns = SIM_EPOCH_NS + frame.exposure_tick * T_ns
+            if rendered:
+                result = tracker.update(frame.slot.pixels)
+                xi = (result.x_px, result.y_px) if result.found else None
+            else:
+                xi = frame.Xi_px
+                if noise > 0.0:
+                    e = rng.normal(0.0, noise, 2)
+                    xi = (xi[0] + e[0], xi[1] + e[1])
+            inputs.offer_vision(xi, exposure_ns)
+            exposures.append(exposure_ns)
+            meas.append(nan2 if xi is None else xi)
+            clock.recycle(frame)
+            frame = clock.pop_released()
+    X = np.array(X, dtype=float).reshape(-1, 2)
+    Xi_true = project(rig, X).reshape(-1, 2)
+    tick_ns = SIM_EPOCH_NS + np.arange(n, dtype=np.int64) * T_ns
     tau_log = np.array(tau_log, dtype=float).reshape(-1, 3)
+    meas = np.array(meas, dtype=float).reshape(-1, 2)
+    exposures = np.array(exposures, dtype=np.int64)
+    ref_ns = np.array([r[0] for r in ref_log], dtype=np.int64)
+    ref_px = np.array([r[1] for r in ref_log], dtype=float).reshape(-1, 2)
+    # ground truth as the plant publishes it: the state at the end of tick k, stamped k + 1
+    metrics = metrics_from_stamps(SIM_EPOCH_NS, horizon, ref_ns, ref_px, tick_ns + T_ns, Xi_true,
+                                  exposures, meas, tick_ns, tau_log, warmup_s=setup.warmup_s)
+    metrics.pop('analysis_end_s', None)
+    t_state = (tick_ns + T_ns - SIM_EPOCH_NS) / 1e9
+    Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (Xi_ref, Xi_used))
     integ = np.array(integ, dtype=float).reshape(-1, 2)
-    metrics = compute_metrics(t, Xi_ref, t_state, Xi_true, np.array(exposures), np.array(meas).reshape(-1, 2),
-                              t, tau_log, warmup_s=setup.warmup_s)
-    return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ, np.array(exposures),
-                            np.array(meas).reshape(-1, 2), min_sin, plant.stop_count, faults, metrics)
-
-
-def _fast_projector(rig: Rig):
-    """Scalar eq. 30 for the hot loop: (x, y) [m] -> (column, row) [px]."""
-    k = rig['camera.scale_px_per_m']
-    b = rig['camera.rotation_rad']
-    c, s = math.cos(b), math.sin(b)
-    ox, oy = rig['camera.optical_axis_m']
-    cx, cy = rig['camera.image_centre_px']
-
-    def project(x: float, y: float):
-        dx, dy = x - ox, y - oy
-        return k * (c * dx - s * dy) + cx, k * (s * dx + c * dy) + cy
-    return project
+    modes = {m[len('ticks_'):]: v for m, v in core.counters.items() if m.startswith('ticks_')}
+    return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ,
+                            (exposures - SIM_EPOCH_NS) / 1e9, meas, min_sin, plant.stop_count,
+                            faults, metrics, modes)

@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ['compute_metrics', 'reference_changes', 'hold_at']
+__all__ = ['compute_metrics', 'metrics_from_stamps', 'reference_changes', 'hold_at']
 
 
 def hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -138,4 +138,63 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
         'warmup_s': warmup_s,
         'per_segment': segs,
     }
+    return out
+
+
+def metrics_from_stamps(origin_ns: int, end_ns: int, ref_ns, ref_px, true_ns, true_px,
+                        meas_ns=None, meas_px=None, tau_ns=None, tau=None,
+                        warmup_s: float = 5.0) -> dict:
+    """:func:`compute_metrics` of series stamped in integer nanoseconds, as a bag holds them.
+
+    One function for a recorded run (``pprobot report``) and an offline one
+    (:func:`pprobot_model.experiment.run_experiment`): times are ``(stamp - origin_ns) / 1e9``
+    from the integers, so two runs with the same stamps get bit-identical times and the same
+    segment windows.  Positions after ``end_ns`` (the loop was no longer closed) and
+    measurements that are not finite (a tracker's "lost" answer) are left out, and so are
+    set-points taking effect at or after ``end_ns`` (a lockstep reference publishes each one
+    ahead of its time).
+
+    Parameters
+    ----------
+    origin_ns, end_ns : int
+        Start of the closed loop (time 0 of the metrics) and end of the analysis [ns].
+    ref_ns, ref_px : (k,), (k, 2)
+        Set-points with the stamps at which they take effect [ns], [px].
+    true_ns, true_px : (n,), (n, 2)
+        True image positions [ns], [px].
+    meas_ns, meas_px : (m,), (m, 2), optional
+        Tracker measurements stamped with their exposure [ns], [px].
+    tau_ns, tau : (p,), (p, 3), optional
+        Torques [ns], [N m].
+
+    Returns
+    -------
+    dict
+        :func:`compute_metrics`'s dict plus ``analysis_end_s``.
+    """
+    def rel(t_ns):
+        return (np.asarray(t_ns, dtype=np.int64).reshape(-1) - int(origin_ns)) / 1e9
+
+    t_end = (int(end_ns) - int(origin_ns)) / 1e9
+    t_true = rel(true_ns)
+    true_px = np.asarray(true_px, dtype=float).reshape(-1, 2)
+    keep = t_true <= t_end
+    if not np.any(keep):
+        raise ValueError('no position sample while the loop was closed')
+    t_meas = m_px = None
+    if meas_ns is not None and len(meas_ns):
+        t_meas = rel(meas_ns)
+        m_px = np.asarray(meas_px, dtype=float).reshape(-1, 2)
+        ok = (t_meas <= t_end) & np.isfinite(m_px).all(axis=1)
+        t_meas, m_px = t_meas[ok], m_px[ok]
+    t_tau = tau_arr = None
+    if tau_ns is not None and len(tau_ns):
+        t_tau, tau_arr = rel(tau_ns), np.asarray(tau, dtype=float).reshape(-1, 3)
+    t_ref = rel(ref_ns)
+    ref_px = np.asarray(ref_px, dtype=float).reshape(-1, 2)
+    in_run = t_ref < t_end
+    in_run[0] = True                 # the first set-point holds from before the loop started
+    out = compute_metrics(t_ref[in_run], ref_px[in_run], t_true[keep], true_px[keep], t_meas, m_px,
+                          t_tau, tau_arr, warmup_s)
+    out['analysis_end_s'] = t_end
     return out

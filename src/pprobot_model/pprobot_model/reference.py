@@ -11,7 +11,8 @@ from typing import Mapping
 
 from .params import ParamSpec, validate_params
 
-__all__ = ['REFERENCE_PARAMS', 'REFERENCE_NODE', 'ReferenceConfig', 'Reference']
+__all__ = ['REFERENCE_PARAMS', 'REFERENCE_NODE', 'ReferenceConfig', 'Reference', 'segment_value',
+           'set_points']
 
 REFERENCE_NODE = 'reference'
 
@@ -88,3 +89,32 @@ class Reference:
             if f > 0.0:
                 best = min(best, (_half_period_index(f, t_s) + 1) / (2.0 * f))
         return best
+
+
+def segment_value(reference: Reference, t_s: float) -> tuple[float, float]:
+    """The value ``X_i*`` [px] held from ``t_s`` [s] until the next change.
+
+    Evaluated in the middle of the segment, so a change instant that floating point puts a
+    hair early or late never yields the previous segment's value.
+    """
+    t_next = reference.next_change_s(t_s)
+    t_eval = t_s if math.isinf(t_next) else 0.5 * (t_s + t_next)
+    x, y = reference.at(t_eval)
+    return float(x), float(y)
+
+
+def set_points(reference: Reference, origin_ns: int = 0, start_s: float = 0.0):
+    """The set-points of ``reference`` in order: ``(stamp_ns, (x, y))`` [ns], [px], endless for
+    square waves.
+
+    ``stamp_ns = origin_ns + round(t_s * 1e9)`` is the instant the value takes effect: the
+    first is the value in force at ``start_s`` [s], stamped ``start_s``, then one per change.
+    The lockstep reference node publishes exactly these and the offline experiment feeds
+    exactly these, so a change lands on the same tick in both.
+    """
+    t_s = start_s
+    while True:
+        yield origin_ns + int(round(t_s * 1e9)), segment_value(reference, t_s)
+        t_s = reference.next_change_s(t_s)
+        if math.isinf(t_s):
+            return

@@ -9,8 +9,26 @@ tick (2 kHz), ``joint_states_absolute`` every ``timing.absolute_period_s`` (15 m
 ``camera_latency_s`` later) and ``/diagnostics`` every ``diagnostics_period_s``.  Subscribes to
 ``motor_torques`` (zero-order hold of the last valid command, torque watchdog).
 
-Every message is stamped with its tick's time on the node's clock: the node's ROS time when tick 0
-ran plus ``k T`` (the sample instant of the master clock, free of publication jitter).
+Every message is stamped with its tick's time: the node's ROS time when tick 0 ran plus ``k T``
+(the sample instant of the master clock, free of publication jitter); ``ground_truth`` carries
+the state at the end of the tick, stamped ``(k + 1) T``.
+
+Two modes of time (parameter ``lockstep``):
+
+- **real time** (default): the loop below paces the master clock on wall-clock deadlines, as
+  the rig does; what the graph computes then depends on how the host schedules it.
+- **lockstep**: the plant owns simulated time.  Tick ``k`` is ``SIM_EPOCH_NS + k T``; the node
+  publishes ``/clock``, the tick's samples, and steps to ``k + 1`` only when it holds the
+  ``motor_torques`` stamped ``k`` (computed from those samples) and, at a delivery tick, the
+  tracker's ``end_effector_px`` for the frame exposed ``timing.vision_delay_s`` earlier.  The
+  streams are reliable (:func:`~pprobot_interfaces.contract.lockstep_qos`).  Tick 0 waits for
+  the peers (``lockstep_start_subscribers``); an input still missing after
+  ``lockstep_resend_s`` of wall time makes the node publish the tick's samples again (a peer
+  matched late), after ``lockstep_timeout_s`` it logs what it waits for (and says it in
+  /diagnostics) and, with ``lockstep_on_timeout: zero_torque``, steps with zero torque at the
+  pace of wall-clock time until the peer answers again, or with ``stop`` ends the run (exit
+  code 1).  ``stop_after_s`` ends a run of either mode after that much simulated time and
+  prints the real-time factor.
 
 The loop (DESIGN.md §7): no executor for the hot path.  The main thread sleeps to absolute
 deadlines (:class:`~pprobot_sim.rig_clock.Pacer`, timer slack 1 ns), polls ``motor_torques``
@@ -53,15 +71,20 @@ from pprobot_interfaces import (
     make_joint_state, position_to_point, sensor_qos,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
-from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, apply_realtime_priority,
+from pprobot_interfaces.contract import (CLOCK, END_EFFECTOR_PX, SIM_EPOCH_NS, clock_qos,
+                                         stream_qos, torque_qos)
+from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, Waiter,
+                                         apply_realtime_priority, header_stamp_ns,
                                          run_polled_node)
+from rosgraph_msgs.msg import Clock
 from pprobot_model.kinematics import WorkspaceError
 from pprobot_model.params import ParameterError
 from pprobot_model.rig import RIG_PARAMS, Rig
 from pprobot_model.timing import LoopStats, set_timer_slack_ns
 
-from .rig_clock import (ABSOLUTE, ACTIVE, DIAGNOSTICS as DIAGNOSTICS_DUE, PLANT_DEFAULTS,
-                        PLANT_PARAMS, TRIPPED, FrameSlot, Pacer, PlantConfig, RigClock)
+from .rig_clock import (ABSOLUTE, ACTIVE, DELIVERY, DIAGNOSTICS as DIAGNOSTICS_DUE,
+                        PLANT_DEFAULTS, PLANT_PARAMS, TRIPPED, FrameSlot, Pacer, PlantConfig,
+                        RigClock)
 
 __all__ = ['PlantNode', 'PolledCallbackGroup', 'RawTemplate', 'effort_from_cdr', 'main']
 
@@ -146,7 +169,8 @@ class PlantNode(Node):
         rig_names = [s.name for s in RIG_PARAMS]
         rig_values = declare_and_read(self, RIG_PARAMS, dict(Rig.default().params),
                                       read_only=rig_names)
-        node_values = declare_and_read(self, PLANT_PARAMS, PLANT_DEFAULTS)
+        node_values = declare_and_read(self, PLANT_PARAMS, PLANT_DEFAULTS,
+                                       read_only=('lockstep',))
         self.rig = Rig.from_params(rig_values)
         config = PlantConfig.from_params(node_values)
         w, h = self.rig['camera.width_px'], self.rig['camera.height_px']
@@ -154,6 +178,10 @@ class PlantNode(Node):
             self.clock = RigClock(self.rig, config, new_slot=lambda: _ImageSlot(w, h))
         except WorkspaceError as exc:
             raise ParameterError('initial.end_effector_m', str(exc)) from exc
+        self.lockstep = config.lockstep
+        if self.lockstep:
+            self.clock.schedule.check_lockstep()
+        self.exit_code = 0
         self.config = config
         self._pending_config: PlantConfig | None = None
         self._rig_values = rig_values
@@ -163,15 +191,22 @@ class PlantNode(Node):
         self.pacer = Pacer(self.clock.schedule.period_ns, config.max_catchup_s, config.busy_wait_s)
         self.rejects = RejectCounter(throttle_s=config.reject_warn_throttle_s)
 
-        qos = sensor_qos()
+        lockstep = self.lockstep
+        qos = stream_qos(lockstep)
         self._pub_joints = self.create_publisher(JointState, JOINT_STATES, qos)
         self._pub_absolute = self.create_publisher(JointState, JOINT_STATES_ABSOLUTE, qos)
-        self._pub_image = self.create_publisher(Image, CAMERA_IMAGE, qos)
+        self._pub_image = self.create_publisher(Image, CAMERA_IMAGE, stream_qos(lockstep, 100))
         self._pub_truth = self.create_publisher(PointStamped, GROUND_TRUTH, qos)
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._sub_torque = self.create_subscription(
-            JointState, MOTOR_TORQUES, self.on_torque, command_qos(),
+            JointState, MOTOR_TORQUES, self.on_torque, torque_qos(lockstep),
             callback_group=PolledCallbackGroup())
+        if lockstep:
+            self._pub_clock = self.create_publisher(Clock, CLOCK, clock_qos())
+            self._clock_msg = Clock()
+            self._sub_pixel = self.create_subscription(
+                PointStamped, END_EFFECTOR_PX, lambda _: None, stream_qos(True),
+                callback_group=PolledCallbackGroup(), raw=True)
 
         self._raw_joints = RawTemplate(make_joint_state(0, ACTIVE_JOINTS, position=(0.0,) * 3),
                                        _set_position, 3)
@@ -186,7 +221,12 @@ class PlantNode(Node):
         self.lateness = LoopStats(_STATS_WINDOW)
         self.counts = {'joint_states': 0, 'ground_truth': 0, 'joint_states_absolute': 0,
                        'camera_image': 0, 'commands': 0}
-        self._window = None          # (wall ns, cpu s, counts) at the previous diagnostics
+        # lockstep: what the loop waits for, and how often it had to resend or give up
+        self.waiting_for = ''
+        self.lockstep_counts = {'resends': 0, 'timeouts': 0, 'zero_torque_ticks': 0,
+                                'stale_commands': 0, 'stale_pixels': 0}
+        self._wall_start_ns = 0
+        self._window = None          # (wall ns, cpu s, counts, tick) at the previous diagnostics
         self._diag_job = None
         self._quiet_exists = self.clock.schedule.has_quiet_ticks()
         self._stop = threading.Event()
@@ -221,6 +261,8 @@ class PlantNode(Node):
         self.get_logger().info(f'node parameters changed: {config}')
 
     def _apply_realtime(self, priority: int) -> None:
+        if self.lockstep:       # no deadline to keep: normal scheduling (see run_lockstep)
+            return
         apply_realtime_priority(self.get_logger(), priority)
 
     # --- commands -------------------------------------------------------------------------------
@@ -229,17 +271,17 @@ class PlantNode(Node):
 
         A bad one is counted by reason (warnings throttled); the last good command stays.
         """
-        try:
-            tau = joint_state_to_array(msg, ACTIVE_JOINTS, 'effort')
-        except MessageRejected as exc:
-            if self.rejects.record(exc):
-                self.get_logger().warning(f'rejected {MOTOR_TORQUES}: {exc} '
-                                          f'({self.rejects.total} so far)')
-            return
-        self.clock.feed(tau)
-        self.counts['commands'] += 1
+        tau = self._validate(msg)
+        if tau is not None:
+            self.clock.feed(tau)
+            self.counts['commands'] += 1
 
     def _poll_commands(self) -> None:
+        for tau, _stamp in self._take_commands():
+            self.clock.feed(tau)
+
+    def _take_commands(self):
+        """Every valid ``motor_torques`` queued: yields ``(tau, stamp_ns)``; bad ones are counted."""
         take = self._sub_torque.handle.take_message
         isfinite = math.isfinite
         while True:
@@ -249,8 +291,7 @@ class PlantNode(Node):
             raw = taken[0]
             tau = effort_from_cdr(raw)
             if tau is not None and isfinite(tau[0]) and isfinite(tau[1]) and isfinite(tau[2]):
-                self.clock.feed(tau)
-                self.counts['commands'] += 1
+                stamp = header_stamp_ns(raw)
             else:     # not the canonical layout, or bad: the conversions say why
                 try:
                     msg = deserialize_message(raw, JointState)
@@ -259,11 +300,27 @@ class PlantNode(Node):
                         self.get_logger().warning(f'rejected {MOTOR_TORQUES}: undecodable CDR '
                                                   f'({exc}) ({self.rejects.total} so far)')
                     continue
-                self.on_torque(msg)
+                tau = self._validate(msg)
+                if tau is None:
+                    continue
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self.counts['commands'] += 1
+            yield tau, stamp
+
+    def _validate(self, msg: JointState):
+        try:
+            return tuple(joint_state_to_array(msg, ACTIVE_JOINTS, 'effort').tolist())
+        except MessageRejected as exc:
+            if self.rejects.record(exc):
+                self.get_logger().warning(f'rejected {MOTOR_TORQUES}: {exc} '
+                                          f'({self.rejects.total} so far)')
+            return None
 
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
-        """Run the master clock until shutdown (or :meth:`stop`)."""
+        """Run the master clock until shutdown, :meth:`stop` or ``stop_after_s``."""
+        if self.lockstep:
+            return self.run_lockstep()
         set_timer_slack_ns(1)
         if self.config.realtime_priority > 0:
             self._apply_realtime(self.config.realtime_priority)
@@ -274,9 +331,11 @@ class PlantNode(Node):
         ctx = self.context
         start_ns = pacer.start()
         self.ros_t0_ns = self.get_clock().now().nanoseconds
-        self._window = (start_ns, time.process_time(), dict(self.counts))
+        self._wall_start_ns = start_ns
+        self._window = (start_ns, time.process_time(), dict(self.counts), 0)
         last_start = start_ns
-        while not self._stop.is_set() and ctx.ok():
+        last_tick = self._last_tick()
+        while not self._stop.is_set() and ctx.ok() and clock.k < last_tick:
             skip = pacer.wait()
             t_start = time.monotonic_ns()
             if skip:
@@ -294,10 +353,191 @@ class PlantNode(Node):
             self.lateness.add(pacer.lateness_ns * 1e-9)
             last_start = t_start
             pacer.done()
+        self._log_end()
+
+    def _last_tick(self) -> float:
+        """The tick count after which ``stop_after_s`` ends the run (inf: never)."""
+        if self.config.stop_after_s <= 0.0:
+            return math.inf
+        return int(round(self.config.stop_after_s / self.clock.schedule.period_s))
+
+    def _log_end(self) -> None:
+        sim_s = self.clock.t_s
+        wall_s = max((time.monotonic_ns() - self._wall_start_ns) * 1e-9, 1e-9)
+        self.get_logger().info(f'{"lockstep" if self.lockstep else "real time"}: {sim_s:.3f} s '
+                               f'simulated in {wall_s:.3f} s of wall time: real-time factor '
+                               f'{sim_s / wall_s:.3f}')
 
     def stop(self) -> None:
         """Ask :meth:`run` to return after the current tick (thread-safe)."""
         self._stop.set()
+        waiter = getattr(self, '_waiter', None)
+        if waiter is not None:
+            waiter.wake()
+
+    # --- lockstep -------------------------------------------------------------------------------
+    def run_lockstep(self) -> None:
+        """Lockstep: step tick ``k`` once its torque (and pixel) arrived (module docstring).
+
+        At normal scheduling whatever ``realtime_priority`` says: there is no deadline to keep,
+        and a SCHED_FIFO loop that never sleeps long would starve the recorder.
+        """
+        gc.collect()
+        gc.freeze()
+        clock = self.clock
+        schedule = clock.schedule
+        T_ns = schedule.period_ns
+        self.ros_t0_ns = SIM_EPOCH_NS
+        self._waiter = Waiter(self, [self._sub_torque, self._sub_pixel])
+        self._answered: set[int] = set()
+        self._last_delivered = -1
+        if not self._await_peers():
+            return
+        self._wall_start_ns = time.monotonic_ns()
+        self._window = (self._wall_start_ns, time.process_time(), dict(self.counts), 0)
+        last_tick = self._last_tick()
+        released: list = []         # images published at the end of the previous tick
+        degraded = False            # the peer timed out: zero torque at wall-clock pace
+        while not self._stop.is_set() and self.context.ok() and clock.k < last_tick:
+            k = clock.k
+            stamp = SIM_EPOCH_NS + k * T_ns
+            flags = clock.begin_tick()
+            self._publish_samples(stamp, flags)
+            exposure = stamp - schedule.delivery_ticks * T_ns if flags & DELIVERY else None
+            tau, outcome = self._await_inputs(k, stamp, exposure, flags, released, degraded)
+            if outcome == 'stop':
+                self.exit_code = 1
+                break
+            degraded = outcome == 'timeout' or (degraded and tau is None)
+            if tau is not None:
+                clock.feed(tau)
+            else:
+                self.lockstep_counts['zero_torque_ticks'] += 1
+            clock.end_tick(zero_torque=tau is None)
+            x, y = clock.plant.ground_truth()
+            self._pub_truth.publish(self._raw_truth.fill(stamp + T_ns, (x, y, 0.0)))
+            self.counts['ground_truth'] += 1
+            released = self._publish_released()
+            if self._pending_config is not None:
+                self._take_config()
+            if flags & DIAGNOSTICS_DUE and k > 0:
+                for _ in self._diagnostics_job(stamp):
+                    pass
+        self._log_end()
+
+    def _await_peers(self) -> bool:
+        """Before tick 0: wait until the controller, the tracker (and a recorder) are matched."""
+        need = self.config.lockstep_start_subscribers
+        torques, pixels = (self.resolve_topic_name(t) for t in (MOTOR_TORQUES, END_EFFECTOR_PX))
+        last_log = 0.0
+        while not self._stop.is_set() and self.context.ok():
+            missing = []
+            if self._pub_joints.get_subscription_count() < need:
+                missing.append(f'{need} subscriber(s) of {JOINT_STATES}')
+            if self._pub_image.get_subscription_count() < 1:
+                missing.append(f'a subscriber of {CAMERA_IMAGE}')
+            if self.count_publishers(torques) < 1:
+                missing.append(f'a publisher of {MOTOR_TORQUES}')
+            if self.count_publishers(pixels) < 1:
+                missing.append(f'a publisher of {END_EFFECTOR_PX}')
+            if not missing:
+                self.waiting_for = ''
+                time.sleep(0.2)         # let the endpoints' matching settle
+                return True
+            self.waiting_for = 'tick 0: ' + ', '.join(missing)
+            now = time.monotonic()
+            if now - last_log > 5.0:
+                self.get_logger().info(f'lockstep: waiting for {self.waiting_for}')
+                last_log = now
+            time.sleep(0.05)
+        return False
+
+    def _publish_samples(self, stamp: int, flags: int) -> None:
+        """``/clock`` and the tick's encoder samples (sent again by a resend)."""
+        plant, counts = self.clock.plant, self.counts
+        msg = self._clock_msg
+        msg.clock.sec, msg.clock.nanosec = divmod(stamp, 1_000_000_000)
+        self._pub_clock.publish(msg)
+        self._pub_joints.publish(self._raw_joints.fill(stamp, plant.incremental_encoders()))
+        counts['joint_states'] += 1
+        if flags & ABSOLUTE:
+            theta, alpha = plant.absolute_encoders()
+            self._pub_absolute.publish(self._raw_absolute.fill(stamp, theta + alpha))
+            counts['joint_states_absolute'] += 1
+
+    def _publish_released(self) -> list:
+        """Publish the frames released at the end of the tick; returns their messages."""
+        clock, out = self.clock, []
+        frame = clock.pop_released()
+        while frame is not None:
+            slot = frame.slot
+            exposure_ns = self.ros_t0_ns + frame.exposure_tick * clock.schedule.period_ns
+            msg = fill_image(slot.msg, slot.pixels, exposure_ns)
+            self._pub_image.publish(msg)
+            out.append(msg)
+            self.counts['camera_image'] += 1
+            clock.recycle(frame)
+            frame = clock.pop_released()
+        return out
+
+    def _await_inputs(self, k: int, stamp: int, exposure: int | None, flags: int,
+                      released: list, degraded: bool):
+        """Wait for tick ``k``'s torque (and the pixel of ``exposure``): ``(tau, outcome)``.
+
+        ``outcome`` is ``'ok'``, ``'timeout'`` (tau None: step with zero torque), ``'late'``
+        (degraded: one period of wall time passed without an answer) or ``'stop'``.
+        """
+        cfg, counts = self.config, self.lockstep_counts
+        take_pixel = self._sub_pixel.handle.take_message
+        answered = self._answered          # exposures [ns] the tracker has answered
+        tau = None
+        t0 = time.monotonic()
+        resend_at = t0 + cfg.lockstep_resend_s
+        give_up = t0 + (self.clock.schedule.period_s if degraded else cfg.lockstep_timeout_s)
+        while True:
+            for command, command_stamp in self._take_commands():
+                if command_stamp == stamp:
+                    tau = command
+                else:
+                    counts['stale_commands'] += 1
+            while (taken := take_pixel(PointStamped, True)) is not None:
+                answer = header_stamp_ns(taken[0])
+                if answer is not None and answer > self._last_delivered:
+                    answered.add(answer)
+                else:
+                    counts['stale_pixels'] += 1
+            pixel = exposure is None or exposure in answered
+            if tau is not None and pixel:
+                if exposure is not None:
+                    answered.discard(exposure)
+                    self._last_delivered = exposure
+                if self.waiting_for:
+                    self.get_logger().info(f'lockstep: tick {k} answered, going on')
+                self.waiting_for = ''
+                return tau, 'ok'
+            if self._stop.is_set() or not self.context.ok():
+                return None, 'stop'
+            now = time.monotonic()
+            if now >= give_up:
+                if degraded:
+                    return None, 'late'
+                self.waiting_for = (f'{MOTOR_TORQUES} stamped {stamp} ns (tick {k})' if tau is None
+                                    else f'{END_EFFECTOR_PX} of the exposure at {exposure} ns')
+                counts['timeouts'] += 1
+                self.get_logger().error(
+                    f'lockstep: no answer for {cfg.lockstep_timeout_s:g} s, waiting for '
+                    f'{self.waiting_for}: ' + ('stopping the run' if cfg.lockstep_on_timeout == 'stop'
+                                               else 'zero torque at wall-clock pace until it answers'))
+                for _ in self._diagnostics_job(stamp):
+                    pass
+                return None, ('stop' if cfg.lockstep_on_timeout == 'stop' else 'timeout')
+            if now >= resend_at:
+                self._publish_samples(stamp, flags)
+                for msg in released:
+                    self._pub_image.publish(msg)
+                counts['resends'] += 1
+                resend_at = now + cfg.lockstep_resend_s
+            self._waiter.wait(min(resend_at, give_up) - now)
 
     def _tick(self, stamp_ns: int) -> None:
         clock = self.clock
@@ -307,15 +547,17 @@ class PlantNode(Node):
         k = clock.k
         flags = clock.begin_tick()
         self._pub_joints.publish(self._raw_joints.fill(stamp_ns, plant.incremental_encoders()))
-        x, y = plant.ground_truth()
-        self._pub_truth.publish(self._raw_truth.fill(stamp_ns, (x, y, 0.0)))
         counts['joint_states'] += 1
-        counts['ground_truth'] += 1
         if flags & ABSOLUTE:
             theta, alpha = plant.absolute_encoders()
             self._pub_absolute.publish(self._raw_absolute.fill(stamp_ns, theta + alpha))
             counts['joint_states_absolute'] += 1
         clock.end_tick()
+        # the state at the end of the tick, stamped with its instant (as in lockstep)
+        x, y = plant.ground_truth()
+        self._pub_truth.publish(self._raw_truth.fill(stamp_ns + clock.schedule.period_ns,
+                                                     (x, y, 0.0)))
+        counts['ground_truth'] += 1
         self.step_compute.add(clock.step_time_s)
         frame = clock.pop_released()
         while frame is not None:
@@ -341,11 +583,16 @@ class PlantNode(Node):
         """Generator publishing one /diagnostics message; each step fits in a tick's slack."""
         now_ns, cpu_s = time.monotonic_ns(), time.process_time()
         counts = dict(self.counts)
-        then_ns, then_cpu_s, then_counts = self._window
-        self._window = (now_ns, cpu_s, counts)
-        elapsed_s = max((now_ns - then_ns) * 1e-9, 1e-9)
+        then_ns, then_cpu_s, then_counts, then_k = self._window
+        k = self.clock.k
+        self._window = (now_ns, cpu_s, counts, k)
+        wall_s = max((now_ns - then_ns) * 1e-9, 1e-9)
+        sim_s = (k - then_k) * self.clock.schedule.period_s
+        # rates per second of the node's time: simulated time in lockstep
+        elapsed_s = max(sim_s, 1e-9) if self.lockstep else wall_s
         rates = {name: (counts[name] - then_counts[name]) / elapsed_s for name in counts}
-        cpu_percent = 100.0 * (cpu_s - then_cpu_s) / elapsed_s
+        rates['real_time_factor'] = sim_s / wall_s
+        cpu_percent = 100.0 * (cpu_s - then_cpu_s) / wall_s
         summaries = {}
         for name in ('tick_period', 'tick_compute', 'step_compute', 'lateness'):
             summaries[name] = getattr(self, name).summary()
@@ -367,8 +614,10 @@ class PlantNode(Node):
         tp, tc, sc, la = (summaries[n] for n in ('tick_period', 'tick_compute', 'step_compute',
                                                  'lateness'))
         slow = [n for n, hz in nominal.items() if rates[n] < 0.99 * hz]
+        level = 'ERROR' if self.waiting_for and self.lockstep_counts['timeouts'] else \
+            'WARN' if slow or pacer.stalls or self.waiting_for else 'OK'
         loop = make_diagnostic_status(
-            diagnostic_name(PLANT_NODE, 'loop'), 'WARN' if slow or pacer.stalls else 'OK', {
+            diagnostic_name(PLANT_NODE, 'loop'), level, {
                 'tick_rate_hz': rates['joint_states'],
                 'tick_period_p50_us': tp['p50_s'] * us, 'tick_period_p99_us': tp['p99_s'] * us,
                 'tick_period_max_us': tp['max_s'] * us,
@@ -377,9 +626,15 @@ class PlantNode(Node):
                 'step_compute_p50_us': sc['p50_s'] * us, 'step_compute_p99_us': sc['p99_s'] * us,
                 'overruns': pacer.overruns, 'stalls': pacer.stalls,
                 'skipped_ticks': pacer.skipped, 'cpu_percent': cpu_percent,
-                'ticks': clock.k, 'sim_time_s': clock.t_s,
-            }, message=(f'below nominal rate: {", ".join(slow)}' if slow else
-                        f'{rates["joint_states"]:.1f} Hz'))
+                'ticks': clock.k, 'sim_time_s': clock.t_s, 'lockstep': self.lockstep,
+                'real_time_factor': rates['real_time_factor'],
+                'lockstep_waiting_for': self.waiting_for,
+                **{f'lockstep_{n}': v for n, v in self.lockstep_counts.items()},
+            }, message=(f'lockstep: waiting for {self.waiting_for}' if self.waiting_for else
+                        f'below nominal rate: {", ".join(slow)}' if slow else
+                        f'{rates["joint_states"]:.1f} Hz' + (
+                            f' simulated, real-time factor {rates["real_time_factor"]:.2f}'
+                            if self.lockstep else '')))
         streams = make_diagnostic_status(
             diagnostic_name(PLANT_NODE, 'streams'), 'WARN' if slow else 'OK', {
                 **{f'{n}_hz': rates[n] for n in nominal},

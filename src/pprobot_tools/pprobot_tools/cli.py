@@ -74,6 +74,8 @@ def cmd_experiment(a) -> int:
         if not a.duration > 0:
             raise ValueError('--duration must be > 0 s')
         setup = setup.replace(duration_s=a.duration)
+    if a.vision is not None:
+        setup = setup.replace(vision=a.vision)
     result = run_experiment(setup)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -139,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--config-dir', default=None, help='folder of the base parameter files '
                    '(default: the parent of the experiment file\'s folder)')
     e.add_argument('--duration', type=float, default=None, help='simulated time [s] (default: the file\'s)')
+    e.add_argument('--vision', choices=('projected', 'rendered'), default=None,
+                   help='how exposures are measured: projected (true projection + noise) or '
+                        'rendered (the image through the graph\'s tracker, as a lockstep graph '
+                        'computes); default: the file\'s experiment section, else projected')
     e.add_argument('--out', required=True, help='output folder for metrics.json and plots')
     e.set_defaults(func=cmd_experiment)
     g = sub.add_parser('check-gains', help='Proposition 2 (eq. 47-48) for the configured gains')

@@ -75,6 +75,15 @@ class TopicRecord:
     last_ns: int | None = None
 
 
+def _qos(spec, lockstep: bool):
+    """The QoS to record ``spec``'s topic with: the contract's, or the lockstep graph's."""
+    from pprobot_interfaces.contract import (DIAGNOSTICS, REFERENCE_PX, lockstep_latched_qos,
+                                             lockstep_qos)
+    if not lockstep or spec.name == DIAGNOSTICS:
+        return spec.qos
+    return lockstep_latched_qos() if spec.name == REFERENCE_PX else lockstep_qos()
+
+
 def resolve_topics(names) -> list[str]:
     """Fully qualified names of ``names`` (relative ones are under ``/pprobot``), deduplicated."""
     from pprobot_interfaces.contract import resolve_topic
@@ -112,10 +121,14 @@ class Recorder:
         Where progress goes.
     domain_id : int, optional
         ROS domain (default: ``ROS_DOMAIN_ID``).
+    lockstep : bool
+        Subscribe to the graph's streams reliably, as a lockstep graph publishes them
+        (:func:`~pprobot_interfaces.contract.lockstep_qos`), so the bag holds every tick.
     """
 
     def __init__(self, out, storage: str = 'mcap', topics=None, checkpoint_s: float = 0.5,
-                 progress_s: float = 5.0, out_stream=sys.stdout, domain_id: int | None = None):
+                 progress_s: float = 5.0, out_stream=sys.stdout, domain_id: int | None = None,
+                 lockstep: bool = False):
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
@@ -144,7 +157,7 @@ class Recorder:
         for name in self.wanted:
             spec = _contract_by_full_name().get(name)
             if spec is not None:
-                self._subscribe(name, spec.msg_type, spec.qos, spec.rate_hz)
+                self._subscribe(name, spec.msg_type, _qos(spec, lockstep), spec.rate_hz)
         self._poll_graph()
 
     # --- subscriptions and connections ------------------------------------------------------------
@@ -357,6 +370,8 @@ def add_arguments(p) -> None:
                    help='seconds between checkpoints: a SIGKILL loses at most this (default 0.5)')
     p.add_argument('--progress', type=float, default=5.0,
                    help='seconds between progress lines, 0 for none (default 5)')
+    p.add_argument('--lockstep', action='store_true',
+                   help='subscribe reliably, as a lockstep graph publishes (every tick in the bag)')
 
 
 def cmd_record(a) -> int:
@@ -365,7 +380,8 @@ def cmd_record(a) -> int:
         raise ValueError('--duration must be > 0 s')
     if Path(a.out).exists():
         raise FileExistsError(f'{a.out} exists: not overwriting it')
-    recorder = Recorder(a.out, a.storage, a.topics, a.checkpoint, a.progress)
+    recorder = Recorder(a.out, a.storage, a.topics, a.checkpoint, a.progress,
+                        lockstep=a.lockstep)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: recorder.stop())
     recorder.run(a.duration)

@@ -288,7 +288,7 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
     from pprobot_interfaces.contract import CONTROLLER_NODE, GROUND_TRUTH, NAMESPACE, \
         REFERENCE_PX
     from pprobot_model.camera import project
-    from pprobot_model.metrics import compute_metrics, hold_at
+    from pprobot_model.metrics import hold_at, metrics_from_stamps
     from pprobot_model.rig import Rig
 
     from .plots import plot_errors, plot_positions, plot_torques
@@ -320,16 +320,11 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
     def rel(t_ns):
         return (np.asarray(t_ns, dtype=np.int64) - t0_ns) / 1e9
 
-    t_true, true_px = rel(s.gt_ns), project(rig, s.gt_m)
-    t_ref, t_meas, t_tau = rel(s.ref_ns), rel(s.meas_ns), rel(s.tau_ns)
-    t_end = (end_ns - t0_ns) / 1e9
-    if not np.any(t_true <= t_end):
-        raise ValueError(f'{bag}: no ground_truth while the loop was closed')
-    keep_true, keep_meas = t_true <= t_end, t_meas <= t_end
-    metrics = compute_metrics(t_ref, s.ref_px, t_true[keep_true], true_px[keep_true],
-                              t_meas[keep_meas], s.meas_px[keep_meas], t_tau,
-                              s.tau_nm if len(s.tau_nm) else None, warmup_s)
-    metrics['analysis_end_s'] = t_end
+    true_px = project(rig, s.gt_m)
+    metrics = metrics_from_stamps(t0_ns, end_ns, s.ref_ns, s.ref_px, s.gt_ns, true_px,
+                                  s.meas_ns, s.meas_px, s.tau_ns,
+                                  s.tau_nm if len(s.tau_nm) else None, warmup_s)
+    t_true, t_ref, t_meas, t_tau = rel(s.gt_ns), rel(s.ref_ns), rel(s.meas_ns), rel(s.tau_ns)
     diag = diagnostics_summary(s.diagnostics)
     prefix = f'{NAMESPACE.strip("/")}/{CONTROLLER_NODE}'
     metrics.update({

@@ -8,6 +8,12 @@ dropped and counted by reason, with a warning at most every ``warn_throttle_s`` 
 ``/diagnostics`` at ``diagnostics_period_s``: processing time p50/p99, image age (stamp to
 end of processing), lost frames by reason, re-acquisitions, rejected images by reason.
 
+In lockstep (``lockstep: true``, with the plant's) the plant waits for an answer to every
+frame: a lost frame is answered with a point whose x and y are NaN ("no measurement", which the
+lockstep controller treats as no new sample), an image whose stamp was already measured (the
+plant sent it again) is answered again without measuring it twice (the tracker's region of
+interest would move), and the streams are reliable.
+
 Executor, by measurement (``bench/tracker.py``, 200 Hz images from another process, 2 cores
 shared with other work, medians of 3 runs of 20 s): ``events`` (``EventsExecutor``) gives an
 image -> pixel latency p50 of about 1.1 ms at 12 % of one core, ``single_threaded`` about
@@ -20,6 +26,7 @@ A bad parameter prints ``tracker: <parameter>: <why>`` on stderr and exits with 
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -34,7 +41,7 @@ from sensor_msgs.msg import Image
 
 from pprobot_interfaces.contract import (
     CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, END_EFFECTOR_PX, NAMESPACE, TRACKER_NODE,
-    diagnostics_qos, sensor_qos,
+    diagnostics_qos, stream_qos,
 )
 from pprobot_interfaces.conversions import (
     MessageRejected, RejectCounter, check_stamp, diagnostic_name, fill_point, image_to_array,
@@ -59,12 +66,15 @@ NODE_PARAMS: tuple[ParamSpec, ...] = TRACKER_PARAMS + (
     ParamSpec('executor', 'str',
               'executor spinning the node: events (rclpy.experimental.EventsExecutor) or '
               'single_threaded (SingleThreadedExecutor) [-]', choices=EXECUTORS),
+    ParamSpec('lockstep', 'bool',
+              'lockstep simulated time: answer every frame, a lost one with NaN [-]'),
 )
 """Every parameter of the node: the tracker's, then the node's own."""
 
-_READ_ONLY = ('diagnostics_period_s', 'executor')
+_READ_ONLY = ('diagnostics_period_s', 'executor', 'lockstep')
 _DEFAULTS = {**TrackerConfig().as_params(), 'diagnostics_period_s': 1.0,
-             'warn_throttle_s': 5.0, 'executor': 'events'}
+             'warn_throttle_s': 5.0, 'executor': 'events', 'lockstep': False}
+_LOST = (math.nan, math.nan)
 _SPIN_TIMEOUT_S = 0.5
 """Longest wait of one ``spin_once`` [s] (the loop re-checks ``rclpy.ok()`` after it)."""
 _STATS_WINDOW = 1000
@@ -105,10 +115,14 @@ class TrackerNode(Node):
         self._clock = self.get_clock()
         self._point = PointStamped()
         self._point.header.frame_id = CAMERA_FRAME
-        self._publisher = self.create_publisher(PointStamped, END_EFFECTOR_PX, sensor_qos())
+        self.lockstep = values['lockstep']
+        self._last_stamp_ns = None
+        self.repeats = 0
+        self._publisher = self.create_publisher(PointStamped, END_EFFECTOR_PX,
+                                                stream_qos(self.lockstep))
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._subscription = self.create_subscription(Image, CAMERA_IMAGE, self._on_image,
-                                                      sensor_qos())
+                                                      stream_qos(self.lockstep, 100))
         self._timer = self.create_timer(values['diagnostics_period_s'],
                                         self._publish_diagnostics)
         self.get_logger().info(
@@ -137,8 +151,16 @@ class TrackerNode(Node):
                     f'dropped {CAMERA_IMAGE}: {exc} '
                     f'({self._rejects.count(exc.reason)} so far)')
             return
+        if self.lockstep and stamp_ns == self._last_stamp_ns:
+            self._publisher.publish(self._point)      # the same answer again
+            self.repeats += 1
+            return
+        self._last_stamp_ns = stamp_ns
         self._frames += 1
         result = self._tracker.update(pixels)
+        if not result.found and self.lockstep:
+            fill_point(self._point, _LOST, msg.header.stamp)
+            self._publisher.publish(self._point)
         if result.found:
             fill_point(self._point, (result.x_px, result.y_px), msg.header.stamp)
             self._publisher.publish(self._point)
@@ -180,6 +202,7 @@ class TrackerNode(Node):
             'processing_max_us': self._processing.max_s * 1e6,
             'image_age_p50_ms': age['p50_s'] * 1e3,
             'image_age_p99_ms': age['p99_s'] * 1e3,
+            'lockstep': self.lockstep, 'lockstep_repeated_answers': self.repeats,
         })
         values.update(self._rejects.as_diagnostic_values('rejected'))
         return values

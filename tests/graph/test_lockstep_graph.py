@@ -1,0 +1,151 @@
+"""Lockstep on the DDS graph: the four nodes and the recorder compute what the offline experiment
+computes, bit for bit, on a quiet machine and with both cores kept busy.
+
+Each test runs ``scripts/run_graph.sh --lockstep`` (its own ROS domain, every process stopped by
+its process group at the end) on ``config/experiments/paper.yaml`` with a short warm-up, records
+the run, scores the bag with ``pprobot report`` and compares with
+``run_experiment(vision='rendered')`` on the same files: every metric and every torque of every
+tick.  A controller that stops answering makes the plant say what it waits for and stop.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pprobot_model.experiment import load_experiment, run_experiment
+from pprobot_model.lockstep import SIM_EPOCH_NS
+
+pytestmark = pytest.mark.node
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
+PAPER = ROOT / 'config' / 'experiments' / 'paper.yaml'
+RUN_S = 2.5
+T_NS = 500_000
+
+
+def _experiment_file(tmp_path: Path) -> Path:
+    """paper.yaml with a 0.5 s warm-up, so a 2.5 s run scores the segment from 1.25 s."""
+    f = tmp_path / 'paper_short.yaml'
+    f.write_text(PAPER.read_text() + '\n/**/experiment:\n  ros__parameters:\n    warmup_s: 0.5\n')
+    return f
+
+
+def _run_graph(env, tmp_path, *args, timeout_s=240.0):
+    argv = ['bash', str(SCRIPT), '--lockstep', '--domain-id', env['ROS_DOMAIN_ID'],
+            '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60', *args]
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+        pytest.fail(f'run_graph.sh did not end in {timeout_s} s:\n{out.decode(errors="replace")}')
+    return proc.returncode, out.decode(errors='replace')
+
+
+@pytest.fixture
+def busy_cores():
+    """Two processes spinning at normal priority: both cores busy while they run."""
+    procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'], start_new_session=True)
+             for _ in range(2)]
+    yield procs
+    for p in procs:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+def _compare(tmp_path, exp_file, bag):
+    from pprobot_tools.report import make_report, read_series
+    report, _ = make_report(bag, tmp_path / 'report', [ROOT / 'config' / 'rig.yaml'], warmup_s=0.5)
+    setup = load_experiment(exp_file, ROOT / 'config').replace(vision='rendered')
+    offline = run_experiment(setup, duration_s=RUN_S)
+    keys = [k for k in offline.metrics if k != 'per_segment']
+    assert report['segments'] >= 1
+    for key in keys:
+        a, b = report[key], offline.metrics[key]
+        if b is None or a is None:
+            assert a == b, key
+        else:
+            assert abs(a - b) <= 1e-9, (key, a, b)
+    for sa, sb in zip(report['per_segment'], offline.metrics['per_segment'], strict=True):
+        for key, b in sb.items():
+            assert (sa[key] == b) if b is None or isinstance(b, str) else abs(sa[key] - b) <= 1e-9
+    s = read_series(bag)
+    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
+    n = int(round(RUN_S / 0.0005))
+    # every tick of simulated time is in the bag, once, and its torque is the offline one
+    assert sorted(ticks.tolist()) == list(range(n))
+    assert np.array_equal(np.asarray(s.tau_nm)[np.argsort(ticks)], offline.tau_nm)
+    gt_ticks = sorted(((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS).tolist())
+    assert gt_ticks == list(range(1, n + 1))
+    return report
+
+
+def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_experiment(
+        ros_env, tmp_path):
+    exp = _experiment_file(tmp_path)
+    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
+                         '--record', str(tmp_path / 'bag'))
+    assert rc == 0, out
+    assert 'real-time factor' in out
+    _compare(tmp_path, exp, tmp_path / 'bag')
+
+
+def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_experiment(
+        ros_env, tmp_path, busy_cores):
+    exp = _experiment_file(tmp_path)
+    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
+                         '--record', str(tmp_path / 'bag'))
+    assert rc == 0, out
+    _compare(tmp_path, exp, tmp_path / 'bag')
+
+
+def test_given_a_controller_that_stops_answering_then_the_plant_says_what_it_waits_for_and_stops(
+        ros_env, tmp_path):
+    overlay = tmp_path / 'timeout.yaml'
+    overlay.write_text('/**/plant:\n  ros__parameters:\n    lockstep_timeout_s: 1.0\n'
+                       '    lockstep_on_timeout: stop\n')
+    argv = ['bash', str(SCRIPT), '--lockstep', '--domain-id', ros_env['ROS_DOMAIN_ID'],
+            '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60',
+            '--experiment', str(PAPER), '--duration', '1000',
+            '--ros-arg', '--params-file', '--ros-arg', str(overlay)]
+    proc = subprocess.Popen(argv, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        logs = tmp_path / 'logs'
+        deadline = time.monotonic() + 120
+        # the plant publishes only once the loop runs: then the health check names it
+        while time.monotonic() < deadline and proc.poll() is None:
+            health = logs / 'health.log'
+            if health.exists() and 'healthy: plant' in health.read_text():
+                break
+            time.sleep(0.2)
+        pids = logs / 'pids'
+        controller = int(next(line.split()[1] for line in pids.read_text().splitlines()
+                              if line.startswith('controller ')))
+        time.sleep(1.0)
+        os.killpg(controller, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.communicate(timeout=30)
+    text = (tmp_path / 'logs' / 'plant.log').read_text()
+    assert 'no answer for 1 s, waiting for motor_torques stamped' in text, text
+    assert 'stopping the run' in text
+    assert proc.returncode == 1                      # run_graph names the failed run
+    assert 'plant ended with code 1' in out.decode(errors='replace')
