@@ -80,21 +80,15 @@ def next_domain_id() -> int:
     return 1 + (_DOMAIN_OFFSET + next(_domain_counter)) % 100
 
 
-NODE_TEST_RERUNS = 2
-"""A node test that fails is run again, at most this many times (pytest-rerunfailures).
-
-Node tests run real processes on DDS on a 2-core machine: a starved test process or a late
-discovery can lose a sample the test counts.  A behaviour that is really broken fails every
-run; unit tests (no nodes) are never rerun.
-"""
-
-
 def pytest_collection_modifyitems(config, items):
-    """Mark every test that starts nodes or uses an in-test node with ``node`` (and ``flaky``)."""
+    """Mark every test that starts nodes or uses an in-test node with ``node``.
+
+    No test is rerun: closed-loop results are checked in lockstep (independent of the host's
+    scheduling) and timing is measured by bench/, not asserted here.
+    """
     for item in items:
         if _FIXTURES_OF_NODE_TESTS & set(getattr(item, 'fixturenames', ())):
             item.add_marker(pytest.mark.node)
-            item.add_marker(pytest.mark.flaky(reruns=NODE_TEST_RERUNS, reruns_delay=1))
 
 
 # the rig's Fast DDS profile (config/fastdds.xml: fast re-discovery) for this process's probes

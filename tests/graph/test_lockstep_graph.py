@@ -20,6 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sensor_msgs.msg import JointState
+
+from pprobot_interfaces.contract import MOTOR_TORQUES, lockstep_qos
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS
 
@@ -35,7 +38,9 @@ T_NS = 500_000
 def _experiment_file(tmp_path: Path) -> Path:
     """paper.yaml with a 0.5 s warm-up, so a 2.5 s run scores the segment from 1.25 s."""
     f = tmp_path / 'paper_short.yaml'
-    f.write_text(PAPER.read_text() + '\n/**/experiment:\n  ros__parameters:\n    warmup_s: 0.5\n')
+    text = PAPER.read_text()
+    assert text.count('warmup_s: 5.0') == 1
+    f.write_text(text.replace('warmup_s: 5.0', 'warmup_s: 0.5'))
     return f
 
 
@@ -115,37 +120,26 @@ def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_
 
 
 def test_given_a_controller_that_stops_answering_then_the_plant_says_what_it_waits_for_and_stops(
-        ros_env, tmp_path):
+        node_procs, ros_probe, tmp_path):
     overlay = tmp_path / 'timeout.yaml'
     overlay.write_text('/**/plant:\n  ros__parameters:\n    lockstep_timeout_s: 1.0\n'
-                       '    lockstep_on_timeout: stop\n')
-    argv = ['bash', str(SCRIPT), '--lockstep', '--domain-id', ros_env['ROS_DOMAIN_ID'],
-            '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60',
-            '--experiment', str(PAPER), '--duration', '1000',
-            '--ros-arg', '--params-file', '--ros-arg', str(overlay)]
-    proc = subprocess.Popen(argv, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
-    try:
-        logs = tmp_path / 'logs'
-        deadline = time.monotonic() + 120
-        # the plant publishes only once the loop runs: then the health check names it
-        while time.monotonic() < deadline and proc.poll() is None:
-            health = logs / 'health.log'
-            if health.exists() and 'healthy: plant' in health.read_text():
-                break
-            time.sleep(0.2)
-        pids = logs / 'pids'
-        controller = int(next(line.split()[1] for line in pids.read_text().splitlines()
-                              if line.startswith('controller ')))
-        time.sleep(1.0)
-        os.killpg(controller, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            proc.communicate(timeout=30)
-    text = (tmp_path / 'logs' / 'plant.log').read_text()
+                       '    lockstep_on_timeout: stop\n/**/controller:\n  ros__parameters:\n'
+                       '    check_gains_at_start: false\n')
+    config = ROOT / 'config'
+    files = [config / f for f in ('rig.yaml', 'plant.yaml', 'controller.yaml', 'reference.yaml',
+                                  'vision.yaml', 'lockstep.yaml')] + [PAPER, overlay]
+    args = ['--ros-args'] + [x for f in files for x in ('--params-file', str(f))]
+    plant = node_procs(['plant_node', *args], name='plant')
+    node_procs(['tracker_node', *args], name='tracker')
+    node_procs(['reference_node', *args], name='reference')
+    controller = node_procs(['controller_node', *args], name='controller')
+    probe = ros_probe()
+    torques = probe.collect(JointState, MOTOR_TORQUES, lockstep_qos())
+    # the loop runs: the controller answers tick after tick
+    assert probe.wait_for_messages(torques, 200, timeout_s=60), node_procs.log(plant, 'stderr')
+    assert plant.poll() is None, node_procs.log(plant, 'stderr')
+    os.killpg(controller.pid, signal.SIGKILL)
+    assert plant.wait(timeout=30) == 1
+    text = node_procs.log(plant, 'stderr')
     assert 'no answer for 1 s, waiting for motor_torques stamped' in text, text
     assert 'stopping the run' in text
-    assert proc.returncode == 1                      # run_graph names the failed run
-    assert 'plant ended with code 1' in out.decode(errors='replace')

@@ -24,7 +24,8 @@ Two modes of time (parameter ``lockstep``):
   streams are reliable (:func:`~pprobot_interfaces.contract.lockstep_qos`).  Tick 0 waits for
   the peers (``lockstep_start_subscribers``); an input still missing after
   ``lockstep_resend_s`` of wall time makes the node publish the tick's samples again (a peer
-  matched late), after ``lockstep_timeout_s`` it logs what it waits for (and says it in
+  matched late), after ``lockstep_timeout_s`` (from tick 1 on: tick 0 waits for the peers to
+  start, saying every 5 s what it waits for) it logs what it waits for (and says it in
   /diagnostics) and, with ``lockstep_on_timeout: zero_torque``, steps with zero torque at the
   pace of wall-clock time until the peer answers again, or with ``stop`` ends the run (exit
   code 1).  ``stop_after_s`` ends a run of either mode after that much simulated time and
@@ -493,7 +494,11 @@ class PlantNode(Node):
         tau = None
         t0 = time.monotonic()
         resend_at = t0 + cfg.lockstep_resend_s
-        give_up = t0 + (self.clock.schedule.period_s if degraded else cfg.lockstep_timeout_s)
+        # tick 0 waits for the peers to start (the controller checks its gains first): the
+        # timeout counts from the first answer on
+        give_up = t0 + (self.clock.schedule.period_s if degraded else
+                        cfg.lockstep_timeout_s if k > 0 else math.inf)
+        next_log = t0 + 5.0
         while True:
             for command, command_stamp in self._take_commands():
                 if command_stamp == stamp:
@@ -531,6 +536,10 @@ class PlantNode(Node):
                 for _ in self._diagnostics_job(stamp):
                     pass
                 return None, ('stop' if cfg.lockstep_on_timeout == 'stop' else 'timeout')
+            if k == 0 and now >= next_log:
+                self.waiting_for = f'{MOTOR_TORQUES} stamped {stamp} ns (tick 0: is the controller up?)'
+                self.get_logger().info(f'lockstep: waiting for {self.waiting_for}')
+                next_log = now + 5.0
             if now >= resend_at:
                 self._publish_samples(stamp, flags)
                 for msg in released:
