@@ -126,7 +126,11 @@ def test_raw_torques_are_the_bytes_rclpy_would_send():
     raw = RawTorques()
     for stamp, tau in ((1, (0.0, 0.0, 0.0)), (1_797_000_000_123_456_789, (0.5, -1.25, 2.5e-7))):
         expected = serialize_message(make_joint_state(stamp, ACTIVE_JOINTS, effort=tau))
-        assert raw.fill(stamp, tau) == expected
+        got = raw.fill(stamp, tau)
+        # bytes 17-19 align the names after the empty frame_id ('\0' at 16): CDR padding, which
+        # rclpy's serializer leaves as whatever the buffer held (seen to differ between calls)
+        assert len(got) == len(expected)
+        assert got[:17] == expected[:17] and got[20:] == expected[20:]
         msg = deserialize_message(raw.fill(stamp, tau), JointState)
         assert tuple(msg.effort) == tau and list(msg.name) == list(ACTIVE_JOINTS)
 

@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 
-from pprobot_interfaces.contract import MOTOR_TORQUES, lockstep_qos
+from pprobot_interfaces.contract import END_EFFECTOR_PX, MOTOR_TORQUES, lockstep_qos
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS
 
@@ -101,13 +102,24 @@ def _compare(tmp_path, exp_file, bag):
 
 
 def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_experiment(
-        ros_env, tmp_path):
+        ros_env, ros_probe, tmp_path):
     exp = _experiment_file(tmp_path)
     rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
                          '--record', str(tmp_path / 'bag'))
     assert rc == 0, out
     assert 'real-time factor' in out
     _compare(tmp_path, exp, tmp_path / 'bag')
+    # the lockstep bag plays back: every measured pixel, with its simulated-time stamp
+    probe = ros_probe()
+    points = probe.collect(PointStamped, END_EFFECTOR_PX, lockstep_qos())
+    play = subprocess.run([str(Path(sys.executable).parent / 'pprobot'), 'play', str(tmp_path / 'bag'),
+                           '--topics', END_EFFECTOR_PX, '--rate', '4'], env=ros_env,
+                          capture_output=True, timeout=120)
+    assert play.returncode == 0, play.stderr.decode(errors='replace')
+    n = int(round(RUN_S / 0.005))
+    assert probe.wait_for_messages(points, n, timeout_s=10), len(points)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in points]
+    assert stamps == [SIM_EPOCH_NS + 5_000_000 * j for j in range(n)]
 
 
 def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_experiment(

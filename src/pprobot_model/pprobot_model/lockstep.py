@@ -160,7 +160,9 @@ class LockstepInputs:
         k = self.next_tick if k is None else k
         if k is None or k not in self._js:
             return 'joint_states' + ('' if k is None else f' of tick {k}')
-        flags = self.schedule.events(k)
+        return self._missing(k, self.schedule.events(k))
+
+    def _missing(self, k: int, flags: int) -> str:
         if flags & ABSOLUTE and k not in self._abs:
             return f'joint_states_absolute of tick {k}'
         if flags & DELIVERY and (k - self.schedule.delivery_ticks) not in self._vision:
@@ -183,13 +185,13 @@ class LockstepInputs:
         when the tick is not ready (:meth:`missing` says why).
         """
         k = self.next_tick
-        why = self.missing(k)
+        flags = self.schedule.events(k) if k is not None else 0
+        why = self.missing(k) if k is None or k not in self._js else self._missing(k, flags)
         if why:
             raise RuntimeError(f'tick {k} is not ready: waiting for {why}')
-        core, now = self.core, self.stamp_ns(k)
+        core, now = self.core, self.epoch_ns + k * self.period_ns
         theta, stamp = self._js.pop(k)
         core.joint_state(theta, stamp, now)
-        flags = self.schedule.events(k)
         if flags & ABSOLUTE:
             th, al, stamp = self._abs.pop(k)
             core.absolute(th, al, stamp, now)
@@ -206,9 +208,10 @@ class LockstepInputs:
             self._ref_in_force = True
         tau = core.tick(now, self.T_s)
         tau = _ZERO if tau is None else tau
-        for held in (self._js, self._abs):
-            for old in [j for j in held if j <= k]:
-                del held[old]
+        for held in (self._js, self._abs):        # leftovers of abandoned ticks (rare)
+            if held and min(held) <= k:
+                for old in [j for j in held if j <= k]:
+                    del held[old]
         self.last_tick, self.last_tau = k, tau
         self.next_tick = k + 1
         self.counters['ticks'] += 1

@@ -394,7 +394,8 @@ class RigClock:
         self.config = config or PlantConfig()
         self.schedule = Schedule.from_rig(rig, self.config)
         self.plant = Plant(rig)
-        self.renderer = MarkerRenderer(rig)
+        # no renderer (and no noise bank to draw) for a driver that does not render
+        self.renderer = MarkerRenderer(rig) if render else None
         self.watchdog = Watchdog(self.schedule.watchdog_ticks)
         h, w = rig['camera.height_px'], rig['camera.width_px']
         self._new_slot = new_slot or (lambda: FrameSlot(np.zeros((h, w), dtype=np.uint8)))
@@ -405,7 +406,8 @@ class RigClock:
     def reset(self) -> None:
         """Back to tick 0: plant at rest at its initial position, watchdog waiting, no frame."""
         self.plant.reset()
-        self.renderer.reset()
+        if self.renderer is not None:
+            self.renderer.reset()
         self.watchdog.reset()
         self.k = 0
         self.tau = self.ZERO
