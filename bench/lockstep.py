@@ -30,11 +30,29 @@ import numpy as np
 
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
-sys.path.insert(0, str(BENCH))
+# bench/ is this script's folder, first on sys.path: its platform.py would shadow the standard
+# library's platform (which matplotlib imports, for the report's plots)
+sys.path[:] = [p for p in sys.path if Path(p or '.').resolve() != BENCH]
+sys.modules.pop('platform', None)
 
-from benchproc import Machine  # noqa: E402
+
+def _benchproc():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('benchproc', BENCH / 'benchproc.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 T_NS = 500_000
+
+
+def _pixels_equal(meas_ns, meas_px, offline) -> bool:
+    from pprobot_model.lockstep import SIM_EPOCH_NS
+    stamps, first = np.unique(np.asarray(meas_ns, dtype=np.int64), return_index=True)
+    want = SIM_EPOCH_NS + np.round(offline.t_exposure_s * 1e9).astype(np.int64)
+    return bool(np.array_equal(stamps, want) and
+                np.array_equal(np.asarray(meas_px)[first], offline.Xi_meas_px, equal_nan=True))
 
 
 def _compare(report: dict, offline, bag: Path, duration_s: float) -> dict:
@@ -50,19 +68,20 @@ def _compare(report: dict, offline, bag: Path, duration_s: float) -> dict:
     s = read_series(bag)
     n = int(round(duration_s / 0.0005))
     ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
-    order = np.argsort(ticks)
-    every_tick = sorted(ticks.tolist()) == list(range(n))
-    tau = np.asarray(s.tau_nm)[order]
-    m_order = np.argsort(np.asarray(s.meas_ns))
+    every_tick = sorted(set(ticks.tolist())) == list(range(n))
+    # a tick the plant sent again is answered again: same stamp, same torque
+    same = every_tick and all(np.array_equal(row, offline.tau_nm[k])
+                              for k, row in zip(ticks, np.asarray(s.tau_nm)))
     return {
         'metrics_compared': len(diffs),
         'max_metric_difference': max(diffs.values()) if diffs else None,
         'metrics_differing': sorted(k for k, d in diffs.items() if d > 1e-9),
         'bag_ticks': {'motor_torques': int(len(set(ticks.tolist()))),
                       'ground_truth': int(len(set(np.asarray(s.gt_ns).tolist()))), 'expected': n},
-        'every_tick_once': bool(every_tick),
-        'torques_identical': bool(every_tick and np.array_equal(tau, offline.tau_nm)),
-        'pixels_identical': bool(np.array_equal(np.asarray(s.meas_px)[m_order], offline.Xi_meas_px)),
+        'every_tick': bool(every_tick),
+        'repeated_torques': int(len(ticks) - len(set(ticks.tolist()))),
+        'torques_identical': bool(same),
+        'pixels_identical': bool(_pixels_equal(s.meas_ns, s.meas_px, offline)),
         'steady_state_error_px': {'graph': report.get('steady_state_error_px'),
                                   'offline': offline.metrics.get('steady_state_error_px')},
     }
@@ -77,7 +96,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     exp = ROOT / 'config' / 'experiments' / f'{a.experiment}.yaml'
     domain = a.domain_id if a.domain_id is not None else 150 + os.getpid() % 60
-    machine = Machine()
+    machine = _benchproc().Machine()
     with tempfile.TemporaryDirectory(prefix='pprobot-lockstep-') as tmp:
         tmp = Path(tmp)
         bag = tmp / 'bag'

@@ -44,7 +44,7 @@
     lockstep_on_timeout: zero_torque
     # [s] lockstep: publish the tick's samples again after this much wall time without an answer
     # (a peer matched late, a sample lost)
-    lockstep_resend_s: 0.25
+    lockstep_resend_s: 1.0
     # [-] lockstep: subscribers joint_states must have before tick 0 (the controller; 2 when a
     # recorder must see tick 0: run_graph.sh --record sets it)
     lockstep_start_subscribers: 1

@@ -91,11 +91,14 @@ def _compare(tmp_path, exp_file, bag):
         for key, b in sb.items():
             assert (sa[key] == b) if b is None or isinstance(b, str) else abs(sa[key] - b) <= 1e-9
     s = read_series(bag)
-    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
     n = int(round(RUN_S / 0.0005))
-    # every tick of simulated time is in the bag, once, and its torque is the offline one
-    assert sorted(ticks.tolist()) == list(range(n))
-    assert np.array_equal(np.asarray(s.tau_nm)[np.argsort(ticks)], offline.tau_nm)
+    # every tick of simulated time is in the bag and its torque is the offline one (a tick the
+    # plant sent again on a loaded machine is answered again: the same torque, the same stamp)
+    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
+    tau = np.asarray(s.tau_nm)
+    assert sorted(set(ticks.tolist())) == list(range(n))
+    for k, row in zip(ticks, tau):
+        assert np.array_equal(row, offline.tau_nm[k]), k
     gt_ticks = sorted(((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS).tolist())
     assert gt_ticks == list(range(1, n + 1))
     return report

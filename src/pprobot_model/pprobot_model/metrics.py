@@ -150,7 +150,8 @@ def metrics_from_stamps(origin_ns: int, end_ns: int, ref_ns, ref_px, true_ns, tr
     (:func:`pprobot_model.experiment.run_experiment`): times are ``(stamp - origin_ns) / 1e9``
     from the integers, so two runs with the same stamps get bit-identical times and the same
     segment windows.  Positions after ``end_ns`` (the loop was no longer closed) and
-    measurements that are not finite (a tracker's "lost" answer) are left out, and so are
+    measurements that are not finite (a tracker's "lost" answer) are left out, a stamp that
+    repeats counts once (a lockstep plant that sent a tick again got its answers twice), and so are
     set-points taking effect at or after ``end_ns`` (a lockstep reference publishes each one
     ahead of its time).
 
@@ -175,21 +176,29 @@ def metrics_from_stamps(origin_ns: int, end_ns: int, ref_ns, ref_px, true_ns, tr
     def rel(t_ns):
         return (np.asarray(t_ns, dtype=np.int64).reshape(-1) - int(origin_ns)) / 1e9
 
+    def once(t_ns, values, width):
+        """Samples in stamp order, each stamp once (a lockstep resend repeats one)."""
+        t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        values = np.asarray(values, dtype=float).reshape(-1, width)
+        _, first = np.unique(t_ns, return_index=True)
+        return t_ns[first], values[first]
+
     t_end = (int(end_ns) - int(origin_ns)) / 1e9
+    true_ns, true_px = once(true_ns, true_px, 2)
     t_true = rel(true_ns)
-    true_px = np.asarray(true_px, dtype=float).reshape(-1, 2)
     keep = t_true <= t_end
     if not np.any(keep):
         raise ValueError('no position sample while the loop was closed')
     t_meas = m_px = None
     if meas_ns is not None and len(meas_ns):
+        meas_ns, m_px = once(meas_ns, meas_px, 2)
         t_meas = rel(meas_ns)
-        m_px = np.asarray(meas_px, dtype=float).reshape(-1, 2)
         ok = (t_meas <= t_end) & np.isfinite(m_px).all(axis=1)
         t_meas, m_px = t_meas[ok], m_px[ok]
     t_tau = tau_arr = None
     if tau_ns is not None and len(tau_ns):
-        t_tau, tau_arr = rel(tau_ns), np.asarray(tau, dtype=float).reshape(-1, 3)
+        tau_ns, tau_arr = once(tau_ns, tau, 3)
+        t_tau = rel(tau_ns)
     t_ref = rel(ref_ns)
     ref_px = np.asarray(ref_px, dtype=float).reshape(-1, 2)
     in_run = t_ref < t_end

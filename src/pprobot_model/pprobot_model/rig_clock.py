@@ -108,7 +108,7 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'lockstep': False,
     'lockstep_timeout_s': 5.0,
     'lockstep_on_timeout': 'zero_torque',
-    'lockstep_resend_s': 0.25,
+    'lockstep_resend_s': 1.0,
     'lockstep_start_subscribers': 1,
     'stop_after_s': 0.0,
 }

@@ -424,7 +424,35 @@ class PlantNode(Node):
             if flags & DIAGNOSTICS_DUE and k > 0:
                 for _ in self._diagnostics_job(stamp):
                     pass
+        if clock.k >= last_tick:
+            self._drain(schedule)
         self._log_end()
+
+    def _drain(self, schedule) -> None:
+        """End of a lockstep run: wait for the tracker's answers to the frames already published
+        and for every subscriber to acknowledge every sample, so a recorder gets the whole run
+        (each wait bounded by ``lockstep_timeout_s``)."""
+        from rclpy.duration import Duration
+        T_ns = schedule.period_ns
+        last_exposure = SIM_EPOCH_NS + (self.clock.k - 1 - schedule.latency_ticks) * T_ns
+        wanted = {SIM_EPOCH_NS + e * T_ns for e in range(0, self.clock.k, schedule.vision_every)
+                  if SIM_EPOCH_NS + e * T_ns <= last_exposure and
+                  SIM_EPOCH_NS + e * T_ns > self._last_delivered}
+        deadline = time.monotonic() + self.config.lockstep_timeout_s
+        take = self._sub_pixel.handle.take_message
+        while wanted - self._answered and time.monotonic() < deadline and not self._stop.is_set():
+            while (taken := take(PointStamped, True)) is not None:
+                answer = header_stamp_ns(taken[0])
+                if answer is not None:
+                    self._answered.add(answer)
+            self._waiter.wait(0.05)
+        if wanted - self._answered:
+            self.get_logger().warning(f'lockstep: {len(wanted - self._answered)} frame(s) of the '
+                                      'end of the run not answered by the tracker')
+        timeout = Duration(seconds=self.config.lockstep_timeout_s)
+        for pub in (self._pub_joints, self._pub_absolute, self._pub_image, self._pub_truth,
+                    self._pub_clock):
+            pub.wait_for_all_acked(timeout)
 
     def _await_peers(self) -> bool:
         """Before tick 0: wait until the controller, the tracker (and a recorder) are matched."""
