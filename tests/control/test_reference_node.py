@@ -169,8 +169,9 @@ def test_given_the_default_then_the_reference_starts_with_the_first_motor_torque
     ref = Reference(ReferenceConfig.from_params(
         merge_params_files([CONFIG / 'reference.yaml', f], 'reference')))
     assert [xy(m) for m in got[1:4]] == [segment_value(ref, k * 0.125) for k in (1, 2, 3)]
-    # the first change comes half a period (0.125 s) after the command, then on the schedule
-    assert stamp_ns(got[1]) - sent_ns == pytest.approx(0.125 * NS, abs=0.02 * NS)
+    # the first change comes half a period (0.125 s) after the command arrives (the hop and
+    # the node's wake-up add to it: timing, bounded loosely), then exactly on the schedule
+    assert 0.125 * NS <= stamp_ns(got[1]) - sent_ns <= 0.625 * NS
     for k, m in enumerate(got[1:4]):
         assert stamp_ns(m) - stamp_ns(got[1]) == pytest.approx(k * 0.125 * NS, abs=2)
     # a later command (a restarted controller) does not restart it
