@@ -1,9 +1,11 @@
 """``pprobot record OUT``: record the graph's topics, as received, into a rosbag2 bag.
 
 Every ``/pprobot`` topic of the contract and ``/diagnostics`` (or the topics given) are subscribed
-raw (``raw=True``: the CDR bytes as they came off the wire, never deserialised) and written
-through :class:`~pprobot_tools.bagfile.CheckpointWriter` (rosbags' rosbag2 writer, mcap by
-default, sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pprobot``
+raw (``raw=True``: the CDR bytes as they came off the wire, never deserialised), cut to their
+canonical CDR length (:mod:`pprobot_tools.canonical`: rclpy's JointState carries 8 bytes after
+its last field that rosbags' strict reader refuses; ~5 µs a message) and written through
+:class:`~pprobot_tools.bagfile.CheckpointWriter` (rosbags' rosbag2 writer, mcap by default,
+sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pprobot``
 are recorded too when the rosbags type store knows their type.
 
 How it keeps up (DESIGN.md §7: an executor costs far more than the work): no executor.  The loop
@@ -32,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .bagfile import CheckpointWriter, msg_class_of, msgdef_of, msgtype_of, qos_to_bag
+from .canonical import Canonicalizer
 
 __all__ = ['TopicRecord', 'Recorder', 'resolve_topics', 'add_arguments', 'cmd_record']
 
@@ -58,6 +61,8 @@ class TopicRecord:
     drops : int
         Messages the publisher sent after the first one received that never arrived
         (sequence-number gaps; counted only while the topic has a single publisher).
+    canonical : Canonicalizer
+        Cuts each message to its canonical CDR length before it is written, and counts.
     """
 
     name: str
@@ -73,6 +78,11 @@ class TopicRecord:
     bytes: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
+    canonical: Canonicalizer | None = None
+
+    def __post_init__(self):
+        if self.canonical is None:
+            self.canonical = Canonicalizer(self.msgtype)
 
 
 def resolve_topics(names) -> list[str]:
@@ -235,6 +245,7 @@ class Recorder:
         for stamp, rec, data, seq in batch:
             if rec.connection is None:
                 self._connect(rec, self._offered(rec.name))
+            data = rec.canonical(data)
             write(rec.connection, stamp, data)
             rec.count += 1
             rec.bytes += len(data)
@@ -310,13 +321,18 @@ class Recorder:
 
     # --- reporting --------------------------------------------------------------------------------
     def summary(self) -> dict:
-        """Per topic: ``count``, ``drops``, ``rate_hz`` (first to last message), ``msgtype``."""
+        """Per topic: ``count``, ``drops``, ``rate_hz`` (first to last message), ``msgtype``,
+        ``bytes`` (as written) and ``canonical``: messages ``cut`` to their canonical CDR length,
+        ``bytes_dropped``, ``nonzero_surplus``, ``kept`` (see :mod:`pprobot_tools.canonical`)."""
         topics = {}
         for rec in self.records.values():
             span = (rec.last_ns - rec.first_ns) / 1e9 if rec.count > 1 else 0.0
             topics[rec.name] = {
                 'msgtype': rec.msgtype, 'count': rec.count, 'drops': rec.drops,
-                'rate_hz': (rec.count - 1) / span if span > 0 else None, 'bytes': rec.bytes}
+                'rate_hz': (rec.count - 1) / span if span > 0 else None, 'bytes': rec.bytes,
+                'canonical': {'cut': rec.canonical.cut, 'bytes_dropped': rec.canonical.bytes_dropped,
+                              'nonzero_surplus': rec.canonical.nonzero_surplus,
+                              'kept': rec.canonical.kept}}
         return {'bag': str(self.out), 'topics': topics,
                 'messages': sum(r.count for r in self.records.values()),
                 'drops': sum(r.drops for r in self.records.values())}

@@ -1,0 +1,153 @@
+"""Serialized messages cut to their canonical CDR length, so that every reader accepts them.
+
+rclpy's serializer (rmw_fastrtps' type support) reports a ``sensor_msgs/JointState`` with three
+names and positions and empty ``velocity`` / ``effort`` as 108 bytes, where the message ends at
+byte 100: its size estimate aligns each empty ``float64[]`` to 8 bytes.  The 8 bytes after the
+last field belong to no field; they are whatever the serializer's buffer held (zeros, or leftover
+memory: ``607f000060066ab2`` was seen).  rosbags' strict ``deserialize_cdr`` refuses a message
+more than 3 bytes longer than its fields ("CDR message size mismatch"); rclpy's
+``deserialize_message`` and ``mcap-ros2-support`` read the fields and ignore the rest.
+
+:func:`canonical_length` walks the message's fields with rosbags' generated size walker of the
+type (the lengths of strings and sequences, their alignment: nothing is decoded) and returns the
+offset after the last field, which is also the length rosbags' own serializer writes.
+:func:`canonicalize` cuts a message there when that is safe:
+
+- little-endian plain CDR (encapsulation ``00 01 00 00``, what rclpy writes on x86_64); other
+  encapsulations are returned unchanged;
+- the walk ends inside the message (a malformed or truncated message is returned unchanged, for
+  the readers to judge as they would have);
+- at most :data:`MAX_SURPLUS_BYTES` follow the last field (more means the bytes are not this
+  type's layout, and they are kept).
+
+The bytes dropped are outside every field, so every reader decodes the same values from the cut
+message as from the original (``tests/tools/test_canonical.py`` checks it field by field).  The
+same function makes a bag recorded before the recorder cut its messages readable by rosbags:
+``typestore.deserialize_cdr(canonicalize(data, msgtype), msgtype)``.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from rosbags.serde import SerdeError
+
+__all__ = ['MAX_SURPLUS_BYTES', 'canonical_length', 'canonicalize', 'Canonicalizer']
+
+MAX_SURPLUS_BYTES = 64
+"""Largest number of bytes after the last field that :func:`canonicalize` drops.
+
+rclpy's estimate exceeds the fields by at most 7 bytes of alignment per sequence; 8 were seen
+(JointState, two empty ``float64[]``)."""
+
+_CDR_LE = b'\x00\x01\x00\x00'
+_typestore = None
+_walkers: dict = {}
+
+
+def _walker(msgtype: str):
+    """rosbags' CDR size walker of ``msgtype`` (``getsize_cdr_to_ros1`` of the Jazzy store)."""
+    global _typestore
+    walk = _walkers.get(msgtype)
+    if walk is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        if _typestore is None:
+            _typestore = get_typestore(Stores.ROS2_JAZZY)
+        try:
+            walk = _typestore.get_msgdef(msgtype).getsize_cdr_to_ros1
+        except Exception as exc:  # rosbags raises TypesysError / KeyError for unknown types
+            raise ValueError(f'message type {msgtype} unknown to the rosbags Jazzy type store: '
+                             f'{exc}') from None
+        _walkers[msgtype] = walk
+    return walk
+
+
+def canonical_length(data, msgtype: str) -> int | None:
+    """The offset after the last field of a serialized message [bytes], or None.
+
+    Parameters
+    ----------
+    data : bytes or memoryview
+        Serialized message with its 4-byte CDR encapsulation header.
+    msgtype : str
+        ROS type name, ``pkg/msg/Name``.
+
+    Returns
+    -------
+    int or None
+        ``4 +`` the length of the fields (what rosbags' serializer writes for the decoded
+        message); None if ``data`` is not little-endian plain CDR or its fields do not fit in it.
+
+    Raises
+    ------
+    ValueError
+        If rosbags' Jazzy type store does not know ``msgtype``.
+    """
+    walk = _walker(msgtype)
+    view = memoryview(data)
+    if len(view) < 4 or view[:4] != _CDR_LE:
+        return None
+    try:
+        end = 4 + walk(view[4:], 0, None, 0, _typestore)[0]
+    except (struct.error, SerdeError, ValueError, IndexError):
+        return None
+    return end if end <= len(view) else None
+
+
+def canonicalize(data: bytes, msgtype: str) -> bytes:
+    """``data`` cut after its last field when the surplus is at most :data:`MAX_SURPLUS_BYTES`.
+
+    Returns ``data`` itself when nothing is cut (already canonical, another encapsulation,
+    malformed, or too large a surplus).  See the module docstring.
+    """
+    end = canonical_length(data, msgtype)
+    if end is None or end == len(data) or len(data) - end > MAX_SURPLUS_BYTES:
+        return data
+    return bytes(memoryview(data)[:end])
+
+
+@dataclass
+class Canonicalizer:
+    """:func:`canonicalize` for one topic, with counts.
+
+    Attributes
+    ----------
+    msgtype : str
+        ROS type name of the topic.
+    cut : int
+        Messages shortened.
+    bytes_dropped : int
+        Bytes removed from them in total.
+    nonzero_surplus : int
+        Shortened messages whose dropped bytes were not all zero (uninitialised memory of the
+        serializer's buffer: harmless, no reader reads it).
+    kept : int
+        Messages left as they were although not canonical (another encapsulation, malformed,
+        or a surplus above :data:`MAX_SURPLUS_BYTES`).
+    """
+
+    msgtype: str
+    cut: int = 0
+    bytes_dropped: int = 0
+    nonzero_surplus: int = 0
+    kept: int = 0
+
+    def __post_init__(self):
+        _walker(self.msgtype)                  # an unknown type fails here, not per message
+
+    def __call__(self, data: bytes) -> bytes:
+        """The canonical form of ``data`` (see :func:`canonicalize`)."""
+        end = canonical_length(data, self.msgtype)
+        n = len(data)
+        if end == n:
+            return data
+        if end is None or n - end > MAX_SURPLUS_BYTES:
+            self.kept += 1
+            return data
+        self.cut += 1
+        self.bytes_dropped += n - end
+        view = memoryview(data)
+        if any(view[end:]):
+            self.nonzero_surplus += 1
+        return bytes(view[:end])
