@@ -8,6 +8,8 @@ Sub-commands, offline (no ROS needed):
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
+- ``pprobot export BAG --out FILE.parquet|.csv``: one table per topic (stamps, fields by name,
+  the tracker's measurement of the images) for pandas (:mod:`pprobot_tools.export`).
 
 On the graph (ROS 2):
 
@@ -147,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--json', action='store_true', help='print the figures as JSON')
     g.set_defaults(func=cmd_check_gains)
 
-    from . import health, player, recorder, report
+    from . import export, health, player, recorder, report
     r = sub.add_parser('record', help='record the graph\'s topics into a rosbag2 bag')
     recorder.add_arguments(r)
     r.set_defaults(func=recorder.cmd_record)
@@ -157,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser('report', help='metrics, plots and loop statistics of a recorded bag')
     report.add_arguments(rp, cfg_dir / 'rig.yaml')
     rp.set_defaults(func=lambda a: report.cmd_report(a, _summary_lines))
+    x = sub.add_parser('export', help='tables (parquet or csv) of a recorded bag for analysis')
+    export.add_arguments(x, cfg_dir / 'vision.yaml')
+    x.set_defaults(func=export.cmd_export)
     h = sub.add_parser('health', help='wait until the graph\'s nodes publish their streams')
     health.add_arguments(h)
     h.set_defaults(func=health.cmd_health)

@@ -356,6 +356,10 @@ class Recorder:
         for name, t in summary['topics'].items():
             rate = f'{t["rate_hz"]:.1f} Hz' if t['rate_hz'] else '-'
             lines.append(f'  {name:40s} {t["count"]:9d}  {rate:>10s}  drops {t["drops"]}')
+        cut = [t['canonical'] for t in summary['topics'].values()]
+        lines.append(f'  cut to the canonical CDR length: {sum(c["cut"] for c in cut)} messages, '
+                     f'{sum(c["bytes_dropped"] for c in cut)} bytes; left as they were: '
+                     f'{sum(c["kept"] for c in cut)}')
         print('\n'.join(lines), file=self.stream, flush=True)
 
 
