@@ -103,7 +103,8 @@ def plain(value):
     """A message of any reader as nested dicts / lists of ints, floats and strs.
 
     rclpy's ``byte`` fields (a 1-byte ``bytes``) become ints, as rosbags and mcap_ros2 give
-    them; arrays (numpy, ``array.array``, ``bytes``) become lists.
+    them; ``uint8[]`` (rclpy's ``array('B')``, rosbags' numpy ``uint8``, mcap_ros2's ``bytes``)
+    becomes ``bytes``, other arrays lists.
     """
     if hasattr(value, 'get_fields_and_field_types'):          # rclpy message
         out = {}
@@ -112,13 +113,18 @@ def plain(value):
             out[name] = v[0] if kind in ('byte', 'octet') and isinstance(v, bytes) else plain(v)
         return out
     if dataclasses.is_dataclass(value) and not isinstance(value, type):   # rosbags message
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        # ROS field names start with a lower-case letter; rosbags' dataclasses also carry
+        # __msgtype__ and the constants (upper case)
+        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if f.name[0].islower()}
     if isinstance(value, SimpleNamespace):                   # mcap_ros2 message
         return {k: plain(v) for k, v in vars(value).items()}
     if isinstance(value, (bytes, bytearray, memoryview)):
-        return list(bytes(value))
+        return bytes(value)
     if isinstance(value, array.array):
-        return value.tolist()
+        return value.tobytes() if value.typecode == 'B' else value.tolist()
+    if getattr(value, 'dtype', None) is not None and value.dtype == 'uint8' and value.ndim == 1:
+        return value.tobytes()                                # rosbags' uint8[]
     if hasattr(value, 'tolist'):                              # numpy array or scalar
         return value.tolist()
     if isinstance(value, (list, tuple)):
