@@ -117,8 +117,9 @@ def plain(value):
         # __msgtype__ and the constants (upper case)
         return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)
                 if f.name[0].islower()}
-    if isinstance(value, SimpleNamespace):                   # mcap_ros2 message
-        return {k: plain(v) for k, v in vars(value).items()}
+    if isinstance(value, SimpleNamespace):                   # mcap_ros2 message (slots)
+        names = getattr(type(value), '__slots__', None) or list(vars(value))
+        return {k: plain(getattr(value, k)) for k in names}
     if isinstance(value, (bytes, bytearray, memoryview)):
         return bytes(value)
     if isinstance(value, array.array):

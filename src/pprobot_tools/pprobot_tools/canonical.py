@@ -4,7 +4,9 @@ rclpy's serializer (rmw_fastrtps' type support) reports a ``sensor_msgs/JointSta
 names and positions and empty ``velocity`` / ``effort`` as 108 bytes, where the message ends at
 byte 100: its size estimate aligns each empty ``float64[]`` to 8 bytes.  The 8 bytes after the
 last field belong to no field; they are whatever the serializer's buffer held (zeros, or leftover
-memory: ``607f000060066ab2`` was seen).  rosbags' strict ``deserialize_cdr`` refuses a message
+memory: ``607f000060066ab2`` was seen).  DDS also pads every payload to a multiple of 4 bytes
+(a DiagnosticArray whose last string ends anywhere arrives with up to 3 more zero bytes, which
+every reader accepts).  rosbags' strict ``deserialize_cdr`` refuses a message
 more than 3 bytes longer than its fields ("CDR message size mismatch"); rclpy's
 ``deserialize_message`` and ``mcap-ros2-support`` read the fields and ignore the rest.
 
