@@ -269,3 +269,37 @@ def test_given_the_exported_torques_then_they_equal_rclpy_decoding_of_the_bag(ru
         reader.close()
     df = read_tables(bag, topics=['motor_torques'])['/pprobot/motor_torques']
     np.testing.assert_array_equal(df[['tau1', 'tau2', 'tau3']].to_numpy(), efforts)
+
+
+def test_given_a_terminal_then_a_progress_bar_is_drawn(run, tmp_path):
+    import os
+    import pty
+    import threading
+
+    bag, _ = run
+    master, slave = pty.openpty()
+    chunks = []
+
+    def drain():
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:                          # EIO: every writer is gone
+                return
+            if not chunk:
+                return
+            chunks.append(chunk)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    try:
+        proc = subprocess.run([PPROBOT, 'export', str(bag), '--out', str(tmp_path / 'x.parquet'),
+                               '--topics', 'joint_states'], stdout=subprocess.PIPE,
+                              stderr=slave, timeout=120)
+    finally:
+        os.close(slave)
+    reader.join(timeout=5)
+    os.close(master)
+    assert proc.returncode == 0
+    drawn = b''.join(chunks).decode(errors='replace')
+    assert 'export:' in drawn and f'/{TICKS} [' in drawn and 'msg/s' in drawn

@@ -32,6 +32,7 @@ progress bar (tqdm) goes to stderr when it is a terminal.
 """
 from __future__ import annotations
 
+import shutil
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -249,8 +250,12 @@ def read_tables(bag, topics=None, every: int = 1, vision_files=(), progress: boo
             tables[t] = TopicTable(t, types[t], every, tracker)
         connections = [c for c in reader.connections if c.topic in tables]
         total = sum(c.msgcount for c in connections)
+        # a terminal that reports no size (a bare pty) is taken as 80 x 24: tqdm would hide
+        # its bar on a screen of 0 rows
+        size = shutil.get_terminal_size((80, 24))
         with tqdm(total=total, unit='msg', desc='export', file=sys.stderr, leave=False,
-                  disable=not (progress and sys.stderr.isatty()), mininterval=0.5) as bar:
+                  disable=not (progress and sys.stderr.isatty()), mininterval=0.5,
+                  ncols=size.columns, nrows=size.lines) as bar:
             for conn, receive_ns, data in reader.messages(connections=connections):
                 table = tables[conn.topic]
                 if table.wants_next():
