@@ -23,7 +23,8 @@ from types import SimpleNamespace
 
 from .bagfile import STATE_CLOSED, bag_state, msg_class_of, repair, storage_files
 
-__all__ = ['READERS', 'readers_for', 'iter_decoded', 'plain', 'decode_counts']
+__all__ = ['READERS', 'readers_for', 'iter_decoded', 'plain', 'decode_counts_of',
+           'decode_counts']
 
 READERS = ('rosbags', 'mcap_ros2', 'rclpy')
 
@@ -133,27 +134,29 @@ def plain(value):
     return value
 
 
-def decode_counts(bag) -> dict:
-    """Per applicable reader: ``{'decoded': {topic: n}, 'failed': {topic: n}, 'error': str}``.
+def decode_counts_of(bag, reader: str) -> dict:
+    """``{'decoded': {topic: n}, 'failed': {topic: n}, 'error': str}`` of one reader.
 
-    A reader that raises while iterating (not for a single message) stops there; its ``error``
-    says why.  ``error`` is ``''`` when every message decoded.
+    rosbags decodes message by message (a failing message is counted, the others still are);
+    another reader that raises stops there.  ``error`` is the first error, ``''`` if none.
     """
-    out = {}
-    for reader in readers_for(bag):
-        decoded: dict = defaultdict(int)
-        failed: dict = defaultdict(int)
+    decoded: dict = defaultdict(int)
+    failed: dict = defaultdict(int)
+    if reader == 'rosbags':
+        error = _count_rosbags(Path(bag), decoded, failed)
+    else:
         error = ''
-        if reader == 'rosbags':
-            error = _count_rosbags(Path(bag), decoded, failed)
-        else:
-            try:
-                for topic, _, _ in iter_decoded(bag, reader):
-                    decoded[topic] += 1
-            except Exception as exc:               # report it, whatever the reader raised
-                error = f'{type(exc).__name__}: {exc}'
-        out[reader] = {'decoded': dict(decoded), 'failed': dict(failed), 'error': error}
-    return out
+        try:
+            for topic, _, _ in iter_decoded(bag, reader):
+                decoded[topic] += 1
+        except Exception as exc:                   # report it, whatever the reader raised
+            error = f'{type(exc).__name__}: {exc}'
+    return {'decoded': dict(decoded), 'failed': dict(failed), 'error': error}
+
+
+def decode_counts(bag) -> dict:
+    """:func:`decode_counts_of` for every reader of :func:`readers_for` ``(bag)``."""
+    return {reader: decode_counts_of(bag, reader) for reader in readers_for(bag)}
 
 
 def _count_rosbags(bag: Path, decoded: dict, failed: dict) -> str:
