@@ -17,7 +17,7 @@ from pprobot_interfaces.contract import TOPICS
 from pprobot_tools.bagcheck import plain
 from pprobot_tools.bagfile import msgtype_of
 from pprobot_tools.canonical import MAX_SURPLUS_BYTES, Canonicalizer, canonical_length, \
-    canonicalize
+    canonicalize, rosbags_canonical_length
 from pprobot_tools.synthetic import template_messages
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -29,6 +29,7 @@ def _check_same_decoding(msg, msgtype):
     is rosbags' own serialized length."""
     data = serialize_message(msg)
     cut = canonicalize(data, msgtype)
+    assert canonical_length(data, msgtype) == rosbags_canonical_length(data, msgtype) == len(cut)
     before = deserialize_message(data, type(msg))
     after = deserialize_message(cut, type(msg))
     assert after == before
@@ -70,6 +71,17 @@ def test_given_any_joint_state_when_cut_then_every_field_decodes_the_same(names,
     _check_same_decoding(msg, JS)
 
 
+@settings(max_examples=300, deadline=None)
+@given(flips=st.lists(st.tuples(st.integers(0, 107), st.integers(0, 255)), min_size=1,
+                      max_size=3), cut_at=st.integers(60, 108))
+def test_given_a_corrupted_joint_state_then_the_fast_walk_agrees_with_rosbags(flips, cut_at):
+    data = bytearray(_joint_state_bytes())
+    for at, value in flips:
+        data[at] = value
+    raw = bytes(data[:cut_at])
+    assert canonical_length(raw, JS) == rosbags_canonical_length(raw, JS)
+
+
 def _joint_state_bytes():
     return serialize_message(JointState(name=['theta1', 'theta2', 'theta3'],
                                         position=[0.1, 0.2, 0.3]))
@@ -89,6 +101,7 @@ def test_given_a_truncated_message_then_it_is_left_as_it_was():
     data = _joint_state_bytes()
     for n in (3, 20, 60, 99):
         assert canonical_length(data[:n], JS) is None
+        assert rosbags_canonical_length(data[:n], JS) is None
         assert canonicalize(data[:n], JS) == data[:n]
     cut = Canonicalizer(JS)
     cut(data[:60])
@@ -112,7 +125,11 @@ def test_given_more_surplus_than_the_bound_then_it_is_left_as_it_was():
 
 def test_given_a_sequence_length_past_the_end_then_it_is_left_as_it_was():
     data = bytearray(_joint_state_bytes())
-    struct.pack_into('<I', data, 16, 10**6)         # names count
+    struct.pack_into('<I', data, 20, 10**6)         # names count
+    assert canonicalize(bytes(data), JS) == bytes(data)
+    data = bytearray(_joint_state_bytes())
+    struct.pack_into('<I', data, 60, 10**6)         # position count
+    assert canonical_length(bytes(data), JS) is None
     assert canonicalize(bytes(data), JS) == bytes(data)
 
 

@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 from rosbags.serde import SerdeError
 
-__all__ = ['MAX_SURPLUS_BYTES', 'canonical_length', 'canonicalize', 'Canonicalizer']
+__all__ = ['MAX_SURPLUS_BYTES', 'canonical_length', 'rosbags_canonical_length', 'canonicalize',
+           'Canonicalizer']
 
 MAX_SURPLUS_BYTES = 64
 """Largest number of bytes after the last field that :func:`canonicalize` drops.
@@ -43,12 +44,55 @@ rclpy's estimate exceeds the fields by at most 7 bytes of alignment per sequence
 (JointState, two empty ``float64[]``)."""
 
 _CDR_LE = b'\x00\x01\x00\x00'
+_JOINT_STATE = 'sensor_msgs/msg/JointState'
 _typestore = None
 _walkers: dict = {}
 
 
+_U32 = struct.Struct('<I')
+
+
+def _string_end(raw: bytes, pos: int) -> int:
+    """End of the CDR string at ``pos`` (length with its NUL, bytes, NUL); ValueError if the
+    length is 0 or the last byte not NUL, as rosbags refuses it."""
+    end = pos + 4 + _U32.unpack_from(raw, pos)[0]
+    if end == pos + 4 or raw[end - 1] != 0:
+        raise ValueError(f'string at {pos} not NUL-terminated')
+    return end
+
+
+def _joint_state_end(raw: bytes) -> int:
+    """Offset after the last field of a little-endian CDR ``sensor_msgs/JointState`` [bytes].
+
+    The same walk as rosbags' for this type (``tests/tools/test_canonical.py`` checks it on any
+    JointState), in a third of its time: JointState is 4 kHz of the graph's 6.3 kHz.  Alignment
+    is relative to the end of the 4-byte encapsulation header; an empty sequence has no element
+    alignment.  Raises struct.error or ValueError if the message is truncated or malformed.
+    """
+    u32 = _U32.unpack_from
+    n = len(raw)
+    pos = _string_end(raw, 12)                  # header: stamp (8 bytes), frame_id
+    pos += -pos % 4
+    count = u32(raw, pos)[0]
+    pos += 4
+    if 5 * count > n - pos:                     # every name takes >= 5 bytes
+        raise ValueError(f'{count} names in {n} bytes')
+    for _ in range(count):
+        pos += -pos % 4
+        pos = _string_end(raw, pos)
+    for _ in range(3):                          # position, velocity, effort
+        pos += -pos % 4
+        count = u32(raw, pos)[0]
+        pos += 4
+        if count:
+            pos += -(pos - 4) % 8
+            pos += 8 * count
+    return pos
+
+
 def _walker(msgtype: str):
-    """rosbags' CDR size walker of ``msgtype`` (``getsize_cdr_to_ros1`` of the Jazzy store)."""
+    """The CDR size walker of ``msgtype``: ``walk(raw) -> end``, raw with its CDR header
+    (rosbags' ``getsize_cdr_to_ros1`` of the Jazzy store; JointState's own, faster)."""
     global _typestore
     walk = _walkers.get(msgtype)
     if walk is None:
@@ -57,12 +101,30 @@ def _walker(msgtype: str):
         if _typestore is None:
             _typestore = get_typestore(Stores.ROS2_JAZZY)
         try:
-            walk = _typestore.get_msgdef(msgtype).getsize_cdr_to_ros1
+            rosbags_walk = _typestore.get_msgdef(msgtype).getsize_cdr_to_ros1
         except Exception as exc:  # rosbags raises TypesysError / KeyError for unknown types
             raise ValueError(f'message type {msgtype} unknown to the rosbags Jazzy type store: '
                              f'{exc}') from None
-        _walkers[msgtype] = walk
+
+        def walk(raw, _walk=rosbags_walk, _store=_typestore):
+            return 4 + _walk(memoryview(raw)[4:], 0, None, 0, _store)[0]
+
+        _walkers[msgtype] = walk = _joint_state_end if msgtype == _JOINT_STATE else walk
     return walk
+
+
+def rosbags_canonical_length(data, msgtype: str) -> int | None:
+    """:func:`canonical_length` by rosbags' generated walker for every type (the reference the
+    faster JointState walk is tested against)."""
+    _walker(msgtype)
+    if len(data) < 4 or bytes(data[:4]) != _CDR_LE:
+        return None
+    try:
+        end = 4 + _typestore.get_msgdef(msgtype).getsize_cdr_to_ros1(
+            memoryview(data)[4:], 0, None, 0, _typestore)[0]
+    except (struct.error, SerdeError, ValueError, IndexError):
+        return None
+    return end if end <= len(data) else None
 
 
 def canonical_length(data, msgtype: str) -> int | None:
@@ -87,14 +149,13 @@ def canonical_length(data, msgtype: str) -> int | None:
         If rosbags' Jazzy type store does not know ``msgtype``.
     """
     walk = _walker(msgtype)
-    view = memoryview(data)
-    if len(view) < 4 or view[:4] != _CDR_LE:
+    if data[:4] != _CDR_LE:
         return None
     try:
-        end = 4 + walk(view[4:], 0, None, 0, _typestore)[0]
+        end = walk(data)
     except (struct.error, SerdeError, ValueError, IndexError):
         return None
-    return end if end <= len(view) else None
+    return end if end <= len(data) else None
 
 
 def canonicalize(data: bytes, msgtype: str) -> bytes:
