@@ -9,7 +9,8 @@ For each bag given (mcap or sqlite3, e.g. one of ``scripts/run_graph.sh --record
 - ``messages``: per topic, what rosbags' ``Reader`` lists (the count every reader must reach);
 - ``all_decode``: true when every reader decoded every message;
 - ``export``: ``pprobot export BAG --out <tmp>/run.parquet`` (every topic): ``wall_s`` of the
-  command, ``files`` and ``total_mb`` of the tables written;
+  command, ``cpu_s`` (its user + system time: what the export costs, whatever else runs),
+  ``files`` and ``total_mb`` of the tables written;
 - ``machine``: cores, load average before / after, steal time.
 
 Usage: ``.venv/bin/python bench/bag_readers.py BAG [BAG ...]``.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -59,13 +61,16 @@ def _readers(bag: Path) -> dict:
 def _export(bag: Path) -> dict:
     with tempfile.TemporaryDirectory(prefix='pprobot-export-') as tmp:
         t0 = time.monotonic()
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         proc = subprocess.run([str(BIN / 'pprobot'), 'export', str(bag), '--out',
                                str(Path(tmp) / 'run.parquet')], capture_output=True, text=True)
         wall = time.monotonic() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         if proc.returncode != 0:
             return {'error': proc.stderr.strip()}
         files = sorted(Path(tmp).iterdir())
-        return {'wall_s': round(wall, 2), 'files': len(files),
+        return {'wall_s': round(wall, 2), 'cpu_s': round(cpu, 2), 'files': len(files),
                 'total_mb': round(sum(f.stat().st_size for f in files) / 1e6, 2)}
 
 
