@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from pprobot_interfaces.contract import TOPICS
 from pprobot_tools.bagcheck import decode_counts, iter_decoded, plain, readers_for
@@ -146,3 +146,47 @@ def test_given_a_bag_recorded_from_the_graph_then_every_reader_decodes_every_mes
     assert len(reference) == sum(in_bag.values())
     for reader, rows in decoded.items():
         assert rows == reference, reader
+
+
+def test_given_a_bag_of_cut_messages_when_played_then_subscribers_read_them_as_before(
+        tmp_path, node_procs, ros_probe):
+    """The player republishes the cut bytes; rclpy and the controller's raw reader decode them
+    as rclpy's own padded messages."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from pprobot_control.controller_node import RawJointState
+    from pprobot_interfaces.contract import ACTIVE_JOINTS, JOINT_STATES, sensor_qos
+    from pprobot_interfaces.conversions import make_joint_state
+
+    spec = TOPICS[JOINT_STATES]
+    msgtype = msgtype_of(spec.msg_type)
+    originals = [serialize_message(make_joint_state(T0_NS + i * 5_000_000, ACTIVE_JOINTS,
+                                                    position=[0.01 * i, -0.5, 1.25]))
+                 for i in range(1, 101)]
+    cut = [canonicalize(d, msgtype) for d in originals]
+    assert {len(d) for d in originals} == {108} and {len(d) for d in cut} == {100}
+    bag = tmp_path / 'bag'
+    writer = CheckpointWriter(bag, 'mcap')
+    writer.open()
+    msgdef, digest = msgdef_of(msgtype)
+    conn = writer.add_connection(spec.full_name, msgtype, msgdef=msgdef, rihs01=digest,
+                                 offered_qos_profiles=[qos_to_bag(sensor_qos())])
+    for i, data in enumerate(cut):
+        writer.write(conn, T0_NS + i * 5_000_000, data)
+    writer.close()
+
+    probe = ros_probe()
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    raw = probe.collect(JointState, spec.full_name, qos, raw=True)
+    msgs = probe.collect(JointState, spec.full_name, qos)
+    player = node_procs(['pprobot', 'play', str(bag), '--delay', '1.5'], name='player')
+    # the subscriptions queue what arrives (depth 1000) while the probe does not spin
+    assert player.wait(timeout=90) == 0, node_procs.log(player)
+    assert probe.wait_for_messages(raw, len(cut), timeout_s=5), node_procs.log(player)
+    assert probe.wait_for_messages(msgs, len(cut), timeout_s=5)
+    assert [bytes(d) for _, d in raw] == cut
+    reader = RawJointState(ACTIVE_JOINTS)
+    for data, original, msg in zip(cut, originals, msgs):
+        assert msg == deserialize_message(original, JointState)
+        assert reader.read(data) == reader.read(original)
