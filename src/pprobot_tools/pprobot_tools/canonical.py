@@ -10,9 +10,11 @@ every reader accepts).  rosbags' strict ``deserialize_cdr`` refuses a message
 more than 3 bytes longer than its fields ("CDR message size mismatch"); rclpy's
 ``deserialize_message`` and ``mcap-ros2-support`` read the fields and ignore the rest.
 
-:func:`canonical_length` walks the message's fields with rosbags' generated size walker of the
-type (the lengths of strings and sequences, their alignment: nothing is decoded) and returns the
-offset after the last field, which is also the length rosbags' own serializer writes.
+:func:`canonical_length` walks the message's fields (the lengths of strings and sequences, their
+alignment: nothing is decoded) and returns the offset after the last field, which is also the
+length rosbags' own serializer writes.  The walk is rosbags' generated size walker of the type
+(``getsize_cdr_to_ros1``), except for JointState (4 kHz of the graph's 6.3 kHz), which has its
+own, twice as fast and tested equal to rosbags' on valid and on corrupted messages.
 :func:`canonicalize` cuts a message there when that is safe:
 
 - little-endian plain CDR (encapsulation ``00 01 00 00``, what rclpy writes on x86_64); other
@@ -40,8 +42,8 @@ __all__ = ['MAX_SURPLUS_BYTES', 'canonical_length', 'rosbags_canonical_length', 
 MAX_SURPLUS_BYTES = 64
 """Largest number of bytes after the last field that :func:`canonicalize` drops.
 
-rclpy's estimate exceeds the fields by at most 7 bytes of alignment per sequence; 8 were seen
-(JointState, two empty ``float64[]``)."""
+Seen: 8 (rclpy's JointState: 4 bytes of alignment for each of its two empty ``float64[]``) and
+up to 3 (DDS's padding of the payload to 4 bytes)."""
 
 _CDR_LE = b'\x00\x01\x00\x00'
 _JOINT_STATE = 'sensor_msgs/msg/JointState'

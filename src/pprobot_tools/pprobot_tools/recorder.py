@@ -3,7 +3,7 @@
 Every ``/pprobot`` topic of the contract and ``/diagnostics`` (or the topics given) are subscribed
 raw (``raw=True``: the CDR bytes as they came off the wire, never deserialised), cut to their
 canonical CDR length (:mod:`pprobot_tools.canonical`: rclpy's JointState carries 8 bytes after
-its last field that rosbags' strict reader refuses; ~5 µs a message) and written through
+its last field that rosbags' strict reader refuses; 1.5-3 µs a message) and written through
 :class:`~pprobot_tools.bagfile.CheckpointWriter` (rosbags' rosbag2 writer, mcap by default,
 sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pprobot``
 are recorded too when the rosbags type store knows their type.
@@ -359,7 +359,8 @@ class Recorder:
         cut = [t['canonical'] for t in summary['topics'].values()]
         lines.append(f'  cut to the canonical CDR length: {sum(c["cut"] for c in cut)} messages, '
                      f'{sum(c["bytes_dropped"] for c in cut)} bytes; left as they were: '
-                     f'{sum(c["kept"] for c in cut)}')
+                     f'{sum(c["kept"] for c in cut)}; non-zero bytes cut from '
+                     f'{sum(c["nonzero_surplus"] for c in cut)}')
         print('\n'.join(lines), file=self.stream, flush=True)
 
 
