@@ -303,3 +303,47 @@ def test_given_a_terminal_then_a_progress_bar_is_drawn(run, tmp_path):
     assert proc.returncode == 0
     drawn = b''.join(chunks).decode(errors='replace')
     assert 'export:' in drawn and f'/{TICKS} [' in drawn and 'msg/s' in drawn
+
+
+def test_given_resample_then_each_instant_holds_every_topics_latest_message(run, tmp_path):
+    from pprobot_tools.resample import wide_table
+
+    bag, messages = run
+    tables = read_tables(bag, vision_files=[VISION])
+    wide = wide_table(tables, 1000.0)
+    grid = wide.stamp_ns.to_numpy()
+    assert grid[0] == T0_NS and np.all(np.diff(grid) == 1_000_000)
+    assert not any(c.startswith('diagnostics') for c in wide.columns)
+    for name, columns in ((JOINT_STATES, lambda m: list(m.position)),
+                          (MOTOR_TORQUES, lambda m: list(m.effort)),
+                          (JOINT_STATES_ABSOLUTE, lambda m: list(m.position)),
+                          (GROUND_TRUTH, lambda m: [m.point.x, m.point.y])):
+        rows = sorted(((_stamp(m), columns(m)) for _, m in _of(messages, name)),
+                      key=lambda r: r[0])
+        stamps = np.array([s for s, _ in rows])
+        values = np.array([v for _, v in rows])
+        at = np.searchsorted(stamps, grid, side='right') - 1     # latest stamped <= instant
+        prefix = TOPICS[name].full_name.split('/pprobot/')[1].replace('/', '_')
+        cols = [c for c in wide.columns if c.startswith(prefix + '_') and not c.endswith(
+            ('_stamp_ns', '_z_m')) and (name != JOINT_STATES or 'absolute' not in c)]
+        assert len(cols) == values.shape[1], cols
+        got = wide[cols].to_numpy()
+        np.testing.assert_array_equal(got[at >= 0], values[at[at >= 0]])
+        assert np.isnan(got[at < 0]).all()
+        held = wide[f'{prefix}_stamp_ns']
+        assert held[at >= 0].astype('int64').tolist() == stamps[at[at >= 0]].tolist()
+    path = tmp_path / 'wide.csv'
+    proc = subprocess.run([PPROBOT, 'export', str(bag), '--out', str(path), '--resample', '1000'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    back = pd.read_csv(path)
+    np.testing.assert_array_equal(back.joint_states_theta1.to_numpy(),
+                                  wide.joint_states_theta1.to_numpy())
+
+
+def test_given_resample_zero_then_exit_2_naming_it(run, tmp_path):
+    bag, _ = run
+    proc = subprocess.run([PPROBOT, 'export', str(bag), '--out', str(tmp_path / 'w.csv'),
+                           '--resample', '0'], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and '--resample' in proc.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -9,7 +9,8 @@ Sub-commands, offline (no ROS needed):
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
 - ``pprobot export BAG --out FILE.parquet|.csv``: one table per topic (stamps, fields by name,
-  the tracker's measurement of the images) for pandas (:mod:`pprobot_tools.export`).
+  the tracker's measurement of the images) for pandas, or one wide table resampled at a rate
+  (:mod:`pprobot_tools.export`, :mod:`pprobot_tools.resample`).
 
 On the graph (ROS 2):
 

@@ -23,6 +23,7 @@ type above), one file per topic next to ``FILE``, named ``<FILE stem>_<topic>.<s
 topic relative to ``/pprobot`` and ``/`` replaced by ``_`` (``run1_joint_states.parquet``,
 ``run1_camera_image_raw.parquet``, ``run1_diagnostics.parquet``).  Existing files are replaced.
 ``--every N`` keeps every N-th message of each topic (the tracker still sees every frame).
+``--resample HZ`` writes one wide table to ``FILE`` instead (:mod:`pprobot_tools.resample`).
 
 Messages are decoded by rosbags' strict CDR deserializer after
 :func:`~pprobot_tools.canonical.canonicalize`, so bags recorded before the recorder cut rclpy's
@@ -39,9 +40,10 @@ from pathlib import Path
 
 from .bagfile import open_reader
 from .canonical import canonicalize
+from .resample import topic_prefix, wide_table
 
 __all__ = ['SUFFIXES', 'SUPPORTED_TYPES', 'TopicTable', 'read_tables', 'output_paths',
-           'write_tables', 'add_arguments', 'cmd_export']
+           'write_tables', 'wide_table', 'add_arguments', 'cmd_export']
 
 SUFFIXES = ('.parquet', '.csv')
 """File formats of ``--out``."""
@@ -270,14 +272,6 @@ def read_tables(bag, topics=None, every: int = 1, vision_files=(), progress: boo
     return {t: table.frame() for t, table in tables.items()}
 
 
-def _topic_suffix(topic: str) -> str:
-    from pprobot_interfaces.contract import NAMESPACE
-
-    prefix = NAMESPACE.rstrip('/') + '/'
-    name = topic[len(prefix):] if topic.startswith(prefix) else topic.lstrip('/')
-    return name.replace('/', '_')
-
-
 def output_paths(out, topics) -> dict:
     """``{topic: file}``: ``out`` for a single topic, else ``<stem>_<topic><suffix>`` beside it.
 
@@ -292,7 +286,15 @@ def output_paths(out, topics) -> dict:
     topics = list(topics)
     if len(topics) == 1:
         return {topics[0]: out}
-    return {t: out.with_name(f'{out.stem}_{_topic_suffix(t)}{out.suffix}') for t in topics}
+    return {t: out.with_name(f'{out.stem}_{topic_prefix(t)}{out.suffix}') for t in topics}
+
+
+def _write(df, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == '.parquet':
+        df.to_parquet(path, engine='pyarrow', index=False)
+    else:
+        df.to_csv(path, index=False)
 
 
 def write_tables(tables: dict, out) -> dict:
@@ -300,12 +302,7 @@ def write_tables(tables: dict, out) -> dict:
     ``{topic: path}``.  Floats in csv keep every digit (they read back equal)."""
     paths = output_paths(out, tables)
     for topic, df in tables.items():
-        path = paths[topic]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == '.parquet':
-            df.to_parquet(path, engine='pyarrow', index=False)
-        else:
-            df.to_csv(path, index=False)
+        _write(df, paths[topic])
     return paths
 
 
@@ -322,6 +319,9 @@ def add_arguments(p, default_vision: Path) -> None:
                    help='keep every N-th message of each topic (default 1: all)')
     p.add_argument('--vision', nargs='+', default=[str(default_vision)], metavar='FILE',
                    help=f'tracker parameter file(s) for the images (default {default_vision})')
+    p.add_argument('--resample', type=float, default=None, metavar='HZ',
+                   help='one wide table in FILE instead: every topic (but /diagnostics) held at '
+                        'a grid of HZ on stamp_ns, columns <topic>_<column>')
 
 
 def cmd_export(a) -> int:
@@ -330,11 +330,20 @@ def cmd_export(a) -> int:
 
     if a.every < 1:
         raise ValueError(f'--every must be >= 1, got {a.every}')
+    if a.resample is not None and not a.resample > 0:
+        raise ValueError(f'--resample must be > 0 Hz, got {a.resample}')
     output_paths(a.out, ['a'])                 # a bad --out fails before the bag is read
     t0 = time.monotonic()
     tables = read_tables(a.bag, a.topics, a.every, a.vision, progress=True)
     if not tables:
         raise ValueError(f'{a.bag}: no topic of a supported type ({", ".join(SUPPORTED_TYPES)})')
+    if a.resample is not None:
+        wide = wide_table(tables, a.resample)
+        _write(wide, Path(a.out))
+        print(f'export {a.bag}: {len(wide.columns)} columns at {a.resample:g} Hz in '
+              f'{time.monotonic() - t0:.1f} s')
+        print(f'  {len(wide):8d} rows  {a.out} ({Path(a.out).stat().st_size / 1e6:.2f} MB)')
+        return 0
     paths = write_tables(tables, a.out)
     print(f'export {a.bag}: {len(tables)} tables in {time.monotonic() - t0:.1f} s')
     for topic, path in paths.items():
