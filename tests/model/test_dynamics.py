@@ -39,6 +39,52 @@ def mdot(rig, X, Xdot, mode, step_m=1e-6):
     return (mass_matrix(rig, X + h * Xdot, mode) - mass_matrix(rig, X - h * Xdot, mode)) / (2 * h)
 
 
+def joint_rates(rig, X, Xdot, mode, step_m=1e-6):
+    """(thetadot, psidot, alphadot) (3,) each, by central differences of ik / passive_angles along
+    X + t Xdot: no Jacobian of the code under test (psi = theta + alpha, the link-b angle)."""
+    speed = float(np.linalg.norm(Xdot))
+    if speed == 0.0:
+        return np.zeros(3), np.zeros(3), np.zeros(3)
+    h = step_m / speed
+    Xp, Xm = X + h * Xdot, X - h * Xdot
+    tp, tm = ik(rig, Xp, mode=mode), ik(rig, Xm, mode=mode)
+    ap, am = passive_angles(rig, tp, Xp), passive_angles(rig, tm, Xm)
+
+    def rate(a, b):
+        return ((a - b + math.pi) % (2 * math.pi) - math.pi) / (2 * h)
+    td, ad = rate(tp, tm), rate(ap, am)
+    return td, td + ad, ad
+
+
+def lagrangian_kinetic_energy(rig, X, Xdot, mode=(1, 1, 1)):
+    """The legs' kinetic energy written out from the bodies (not from Mbar or W): per leg a rod of
+    mass m1 about A_i plus the rotor (J N^2), a rod of mass m2 whose centre moves with
+    L thetadot e_perp(theta) + r2 psidot e_perp(psi); plus the pin mass at X."""
+    p = rig.params
+    m1, r1, I1 = p['links.proximal_mass_kg'], p['links.proximal_com_m'], p['links.proximal_inertia_kgm2']
+    m2, r2, I2 = p['links.distal_mass_kg'], p['links.distal_com_m'], p['links.distal_inertia_kgm2']
+    J = p['drive.rotor_inertia_kgm2'] * p['drive.gear_ratio'] ** 2
+    L = rig.L
+    X, Xdot = np.asarray(X, dtype=float), np.asarray(Xdot, dtype=float)
+    theta = ik(rig, X, mode=mode)
+    psi = theta + passive_angles(rig, theta, X)
+    td, pd, _ = joint_rates(rig, X, Xdot, mode)
+    T = 0.5 * p['links.end_effector_mass_kg'] * float(Xdot @ Xdot)
+    for t, s, wt, ws in zip(theta, psi, td, pd):
+        v_com = L * wt * np.array([-math.sin(t), math.cos(t)]) + r2 * ws * np.array([-math.sin(s), math.cos(s)])
+        T += 0.5 * (m1 * r1 ** 2 + I1 + J) * wt ** 2 + 0.5 * m2 * float(v_com @ v_com) + 0.5 * I2 * ws ** 2
+    return T
+
+
+def lagrangian_mass_matrix(rig, X, mode=(1, 1, 1)):
+    """M as the Hessian of the quadratic form T(X, .): M11 = 2T(e1), M22 = 2T(e2),
+    M12 = T(e1 + e2) - T(e1) - T(e2)."""
+    e1, e2 = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    t1, t2 = lagrangian_kinetic_energy(rig, X, e1, mode), lagrangian_kinetic_energy(rig, X, e2, mode)
+    t12 = lagrangian_kinetic_energy(rig, X, e1 + e2, mode)
+    return np.array([[2 * t1, t12 - t1 - t2], [t12 - t1 - t2, 2 * t2]])
+
+
 def leg_jacobians(rig, X, mode):
     theta = ik(rig, X, mode=mode)
     alpha = passive_angles(rig, theta, X)
@@ -46,7 +92,25 @@ def leg_jacobians(rig, X, mode):
     return theta, alpha, S, H
 
 
-# --- Property 1 and 2 -------------------------------------------------------------------------------
+# --- M from the bodies, Property 1 and 2 --------------------------------------------------------------
+@SETTINGS
+@given(workspace_points())
+def test_given_a_workspace_point_then_M_is_the_hessian_of_the_legs_kinetic_energy(sample):
+    mode, X = sample
+    expected = lagrangian_mass_matrix(RIG, X, mode)
+    np.testing.assert_allclose(mass_matrix(RIG, X, mode), expected, rtol=1e-6, atol=1e-7 * np.abs(expected).max())
+
+
+def test_given_the_centre_then_M_matches_the_legs_kinetic_energy_for_every_mode():
+    X = np.array([0.0, 0.02])
+    for mode in MODES:
+        expected = lagrangian_mass_matrix(RIG, X, mode)
+        np.testing.assert_allclose(mass_matrix(RIG, X, mode), expected, rtol=1e-6)
+    # the default mode is rotationally symmetric: at the centroid M is isotropic (M = m I)
+    M0 = mass_matrix(RIG, np.zeros(2))
+    np.testing.assert_allclose(M0, M0[0, 0] * np.eye(2), rtol=1e-9, atol=1e-12)
+
+
 @SETTINGS
 @given(workspace_points())
 def test_given_a_workspace_point_then_M_is_symmetric_positive_definite(sample):
@@ -84,10 +148,31 @@ def test_given_the_papers_printed_cbar21_then_skewness_fails_which_is_why_it_is_
         C_typo += W.T @ delta @ W
     Md = mdot(RIG, X, Xdot, mode)
     K = Md - 2.0 * C_typo
-    asym = np.abs(K + K.T).max()
-    qd = [np.stack([S[i], H[i]]) @ Xdot for i in range(3)]
-    if max(abs(t - a) for t, a in qd) * np.linalg.norm(Xdot) > 1e-3:
-        assert asym > 1e-3 * np.abs(Md).max()
+    # the symmetric part of Mdot - 2C is exactly what the typo adds: -2 sum W^T (delta + delta^T) W,
+    # with delta_21 = beta (alphadot - thetadot) sin(alpha); zero only where thetadot = alphadot
+    expected = np.zeros((2, 2))
+    for i in range(3):
+        W = np.stack([S[i], H[i]])
+        td, ad = W @ Xdot
+        d21 = beta * (ad - td) * math.sin(alpha[i])
+        expected -= 2.0 * W.T @ np.array([[0.0, d21], [d21, 0.0]]) @ W
+    scale = max(np.abs(Md).max(), np.abs(C_typo).max())
+    np.testing.assert_allclose(K + K.T, expected, atol=1e-6 * scale + 1e-15)
+
+
+def test_given_a_motion_where_thetadot_differs_from_alphadot_then_the_printed_cbar21_breaks_skewness():
+    mode, X, Xdot = (1, 1, 1), np.array([0.01, 0.03]), np.array([0.2, -0.1])
+    _, alpha, S, H = leg_jacobians(RIG, X, mode)
+    _, beta, _ = RIG.leg_inertia
+    C_typo = coriolis_matrix(RIG, X, Xdot, mode)
+    for i in range(3):
+        W = np.stack([S[i], H[i]])
+        td, ad = W @ Xdot
+        assert abs(td - ad) > 0.1
+        C_typo += W.T @ np.array([[0.0, 0.0], [beta * (ad - td) * math.sin(alpha[i]), 0.0]]) @ W
+    Md = mdot(RIG, X, Xdot, mode)
+    K = Md - 2.0 * C_typo
+    assert np.abs(K + K.T).max() > 0.05 * np.abs(Md).max()
 
 
 @given(st.floats(-3.0, 3.0), st.floats(-5.0, 5.0), st.floats(-5.0, 5.0))
@@ -136,13 +221,20 @@ def test_given_a_state_and_torque_then_xddot_equals_the_model_built_from_public_
 
 @SETTINGS
 @given(workspace_points(), velocities)
-def test_given_a_state_then_terms_agree_with_mass_matrix_and_coriolis_matrix(sample, Xdot):
+def test_given_a_state_then_terms_give_the_lagrangian_M_and_velocity_force(sample, Xdot):
+    """M against the bodies' kinetic energy; C Xdot against Lagrange's equation,
+    C Xdot = Mdot Xdot - 1/2 grad_X (Xdot^T M Xdot), by finite differences of M."""
     mode, X = sample
     m11, m12, m22, cx, cy, *_ = Dynamics(RIG, mode).terms(X[0], X[1], Xdot[0], Xdot[1])
-    M = mass_matrix(RIG, X, mode)
-    np.testing.assert_allclose([[m11, m12], [m12, m22]], M, rtol=1e-12, atol=1e-13 * np.abs(M).max())
-    np.testing.assert_allclose([cx, cy], coriolis_matrix(RIG, X, Xdot, mode) @ Xdot, rtol=1e-8,
-                               atol=1e-12)
+    M = lagrangian_mass_matrix(RIG, X, mode)
+    np.testing.assert_allclose([[m11, m12], [m12, m22]], M, rtol=1e-6, atol=1e-7 * np.abs(M).max())
+    h = 1e-6
+    grad = np.array([(Xdot @ mass_matrix(RIG, X + h * e, mode) @ Xdot
+                      - Xdot @ mass_matrix(RIG, X - h * e, mode) @ Xdot) / (2 * h) for e in np.eye(2)])
+    expected = mdot(RIG, X, Xdot, mode) @ Xdot - 0.5 * grad
+    scale = np.abs(mdot(RIG, X, Xdot, mode)).max() * np.linalg.norm(Xdot) + 1e-12
+    np.testing.assert_allclose([cx, cy], expected, atol=1e-6 * scale)
+    np.testing.assert_allclose(coriolis_matrix(RIG, X, Xdot, mode) @ Xdot, expected, atol=1e-6 * scale)
 
 
 @SETTINGS
@@ -195,9 +287,37 @@ def test_given_friction_and_no_torque_then_kinetic_energy_decreases_monotonicall
     assert np.all(np.diff(E) <= 1e-15 * E[0])
 
 
-def test_given_kinetic_energy_then_it_is_half_xdot_m_xdot():
-    X, Xdot = np.array([0.01, -0.02]), np.array([0.3, -0.1])
-    assert kinetic_energy(RIG, X, Xdot) == pytest.approx(0.5 * Xdot @ mass_matrix(RIG, X) @ Xdot, rel=1e-14)
+@pytest.mark.parametrize('X, Xdot, mode', [((0.01, -0.02), (0.3, -0.1), (1, 1, 1)),
+                                           ((-0.03, 0.04), (-0.05, 0.2), (1, -1, 1)),
+                                           ((0.05, 0.0), (0.0, 0.4), (-1, -1, -1))])
+def test_given_a_state_then_kinetic_energy_is_the_bodies_kinetic_energy(X, Xdot, mode):
+    X, Xdot = np.array(X), np.array(Xdot)
+    expected = lagrangian_kinetic_energy(RIG, X, Xdot, mode)
+    assert kinetic_energy(RIG, X, Xdot, mode) == pytest.approx(expected, rel=1e-7)
+
+
+@pytest.mark.parametrize('tau', [(0.3, -0.2, 0.1), (0.0, 0.0, 0.0), (-0.4, 0.5, 0.2)])
+def test_given_torque_friction_and_load_then_the_energy_changes_by_the_power_balance(tau):
+    """dE/dt = tau . thetadot - Nbar . thetadot - b_a |thetadot|^2 - c_a tanh(thetadot/v_c) . thetadot
+    - b_p |alphadot|^2, with E the bodies' kinetic energy and the joint rates from finite differences
+    of the IK along the simulated trajectory: integrated (trapezoid) over 0.2 s."""
+    p = RIG.params
+    b_a, b_p = p['friction.active_viscous_nms'], p['friction.passive_viscous_nms']
+    c_a, v_c = p['friction.active_coulomb_nm'], p['friction.coulomb_smoothing_rad_s']
+    n_bar, tau_v = np.array(p['load.active_torque_nm']), np.array(tau)
+    dt = 0.0005
+    traj = rollout(RIG, (0.01, 0.03, 0.05, -0.03), tau, dt, 400)
+    E, P = [], []
+    for s in traj:
+        X, V = s[:2], s[2:]
+        td, _, ad = joint_rates(RIG, X, V, (1, 1, 1))
+        E.append(lagrangian_kinetic_energy(RIG, X, V))
+        P.append((tau_v - n_bar) @ td - b_a * td @ td - c_a * np.tanh(td / v_c) @ td - b_p * ad @ ad)
+    E, P = np.array(E), np.array(P)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * dt)])
+    scale = np.sum(np.abs(P)) * dt
+    assert abs(E[-1] - E[0]) > 0.05 * scale, 'the energy should change'
+    np.testing.assert_allclose(E - E[0], work, atol=1e-4 * scale)      # seen: 3e-5
 
 
 # --- integration and saturation ----------------------------------------------------------------------
