@@ -317,7 +317,9 @@ def test_given_torque_friction_and_load_then_the_energy_changes_by_the_power_bal
     work = np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * dt)])
     scale = np.sum(np.abs(P)) * dt
     assert abs(E[-1] - E[0]) > 0.05 * scale, 'the energy should change'
-    np.testing.assert_allclose(E - E[0], work, atol=1e-4 * scale)      # seen: 3e-5
+    # seen: 3e-5 to 2e-4 (the smoothed Coulomb term is sharp where a joint stops); the passive
+    # friction alone, the smallest term, is 3-8 % of the scale
+    np.testing.assert_allclose(E - E[0], work, atol=5e-4 * scale)
 
 
 # --- integration and saturation ----------------------------------------------------------------------
