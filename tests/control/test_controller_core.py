@@ -13,8 +13,6 @@ from hypothesis import strategies as st
 from pprobot_control.controller_core import (CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
                                              WAITING, ControllerCore, CoreConfig)
 from pprobot_control.pacing import DeadlineClock
-from pprobot_model.control_law import (PseudoInverses, VelocityEstimator, VisualPID,
-                                       jacobian_from_angles, rotated_error)
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.params import ParameterError, merge_params_files
 from pprobot_model.plant import Plant
@@ -76,30 +74,51 @@ def test_given_a_bad_value_then_the_error_names_the_parameter(name, value):
 
 # --- the law is pprobot_model's -----------------------------------------------------------------
 
-def test_given_the_same_inputs_then_the_torques_of_VisualPID():
-    core = make_core()
-    cfg = core.config.law
-    pid, vel = VisualPID(cfg), VelocityEstimator(cfg.filter_cutoff_hz)
-    P = PseudoInverses(jacobian_from_angles(cfg.link_length_m, THETA, ALPHA), cfg.min_jacobian_conditioning)
-    ref = (64.0, 64.0)
+def eq44_S(L, theta, alpha):
+    """S of eq. 11 written out: row i = (cos psi_i, sin psi_i) / (L sin alpha_i), psi = theta + alpha."""
+    psi = np.add(theta, alpha)
+    return np.stack([np.cos(psi), np.sin(psi)], axis=1) / (L * np.sin(alpha))[:, None]
+
+
+def eq44_torque(L, theta, alpha, Y, z, qdot, kp, ki, kd, limit):
+    """tau = (S^T)^+ [K_P Y + K_I z - K_D S^+ qdot], clipped (numpy's pseudo-inverses)."""
+    S = eq44_S(L, theta, alpha)
+    u = np.diag(kp) @ Y + np.diag(ki) @ z - np.diag(kd) @ (np.linalg.pinv(S) @ qdot)
+    return np.clip(np.linalg.pinv(S.T) @ u, -limit, limit)
+
+
+@pytest.mark.parametrize('beta', [0.0, 0.3])
+def test_given_the_same_inputs_then_the_torques_of_eq_44_computed_here(beta):
+    """The core against eq. 44 written out in the test: Y = R(beta)^T (Xi* - Xi), forward-Euler
+    integral of eps tanh(Y/eps), Xdot from the backward difference of the stamped angles."""
+    core = make_core(camera__rotation_rad=beta)
+    L, eps, limit = 0.15, 1.0, 2.5
+    kp, ki, kd = (0.22, 0.22), (0.176, 0.156), (0.004, 0.004)
+    R = np.array([[math.cos(beta), -math.sin(beta)], [math.sin(beta), math.cos(beta)]])
+    ref = np.array([64.0, 64.0])
     rng = np.random.default_rng(3)
     theta = np.array(THETA)
     core.absolute(THETA, ALPHA, 1, 1)
-    core.reference(ref, 1, 1)
+    core.reference(tuple(ref), 1, 1)
+    z, last, peak = np.zeros(2), None, 0.0
     for k in range(1, 200):
         now = k * T_NS
         theta = theta + rng.normal(0.0, 1e-4, 3)
-        Xi = tuple(ref + rng.normal(0.0, 5.0, 2))
-        core.joint_state(theta, now, now)
-        core.vision(Xi, now, now)
+        Xi = ref + rng.normal(0.0, 5.0, 2)
+        core.joint_state(tuple(theta), now, now)
+        core.vision(tuple(Xi), now, now)
         if k % 30 == 0:      # the 15 ms absolute encoders: same angles, S unchanged
             core.absolute(THETA, ALPHA, now, now)
-        qdot = vel.update(theta, 0.0005)
-        expected = pid.step(rotated_error(ref, Xi, cfg.rotation_rad), qdot, P, 0.0005)
+        qdot = np.zeros(3) if last is None else (theta - last) / 0.0005
+        last = theta
+        Y = R.T @ (ref - Xi)
+        z = z + eps * np.tanh(Y / eps) * 0.0005
+        expected = eq44_torque(L, THETA, ALPHA, Y, z, qdot, kp, ki, kd, limit)
         got = core.tick(now, 0.0005)
         assert core.mode == RUNNING
-        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(core.pid.integral, pid.integral, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)
+        peak = max(peak, np.abs(expected).max())
+    assert peak > 0.1 and np.abs(z).max() > 1e-3
 
 
 def run_core_loop(setup, duration_s):
@@ -196,12 +215,12 @@ def test_given_vision_stops_then_damping_after_the_timeout_and_running_on_fresh_
     core.joint_state((THETA[0] + 1e-5 * k, THETA[1], THETA[2]), now, now)
     tau = core.tick(now, 0.0005)
     assert core.mode == DAMPING and core.transitions['running_to_damping'] == 1
-    # tau = -(S^T)^+ K_D Xdot with Xdot = S^+ qdot; the integral is frozen
-    kd = core.config.law.kd
-    P = core.P
-    vx, vy = P.velocity(core.qdot)
-    np.testing.assert_allclose(tau, P.torques((-kd[0] * vx, -kd[1] * vy)), rtol=0, atol=1e-15)
-    assert abs(core.qdot[0] - 0.02) < 1e-9 and max(abs(t) for t in tau) > 0.0
+    # eq. 44 with K_P = K_I = 0 from the inputs: qdot = (1e-5 rad / 0.5 ms, 0, 0), S from the
+    # absolute sample; the integral is frozen
+    expected = eq44_torque(0.15, THETA, ALPHA, np.zeros(2), np.zeros(2), np.array([0.02, 0.0, 0.0]),
+                           (0.0, 0.0), (0.0, 0.0), (0.004, 0.004), 2.5)
+    np.testing.assert_allclose(tau, expected, rtol=1e-9, atol=1e-15)
+    assert np.abs(expected).max() > 1e-7          # K_D = 0.004 is tiny: about 8e-7 N m
     for j in range(1, 20):
         now += T_NS
         core.joint_state(THETA, now, now)
@@ -300,19 +319,36 @@ def test_given_a_duplicate_stamp_then_ignored_and_a_backward_stamp_then_restarte
     assert core.qdot[0] == pytest.approx(1.0)
 
 
-def test_given_a_cutoff_then_the_low_pass_of_VelocityEstimator_over_the_stamp_intervals():
-    core = make_core(velocity__filter_cutoff_hz=50.0)
-    ref = VelocityEstimator(50.0)
+def test_given_a_cutoff_then_a_first_order_low_pass_of_the_differences_over_the_stamp_intervals():
+    """qdot_k = qdot_{k-1} + a (raw_k - qdot_{k-1}), a = 1 - exp(-2 pi f_c dt_k), raw the backward
+    difference over the stamp interval: the exact discretisation of 1/(1 + s/(2 pi f_c))."""
+    fc = 50.0
+    core = make_core(velocity__filter_cutoff_hz=fc)
     rng = np.random.default_rng(1)
     stamp, theta = 10**9, np.zeros(3)
+    expected, last = np.zeros(3), None
     for _ in range(100):
         dt_ns = int(rng.integers(300_000, 700_000))
         stamp += dt_ns
         theta = theta + rng.normal(0, 1e-3, 3)
-        core.joint_state(theta, stamp, stamp)
-        expected = ref.update(theta, dt_ns / 1e9) if _ else ref.update(theta, 1.0)
-        np.testing.assert_allclose(core.qdot, expected, rtol=0, atol=1e-12)
-    assert core.qdot != (0.0, 0.0, 0.0)
+        core.joint_state(tuple(theta), stamp, stamp)
+        if last is not None:
+            a = 1.0 - math.exp(-2.0 * math.pi * fc * dt_ns * 1e-9)
+            expected = expected + a * ((theta - last) / (dt_ns * 1e-9) - expected)
+        last = theta
+        np.testing.assert_allclose(core.qdot, expected, rtol=1e-9, atol=1e-12)
+    assert np.abs(expected).max() > 0.1
+
+
+def test_given_a_constant_rate_then_the_low_pass_converges_to_it_with_the_time_constant():
+    """The limit case: a ramp through a 10 Hz low-pass reaches 1 - e^-1 of its rate after 1/(2 pi 10) s."""
+    core = make_core(velocity__filter_cutoff_hz=10.0)
+    rate, tau_s = np.array([1.0, -2.0, 0.5]), 1.0 / (2 * math.pi * 10.0)
+    n = int(round(tau_s / 0.0005))
+    for k in range(n + 1):
+        core.joint_state(tuple(rate * k * 0.0005), k * T_NS + T_NS, k * T_NS + T_NS)
+    np.testing.assert_allclose(core.qdot, rate * (1 - math.exp(-n * 0.0005 / tau_s)), rtol=1e-9)
+    np.testing.assert_allclose(core.qdot, rate * (1 - math.exp(-1)), rtol=0.01)
 
 
 # --- never a non-finite torque ---------------------------------------------------------------
