@@ -379,3 +379,31 @@ def module_ros_probe(module_ros_env):
     """Factory of :class:`RosProbe` nodes on the module's domain; closed after the module."""
     with pytest.MonkeyPatch.context() as monkeypatch:
         yield from _probe_factory(module_ros_env, monkeypatch)
+
+
+def _probe_sched_fifo() -> str | None:
+    """None when this process may switch a thread to SCHED_FIFO (root or CAP_SYS_NICE, and the
+    container lets it), else the OS's refusal; probed with the standard library in a throw-away
+    thread, so pytest's own threads keep their policy."""
+    out: dict = {}
+
+    def probe():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            out['refusal'] = None
+        except (OSError, AttributeError) as exc:
+            out['refusal'] = f'SCHED_FIFO refused here: {exc}'
+
+    import threading
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join(10)
+    return out.get('refusal', 'SCHED_FIFO probe did not finish')
+
+
+@pytest.fixture(scope='session')
+def sched_fifo_refusal() -> str | None:
+    """None where SCHED_FIFO is granted (as root on this machine), else why not: tests assert the
+    granted policy where it is granted and the refusal (or skip) where it is not."""
+    return _probe_sched_fifo()

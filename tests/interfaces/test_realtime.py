@@ -95,41 +95,52 @@ def test_given_fields_that_do_not_write_the_values_then_the_template_refuses():
 
 # --- timer slack, SCHED_FIFO -----------------------------------------------------------------------
 
-def test_timer_slack_is_set_for_the_calling_thread_or_reported_unavailable():
-    def set_and_read():
-        ok = set_timer_slack_ns(12_345)
-        path = f'/proc/self/task/{threading.get_native_id()}/timerslack_ns'
-        try:
-            with open(path) as f:
-                return ok, int(f.read())
-        except OSError:
-            return ok, None
+def timer_slack_ns() -> int:
+    """The calling thread's timer slack, read back with prctl(PR_GET_TIMERSLACK)."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl.restype = ctypes.c_long
+    return int(libc.prctl(30, 0, 0, 0, 0))       # PR_GET_TIMERSLACK
 
-    ok, slack = in_thread(set_and_read)
-    assert isinstance(ok, bool)
-    if sys.platform.startswith('linux'):
-        assert ok
-        if slack is not None:
-            assert slack == 12_345
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='PR_SET_TIMERSLACK is Linux-only')
+def test_timer_slack_is_set_for_the_calling_thread_only():
+    def set_and_read():
+        before = timer_slack_ns()
+        return before, set_timer_slack_ns(12_345), timer_slack_ns()
+
+    before, ok, slack = in_thread(set_and_read)
+    assert before != 12_345 and ok is True and slack == 12_345
+    assert timer_slack_ns() != 12_345           # this thread keeps its own slack
     with pytest.raises(ValueError):
         set_timer_slack_ns(0)
 
 
-def test_realtime_priority_is_granted_or_the_refusal_says_why():
+def test_realtime_priority_is_granted_where_the_os_grants_it(sched_fifo_refusal):
+    if sched_fifo_refusal:
+        pytest.skip(sched_fifo_refusal)
+
     def try_it():
         error = set_realtime_priority(10)
-        policy = os.sched_getscheduler(0)
+        policy, prio = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
         restored = set_realtime_priority(0)
-        return error, policy, restored, os.sched_getscheduler(0)
+        return error, policy, prio, restored, os.sched_getscheduler(0)
 
-    error, policy, restored, after = in_thread(try_it)
-    if error is None:
-        assert policy == os.SCHED_FIFO
-    else:
-        assert isinstance(error, str) and error and policy == os.SCHED_OTHER
+    error, policy, prio, restored, after = in_thread(try_it)
+    assert error is None and policy == os.SCHED_FIFO and prio == 10
     assert restored is None and after == os.SCHED_OTHER
-    # an impossible priority is always refused, with the reason
-    assert isinstance(in_thread(lambda: set_realtime_priority(100)), str)
+
+
+def test_realtime_priority_refusal_says_why(sched_fifo_refusal):
+    # an impossible priority is refused everywhere, with the reason; the thread keeps its policy
+    def try_it():
+        return set_realtime_priority(100), os.sched_getscheduler(0)
+
+    error, policy = in_thread(try_it)
+    assert isinstance(error, str) and error and policy == os.SCHED_OTHER
+    if sched_fifo_refusal:          # without the right, a legal priority is refused too
+        error, policy = in_thread(lambda: (set_realtime_priority(10), os.sched_getscheduler(0)))
+        assert isinstance(error, str) and error and policy == os.SCHED_OTHER
 
 
 class FakeLogger:
@@ -218,6 +229,18 @@ sys.exit(code)
 '''
 
 
+def readline(proc, timeout_s=60.0) -> str:
+    """``proc.stdout.readline()`` that fails the test (and kills the child) after ``timeout_s``."""
+    out = []
+    reader = threading.Thread(target=lambda: out.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if reader.is_alive():
+        proc.kill()
+        pytest.fail(f'no line from the child within {timeout_s} s')
+    return out[0]
+
+
 def _child(mode):
     return subprocess.Popen([sys.executable, '-c', _CHILD, mode], env=ros_env(), text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -240,8 +263,8 @@ def test_run_polled_node_exits_2_when_rclpy_cannot_start():
 def test_run_polled_node_serves_parameters_in_a_thread_and_sigterm_stops_the_loop():
     proc = _child('run')
     try:
-        assert proc.stdout.readline().strip() == 'before'
-        assert proc.stdout.readline().strip() == 'run True'
+        assert readline(proc).strip() == 'before'
+        assert readline(proc).strip() == 'run True'
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:

@@ -193,11 +193,17 @@ def test_given_raw_templates_then_they_deserialize_to_the_filled_messages():
 # --- streams ---------------------------------------------------------------------------------------
 
 def test_given_the_node_then_streams_arrive_at_their_rates_with_their_types_names_and_stamps(
-        node_procs, ros_probe, tmp_path):
+        node_procs, ros_probe, tmp_path, sched_fifo_refusal):
     plant = Plant(node_procs, ros_probe, tmp_path, 'camera_latency_s:=0.008')
-    # the loop thread (the process's main thread) runs SCHED_FIFO, or says why not
-    assert (os.sched_getscheduler(plant.proc.pid) == os.SCHED_FIFO
-            or 'realtime_priority 50 refused' in plant.stderr())
+    # the loop thread (the process's main thread) runs SCHED_FIFO at 50 where the OS grants it
+    # (as root here); where it does not, the node says why
+    if sched_fifo_refusal is None:
+        assert os.sched_getscheduler(plant.proc.pid) == os.SCHED_FIFO
+        assert os.sched_getparam(plant.proc.pid).sched_priority == 50
+        assert 'refused' not in plant.stderr()
+    else:
+        assert os.sched_getscheduler(plant.proc.pid) == os.SCHED_OTHER
+        assert 'realtime_priority 50 refused' in plant.stderr()
     plant.collect(0.5)
     window = plant.collect(2.0)
     # generous rate sanity (the figures are bench/plant.py's)
