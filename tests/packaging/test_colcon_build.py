@@ -60,12 +60,14 @@ def colcon_install(tmp_path_factory):
     return work / 'install'
 
 
+@pytest.mark.timeout(400)       # the build itself may take up to its 300 s (first test that uses it)
 def test_colcon_builds_every_package(colcon_install):
     for pkg in PACKAGES:
         assert (colcon_install / pkg / 'share' / pkg / 'package.xml').is_file()
         assert (colcon_install / pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).is_file()
 
 
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize('pkg', PACKAGES)
 def test_every_executable_lands_in_lib_pkg(colcon_install, pkg):
     for exe in declared_executables(pkg):
@@ -74,6 +76,7 @@ def test_every_executable_lands_in_lib_pkg(colcon_install, pkg):
         assert os.access(path, os.X_OK)
 
 
+@pytest.mark.timeout(400)
 def test_installed_tree_runs_without_the_sources(colcon_install, tmp_path):
     site = sorted(str(p) for p in colcon_install.glob('*/lib/python3*/site-packages'))
     rig = colcon_install / 'pprobot_model' / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' \
