@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pprobot_model import Reference, ReferenceConfig
@@ -43,9 +43,12 @@ def test_given_the_papers_frequencies_then_changes_come_every_1_25_s(t, expected
 
 @settings(max_examples=100, deadline=None)
 @given(st.floats(0.0, 40.0))
+@example(2.5 - 1e-13).via('just before a change')
+@example(2.5).via('on a change')
+@example(2.5 + 1e-13).via('just after a change')
+@example(25.0 - 1e-12).via('just before a late change')
+@example(0.0)
 def test_given_any_time_then_the_value_holds_until_the_next_change_and_changes_there(t):
-    # times within 1e-9 of a change are the known defect below (next_change_s skips that change)
-    assume(abs(t / 1.25 - round(t / 1.25)) > 1e-9 or t / 1.25 >= round(t / 1.25))
     nxt = PAPER.next_change_s(t)
     assert t < nxt <= t + 1.25 + 1e-9
     value = PAPER.at(t)
