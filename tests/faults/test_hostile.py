@@ -254,9 +254,6 @@ KINDS = {
 }
 
 
-XFAIL: dict[str, str] = {}
-"""Kinds a node is known to mishandle (strict xfail); the three found so far are fixed."""
-"""Kinds a node mishandles today (strict: the test fails once the node is fixed)."""
 BURSTS_MAY_DAMP = {'vision_burst_20khz'}
 """Kinds after which damping is a correct reaction: 100 hostile samples per real one evict the
 real ones from the keep-last-5 history of end_effector_px, so vision can go stale."""
@@ -331,9 +328,8 @@ def _windows_inside(monitor: Monitor, node: str, part: str, t0: int, t1: int) ->
             if s.stamp_ns - period_ns >= t0 - 5_000_000 and s.stamp_ns <= t1]
 
 
-@pytest.mark.parametrize('name', [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=XFAIL[name])) if name in XFAIL
-    else name for name in KINDS])
+# every kind must pass: the three node bugs these kinds found (strict xfails once) are fixed
+@pytest.mark.parametrize('name', list(KINDS))
 def test_given_a_hostile_publisher_then_rejected_counted_and_every_node_keeps_its_rate(
         hostile, name):
     kind = KINDS[name]
