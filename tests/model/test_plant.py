@@ -108,7 +108,21 @@ def test_given_a_motion_then_encoders_report_whole_counts_and_absolute_ones_are_
 
 def test_given_a_motion_across_minus_pi_then_theta_is_continuous_and_the_absolute_encoder_wraps():
     plant = Plant(UNLOADED)
-    assert plant.theta()[2] == pytest.approx(math.radians(-177.74), abs=1e-3)
+    # theta_3 at the start, from the loop closure of leg 3 alone: A_3 = (d/2, -d/(2 sqrt 3)) =
+    # (0.2, -0.1155) m, X0 = (0, 0.02) m, so |X0 - A_3| = 0.2416 m at 145.89 deg; the elbow P is at
+    # L from both, and mode +1 (alpha < 0) puts it counter-clockwise of A_3 -> X0:
+    # theta_3 = 145.89 + acos(0.2416 / 0.30) = 145.89 + 36.37 = 182.26 deg = -177.74 deg
+    X0 = np.array(plant.ground_truth())
+    np.testing.assert_allclose(X0, (0.0, 0.02), atol=1e-12)
+    d = RIG['geometry.base_side_m']
+    A3 = np.array([d / 2, -d / (2 * math.sqrt(3))])
+    r = X0 - A3
+    theta3 = math.atan2(r[1], r[0]) + math.acos(np.linalg.norm(r) / (2 * UNLOADED.L))
+    assert math.degrees(theta3) - 360 == pytest.approx(-177.74, abs=5e-3)
+    assert plant.theta()[2] == pytest.approx(theta3 - 2 * math.pi, abs=1e-9)
+    # loop-closure residual: the elbow at L from A_3 along theta_3 is at L from the end effector
+    elbow = A3 + UNLOADED.L * np.array([math.cos(plant.theta()[2]), math.sin(plant.theta()[2])])
+    assert np.linalg.norm(X0 - elbow) == pytest.approx(UNLOADED.L, rel=1e-9)
     history = []
     for _ in drive_to(plant, (-0.065, 0.0), 2000):
         history.append((plant.theta()[2], plant.absolute_encoders()[0][2]))
