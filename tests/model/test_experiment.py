@@ -1,16 +1,18 @@
 """The offline closed-loop experiment: the paper's results, the rig's timing, determinism, replay."""
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pprobot_model import Plant, load_experiment, project, run_experiment
+from pprobot_model import Plant, Rig, ik, load_experiment, passive_angles, project, run_experiment
 from pprobot_model.experiment import experiment_files
 
 ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENTS = ROOT / 'config' / 'experiments'
+RIG = Rig.default()
 ARRAYS = ('t_s', 'X_m', 'Xi_true_px', 'Xi_ref_px', 'Xi_used_px', 'tau_nm', 'integral_px_s', 't_exposure_s',
           'Xi_meas_px')
 
@@ -144,10 +146,42 @@ def test_given_the_recorded_torques_then_a_plant_reproduces_the_trajectory_exact
     np.testing.assert_array_equal(X, paper_run.X_m)
 
 
-def test_given_a_result_then_as_dict_carries_the_metrics_and_the_run_health(short_run):
-    d = short_run.as_dict()
-    assert {'steady_state_error_px', 'settling_time_s', 'overshoot_px', 'peak_torque_nm', 'rms_error_px',
-            'duration_s', 'segments', 'min_abs_sin_alpha', 'stops', 'faults'} <= set(d)
+@pytest.fixture(scope='module')
+def four_second_run(paper_setup):
+    return run_experiment(paper_setup.replace(warmup_s=1.0), duration_s=4.0)
+
+
+def test_given_a_result_then_as_dict_carries_the_metrics_computed_here_from_its_arrays(four_second_run):
+    """DESIGN.md §6 on the run's own arrays, warm-up 1 s: changes at 1.25, 2.5 and 3.75 s, so two
+    complete segments scored (the open 0.25 s one is shorter than both); e = ||Xi* - Xi||."""
+    r = four_second_run
+    d = r.as_dict()
+    # Xi_ref_px[k] is the set-point of tick k, Xi_true_px[k] the position at its end, t_s[k]: the
+    # set-point in force at t_s[k] is the next tick's
+    ref_at = np.vstack([r.Xi_ref_px[1:], r.Xi_ref_px[-1:]])
+    t, e_vec = r.t_s, ref_at - r.Xi_true_px
+    e = np.linalg.norm(e_vec, axis=1)
+    assert d['segments'] == 2
+    assert d['duration_s'] == pytest.approx(4.0 - 0.0005, abs=1e-9)
+    assert d['peak_torque_nm'] == pytest.approx(np.abs(r.tau_nm).max(), rel=1e-12)
+    assert d['rms_error_px'] == pytest.approx(math.sqrt(np.mean(e[t >= 1.0] ** 2)), rel=1e-9)
+    sse, settle, over = [], [], []
+    for t0, t1 in ((1.25, 2.5), (2.5, 3.75)):
+        seg = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+        sse.append(e[seg & (t >= t1 - 0.5 - 1e-9)].mean())
+        outside = np.nonzero(e[seg] >= 2.0)[0]
+        settle.append(t[seg][outside[-1] + 1] - t0)
+        step = np.sign(ref_at[seg][0] - ref_at[max(np.nonzero(seg)[0][0] - 1, 0)])
+        over.append(max(0.0, max((-e_vec[seg][:, k] * step[k]).max() for k in range(2) if step[k])) if step.any() else 0.0)
+    assert d['steady_state_error_px'] == pytest.approx(max(sse), rel=1e-9)
+    assert d['settling_time_s'] == pytest.approx(max(settle), abs=1e-9)
+    assert d['overshoot_px'] == pytest.approx(max(over), rel=1e-9)
+    assert 0.0 < d['settling_time_s'] < 1.25 and d['overshoot_px'] > 0.5
+    # the run's health: the smallest |sin alpha_i| along the trajectory, by the IK (every 10th tick)
+    sin_min = min(np.abs(np.sin(passive_angles(RIG, ik(RIG, X), X))).min()
+                  for X in r.X_m[::10])
+    assert d['min_abs_sin_alpha'] == pytest.approx(sin_min, abs=1e-3)
+    assert d['stops'] == 0 and d['faults'] == 0
 
 
 def test_given_an_experiment_without_base_files_then_file_not_found_names_them(tmp_path):
