@@ -1,0 +1,193 @@
+"""pprobot_tools.bagfile: the MCAP repair against torn files cut at every record boundary (and
+inside every record) of a checkpointed bag, read back by rosbags and by the mcap library; QoS and
+type helpers as round trips."""
+import shutil
+import struct
+
+import pytest
+from mcap.reader import make_reader
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import Image, JointState
+
+from pprobot_interfaces.contract import TOPICS, sensor_qos
+from pprobot_tools.bagfile import (STATE_CLOSED, STATE_RECORDING, CheckpointWriter, bag_state, msg_class_of,
+                                   msgdef_of, msgtype_of, open_reader, qos_from_bag, qos_to_bag, repair,
+                                   storage_files, storage_plugin)
+
+MAGIC = b'\x89MCAP0\r\n'
+HEADER, FOOTER, CHUNK, DATA_END, MESSAGE = 0x01, 0x02, 0x06, 0x0F, 0x05
+PER_CHECKPOINT, CHECKPOINTS = 40, 4
+
+
+def records(data):
+    """(offset, opcode, end) of every top-level record after the leading magic (MCAP spec:
+    opcode u8, length u64 little-endian, body)."""
+    out, at = [], 8
+    while at + 9 <= len(data) - 8:
+        op, length = data[at], struct.unpack_from('<Q', data, at + 1)[0]
+        out.append((at, op, at + 9 + length))
+        at += 9 + length
+    return out
+
+
+def messages_in_chunk(data, at):
+    """Message records inside an uncompressed chunk (its body per the spec: start, end, size,
+    crc, compression string, records length, records)."""
+    body = at + 9
+    n = struct.unpack_from('<I', data, body + 28)[0]
+    assert n == 0, 'uncompressed chunks expected'
+    rec_len = struct.unpack_from('<Q', data, body + 32)[0]
+    p, end, count = body + 40, body + 40 + rec_len, 0
+    while p < end:
+        count += data[p] == MESSAGE
+        p += 9 + struct.unpack_from('<Q', data, p + 1)[0]
+    return count
+
+
+@pytest.fixture(scope='module')
+def torn_source(tmp_path_factory):
+    """A bag checkpointed 4 times (40 messages each) and then killed (state still recording):
+    the file is the last checkpoint's complete MCAP file."""
+    path = tmp_path_factory.mktemp('bag') / 'bag'
+    writer = CheckpointWriter(path, 'mcap')
+    writer.open()
+    msgtype = msgtype_of(JointState)
+    msgdef, digest = msgdef_of(msgtype)
+    conn = writer.add_connection('/pprobot/joint_states', msgtype, msgdef=msgdef, rihs01=digest,
+                                 offered_qos_profiles=[qos_to_bag(sensor_qos())])
+    for i in range(PER_CHECKPOINT * CHECKPOINTS):
+        writer.write(conn, 10**18 + i * 500_000, serialize_message(JointState(name=['theta1'], position=[float(i)])))
+        if (i + 1) % PER_CHECKPOINT == 0:
+            writer.checkpoint()
+    writer.storage.abort()
+    return path
+
+
+def read_values(bag):
+    reader = open_reader(bag)
+    try:
+        return [deserialize_message(d, JointState).position[0] for _, _, d in reader.messages()]
+    finally:
+        reader.close()
+
+
+def test_given_the_killed_bag_then_it_is_a_complete_mcap_file_of_four_chunks(torn_source):
+    assert bag_state(torn_source) == STATE_RECORDING
+    mcap = storage_files(torn_source)[0]
+    data = mcap.read_bytes()
+    assert data[:8] == MAGIC and data[-8:] == MAGIC
+    recs = records(data)
+    chunks = [r for r in recs if r[1] == CHUNK]
+    assert [messages_in_chunk(data, at) for at, _, _ in chunks] == [PER_CHECKPOINT] * CHECKPOINTS
+    assert recs[0][1] == HEADER and recs[-1][1] == FOOTER and DATA_END in {r[1] for r in recs}
+    assert repair(torn_source) == []             # intact: nothing to do
+    assert read_values(torn_source) == [float(i) for i in range(PER_CHECKPOINT * CHECKPOINTS)]
+
+
+def cut_copy(src, dst, size):
+    shutil.copytree(src, dst)
+    mcap = storage_files(dst)[0]
+    with mcap.open('r+b') as f:
+        f.truncate(size)
+    return mcap
+
+
+def expected_after_cut(data, size):
+    """Messages a reader must get from the file cut at ``size``: those of the chunks that end at
+    or before the cut (the chunks are in time order, 40 messages each)."""
+    count = 0
+    for at, op, end in records(data):
+        if op == CHUNK and end <= size:
+            count += messages_in_chunk(data, at)
+    return [float(i) for i in range(count)]
+
+
+def test_given_the_file_cut_at_every_record_boundary_and_inside_every_record_then_repair_reads_the_chunks_before(
+        torn_source, tmp_path):
+    data = storage_files(torn_source)[0].read_bytes()
+    recs = records(data)
+    header_end = recs[0][2]
+    cuts = sorted({at for at, _, _ in recs} | {end for _, _, end in recs} | {at + 1 for at, _, _ in recs}
+                  | {(at + end) // 2 for at, _, end in recs} | {end - 1 for _, _, end in recs})
+    cuts = [c for c in cuts if c < len(data)]
+    assert len(cuts) >= 4 * len(recs)            # every boundary, plus three cuts inside each record
+    tried = 0
+    for j, size in enumerate(cuts):
+        bag = tmp_path / f'cut{j}'
+        mcap = cut_copy(torn_source, bag, size)
+        if size < header_end:
+            with pytest.raises(ValueError):
+                repair(bag)
+            continue
+        assert repair(bag) == [mcap.name], size
+        assert repair(bag) == [], size                    # idempotent: the repaired file is intact
+        expected = expected_after_cut(data, size)
+        assert read_values(bag) == expected, size
+        # the mcap library reads the repaired file too (it scans: the footer has no summary)
+        with mcap.open('rb') as f:
+            got = [deserialize_message(m.data, JointState).position[0]
+                   for _, _, m in make_reader(f).iter_messages()]
+        assert got == expected, size
+        tried += 1
+    assert tried > 20
+
+
+def test_given_a_torn_file_past_every_chunk_then_every_message_survives(torn_source, tmp_path):
+    data = storage_files(torn_source)[0].read_bytes()
+    data_end = next(at for at, op, _ in records(data) if op == DATA_END)
+    cut_copy(torn_source, tmp_path / 'bag', data_end + 3)
+    assert read_values(tmp_path / 'bag') == [float(i) for i in range(PER_CHECKPOINT * CHECKPOINTS)]
+
+
+def test_given_garbage_instead_of_an_mcap_file_then_repair_refuses(torn_source, tmp_path):
+    bag = tmp_path / 'bag'
+    shutil.copytree(torn_source, bag)
+    storage_files(bag)[0].write_bytes(b'not an mcap file at all' * 10)
+    with pytest.raises(ValueError, match='not an MCAP file'):
+        repair(bag)
+
+
+def test_given_a_closed_bag_then_closed_state_and_no_repair(tmp_path):
+    writer = CheckpointWriter(tmp_path / 'bag', 'mcap')
+    writer.open()
+    writer.close()
+    assert bag_state(tmp_path / 'bag') == STATE_CLOSED and repair(tmp_path / 'bag') == []
+    assert bag_state(tmp_path) is None
+    with pytest.raises(FileNotFoundError):
+        open_reader(tmp_path)
+
+
+# --- QoS and types ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name', list(TOPICS))
+def test_given_a_contract_qos_then_to_bag_and_back_keeps_history_depth_reliability_durability(name):
+    profile = TOPICS[name].qos
+    back = qos_from_bag(qos_to_bag(profile))
+    assert (back.history, back.depth, back.reliability, back.durability) == \
+           (profile.history, profile.depth, profile.reliability, profile.durability)
+
+
+@pytest.mark.parametrize('name', list(TOPICS))
+def test_given_a_contract_type_then_name_class_and_definition_round_trip(name):
+    cls = TOPICS[name].msg_type
+    msgtype = msgtype_of(cls)
+    assert msgtype.count('/msg/') == 1 and msg_class_of(msgtype) is cls
+    msgdef, digest = msgdef_of(msgtype)
+    assert digest.startswith('RIHS01_') and len(digest) == 7 + 64 and msgdef
+
+
+def test_given_bad_names_then_value_errors():
+    assert msgtype_of(Image) == 'sensor_msgs/msg/Image'
+    for bad in ('sensor_msgs/Image', 'sensor_msgs//Image', 'no_such_pkg/msg/X', 'sensor_msgs/msg/Nope'):
+        with pytest.raises(ValueError):
+            msg_class_of(bad)
+    with pytest.raises(ValueError, match='unknown'):
+        msgdef_of('no_such_pkg/msg/X')
+    with pytest.raises(ValueError, match='storage'):
+        storage_plugin('rosbag1')
+    assert storage_plugin('mcap') != storage_plugin('sqlite3')
+
+
+def test_given_a_min_depth_then_a_recorded_depth_below_it_is_raised():
+    assert qos_from_bag(qos_to_bag(sensor_qos()), min_depth=100).depth == max(100, sensor_qos().depth)
