@@ -4,6 +4,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
 ROOT = Path(__file__).resolve().parents[2]
 PPROBOT = Path(sys.executable).parent / 'pprobot'
 
@@ -12,20 +16,39 @@ def run(*args, cwd=None):
     return subprocess.run([str(PPROBOT), *args], capture_output=True, text=True, timeout=300, cwd=cwd)
 
 
-def test_experiment_writes_metrics_and_plots(tmp_path):
+def colour_fraction(png, rgb, tol=0.02):
+    img = mpimg.imread(png)[..., :3]
+    return float(np.mean(np.all(np.abs(img - np.array(rgb)) < tol, axis=-1)))
+
+
+def test_experiment_writes_metrics_of_its_trajectory_and_plots_of_it(tmp_path):
     out = tmp_path / 'run'
     proc = run('experiment', '--config', str(ROOT / 'config/experiments/paper.yaml'), '--duration', '8.75',
                '--out', str(out))
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
-    for key in ('steady_state_error_px', 'steady_state_error_measured_px', 'settling_time_s', 'overshoot_px',
-                'peak_torque_nm', 'rms_error_px', 'duration_s', 'segments'):
-        assert key in metrics
     assert abs(metrics['duration_s'] - 8.75) < 1e-2
     assert metrics['segments'] == 3          # changes at 5.0, 6.25, 7.5 s after the 5 s warm-up
-    for png in ('positions.png', 'errors.png', 'torques.png'):
+    # the metrics are those of the trajectory written beside them (DESIGN.md §6, computed here)
+    traj = np.load(out / 'trajectory.npz')
+    t, tau = traj['t_s'], traj['tau_nm']
+    ref_at = np.vstack([traj['Xi_ref_px'][1:], traj['Xi_ref_px'][-1:]])     # set-point in force at t_s
+    e = np.linalg.norm(ref_at - traj['Xi_true_px'], axis=1)
+    assert metrics['peak_torque_nm'] == pytest.approx(np.abs(tau).max(), rel=1e-12)
+    assert metrics['rms_error_px'] == pytest.approx(np.sqrt(np.mean(e[t >= 5.0] ** 2)), rel=1e-9)
+    # the mean error over the last 0.5 s of each scored segment (the last ends with the data)
+    sse = max(e[(t >= t1 - 0.5 - 1e-9) & (t < t1 - 1e-9)].mean() for t1 in (6.25, 7.5, 8.75 + 2e-9))
+    assert metrics['steady_state_error_px'] == pytest.approx(sse, rel=1e-9)
+    # and behave as DESIGN.md §5 says with the paper's gains: about 0.4 px, at most 0.6 px
+    assert 0.0 < metrics['steady_state_error_px'] <= 0.6 and metrics['settling_time_s'] < 1.25
+    assert 0.5 < metrics['peak_torque_nm'] < 2.0
+    # the plots: documented sizes, with the measured (C0) and error (C3) curves drawn
+    sizes = {'positions.png': (605, 880), 'errors.png': (605, 880), 'torques.png': (352, 880)}
+    for png, size in sizes.items():
         data = (out / png).read_bytes()
-        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10_000
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and mpimg.imread(out / png).shape[:2] == size
+    assert colour_fraction(out / 'positions.png', (0x1f / 255, 0x77 / 255, 0xb4 / 255)) > 5e-4
+    assert colour_fraction(out / 'errors.png', (0xd6 / 255, 0x27 / 255, 0x28 / 255)) > 5e-4
     assert 'steady_state_error_px' in proc.stdout
 
 
