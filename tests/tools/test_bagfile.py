@@ -1,6 +1,7 @@
 """pprobot_tools.bagfile: the MCAP repair against torn files cut at every record boundary (and
 inside every record) of a checkpointed bag, read back by rosbags and by the mcap library; QoS and
 type helpers as round trips."""
+import os
 import shutil
 import struct
 
@@ -45,23 +46,45 @@ def messages_in_chunk(data, at):
     return count
 
 
-@pytest.fixture(scope='module')
-def torn_source(tmp_path_factory):
-    """A bag checkpointed 4 times (40 messages each) and then killed (state still recording):
-    the file is the last checkpoint's complete MCAP file."""
-    path = tmp_path_factory.mktemp('bag') / 'bag'
+def write_killed_bag(path, per_checkpoint, checkpoints):
+    """A bag checkpointed ``checkpoints`` times (``per_checkpoint`` messages each), then killed
+    (state still recording): the file is the last checkpoint's complete MCAP file.  Returns the
+    storage file's bytes after open() and after each checkpoint."""
     writer = CheckpointWriter(path, 'mcap')
     writer.open()
     msgtype = msgtype_of(JointState)
     msgdef, digest = msgdef_of(msgtype)
     conn = writer.add_connection('/pprobot/joint_states', msgtype, msgdef=msgdef, rihs01=digest,
                                  offered_qos_profiles=[qos_to_bag(sensor_qos())])
-    for i in range(PER_CHECKPOINT * CHECKPOINTS):
+    mcap = storage_files(path)[0]
+    snapshots = [mcap.read_bytes()]
+    for i in range(per_checkpoint * checkpoints):
         writer.write(conn, 10**18 + i * 500_000, serialize_message(JointState(name=['theta1'], position=[float(i)])))
-        if (i + 1) % PER_CHECKPOINT == 0:
+        if (i + 1) % per_checkpoint == 0:
             writer.checkpoint()
+            snapshots.append(mcap.read_bytes())
     writer.storage.abort()
+    return snapshots
+
+
+@pytest.fixture(scope='module')
+def torn_source(tmp_path_factory):
+    """4 checkpoints of 40 messages: each new chunk is longer than the summary it overwrites."""
+    path = tmp_path_factory.mktemp('bag') / 'bag'
+    SNAPSHOTS[:] = write_killed_bag(path, PER_CHECKPOINT, CHECKPOINTS)
     return path
+
+
+SNAPSHOTS: list = []
+"""The storage file of ``torn_source`` after open() and after each checkpoint."""
+
+
+@pytest.fixture(scope='module')
+def small_chunks(tmp_path_factory):
+    """12 checkpoints of 2 messages: the summary (a chunk index per chunk) grows longer than a new
+    chunk, so a torn write leaves the old summary's tail, often the old footer too."""
+    path = tmp_path_factory.mktemp('small') / 'bag'
+    return path, write_killed_bag(path, 2, 12)
 
 
 def read_values(bag):
@@ -131,6 +154,44 @@ def test_given_the_file_cut_at_every_record_boundary_and_inside_every_record_the
         assert got == expected, size
         tried += 1
     assert tried > 20
+
+
+@pytest.mark.parametrize('source', ['large_chunks', 'small_chunks'])
+def test_given_a_kill_during_a_checkpoints_write_then_the_new_bytes_over_the_old_file_repair_to_the_chunks_written(
+        torn_source, small_chunks, tmp_path, source):
+    """A checkpoint pwrites its new chunk and summary over the previous summary: killed after c
+    bytes of the new file, the file is new[:c] + old[c:] (the stale tail of the old summary and
+    footer may follow).  Cut at every record boundary of the new part and inside every record."""
+    bag_dir, snapshots, per = (torn_source, SNAPSHOTS, PER_CHECKPOINT) if source == 'large_chunks' \
+        else (small_chunks[0], small_chunks[1], 2)
+    tried, stale_tail = 0, 0
+    for k in range(1, len(snapshots) - 1):
+        old, new = snapshots[k], snapshots[k + 1]
+        start = len(os.path.commonprefix([old, new]))
+        recs = [r for r in records(new) if r[2] > start]
+        cuts = sorted({max(at, start) for at, _, _ in recs} | {end for _, _, end in recs}
+                      | {(max(at, start) + end) // 2 for at, _, end in recs} | {end - 1 for _, _, end in recs})
+        for size in (c for c in cuts if start <= c < len(new)):
+            bag = tmp_path / f'k{k}-{size}'
+            shutil.copytree(bag_dir, bag)
+            mcap = storage_files(bag)[0]
+            torn = new[:size] + old[size:]
+            mcap.write_bytes(torn)
+            # the documented guarantee: the messages in order from the first, at least up to the
+            # last completed checkpoint, at most the chunks written (while the old summary and
+            # footer are intact, readers follow them to the old checkpoint's chunks, no repair)
+            most = len(expected_after_cut(new, size))
+            values = read_values(bag)
+            assert k * per <= len(values) <= most, (k, size, len(values))
+            assert values == [float(i) for i in range(len(values))], (k, size)
+            assert repair(bag) == [], (k, size)
+            with mcap.open('rb') as f:
+                got = [deserialize_message(m.data, JointState).position[0]
+                       for _, _, m in make_reader(f).iter_messages()]
+            assert got == values, (k, size)
+            tried += 1
+            stale_tail += len(torn) > size
+    assert tried > 30 and stale_tail > 10
 
 
 def test_given_a_torn_file_past_every_chunk_then_every_message_survives(torn_source, tmp_path):
