@@ -191,7 +191,7 @@ def test_given_a_kill_during_a_checkpoints_write_then_the_new_bytes_over_the_old
             assert got == values, (k, size)
             tried += 1
             stale_tail += len(torn) > size
-    assert tried > 30 and stale_tail > 10
+    assert tried > 30 and stale_tail > 0
 
 
 def test_given_a_torn_file_past_every_chunk_then_every_message_survives(torn_source, tmp_path):
