@@ -315,3 +315,43 @@ def test_given_beta_then_the_rotated_error_points_along_the_robot_frame_error(be
 
 def test_given_beta_zero_then_the_rotated_error_is_reference_minus_measured():
     assert rotated_error((70.0, 60.0), (64.0, 64.0), 0.0) == (6.0, -4.0)
+
+
+# --- the configuration (mutation check: each of these was a surviving mutant) --------------------
+def test_given_the_parameter_specs_then_every_kind_is_declarable_and_every_description_ends_with_its_unit():
+    """The nodes declare each spec with a ROS type from its kind (pprobot_interfaces.parameters)."""
+    from pprobot_model.control_law import CONTROLLER_PARAMS
+    for spec in CONTROLLER_PARAMS:
+        assert spec.kind in ('float', 'int', 'bool', 'str', 'float[]', 'int[]'), spec.name
+        assert spec.description.endswith(']') and spec.description.count('[') == 1, spec.name
+
+
+@pytest.mark.parametrize('name, value', [('gains.kd', [0.0, 0.004]), ('gains.kd', [0.004, -1e-9]),
+                                         ('gains.kp', [0.22, 0.0]), ('gains.kpp', [0.22, 0.22]),
+                                         ('saturation.eps', 1.0), ('velocity.cutoff_hz', 5.0),
+                                         ('limits.min_jacobian_conditioning', 0.0),
+                                         ('limits.min_jacobian_conditioning', 'high'),
+                                         ('camera.rotation_rad', 'zero')])
+def test_given_a_bad_or_misspelt_controller_parameter_then_refused_by_name(name, value):
+    """K_D and K_P must be positive definite (eq. 47-48 need it); an unknown name in the
+    controller's own groups is a misspelling."""
+    from pprobot_model.params import ParameterError
+    params = {**PAPER.to_params(), name: value}
+    with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
+        ControllerConfig.from_params(params)
+
+
+def test_given_integers_for_float_parameters_then_floats_and_the_config_is_frozen():
+    import dataclasses
+    cfg = ControllerConfig.from_params({**PAPER.to_params(), 'camera.rotation_rad': 1,
+                                        'limits.torque_limit_nm': 2, 'velocity.filter_cutoff_hz': 0})
+    assert type(cfg.rotation_rad) is float and cfg.rotation_rad == 1.0
+    assert type(cfg.torque_limit_nm) is float and type(cfg.filter_cutoff_hz) is float
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.kp = (1.0, 1.0)
+
+
+def test_given_a_bad_dt_then_the_message_starts_with_the_name():
+    S = pinv_at()
+    with pytest.raises(ValueError, match=r'^dt_s must be finite and > 0, got 0\.0$'):
+        VisualPID(PAPER).step((1.0, 1.0), (0.0, 0.0, 0.0), S, 0.0)

@@ -351,6 +351,8 @@ def test_given_a_tiny_step_then_rk4_agrees_with_the_acceleration():
     ((3.0, -7.0, 2.5), (2.5, -2.5, 2.5)),
     ((math.nan, 1.0, -math.inf), (0.0, 1.0, -2.5)),
     ((math.inf, -2.6, -2.4), (2.5, -2.5, -2.4)),
+    ((-3.0, 3.0, -math.inf), (-2.5, 2.5, -2.5)),
+    ((-2.5, 2.5, -2.5000001), (-2.5, 2.5, -2.5)),
 ])
 def test_given_torques_then_saturate_clips_to_the_drive_limit_and_maps_nan_to_zero(tau, expected):
     assert RIG['drive.torque_limit_nm'] == 2.5

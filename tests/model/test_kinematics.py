@@ -209,3 +209,35 @@ def test_given_a_limit_then_in_workspace_agrees_with_singularity_measure(sample,
     assume(abs(singularity_measure(RIG, theta, alpha) - limit) > 1e-9)
     assert in_workspace(RIG, X, mode=mode, min_abs_sin_alpha=limit) == \
         (singularity_measure(RIG, theta, alpha) >= limit)
+
+
+# --- messages and the collinearity threshold (mutation check: surviving mutants) -----------------
+def test_given_a_point_leg_1_reaches_and_leg_2_does_not_then_the_error_names_leg_2():
+    # |X - A_1| = 0.104 m < 2L, |X - A_2| = 0.436 m > 2L = 0.3 m
+    with pytest.raises(WorkspaceError, match=r'leg 2 cannot reach it \(\|X - A_2\| = 0\.435') as info:
+        ik(RIG, (0.1, 0.2))
+    assert 'X = (0.1, 0.2) m' in str(info.value)
+
+
+def test_given_elbows_nearly_collinear_then_fk_still_gives_their_circumcentre():
+    """The collinearity test is relative: |den| <= 1e-12 (scale of the elbows)^2.  Elbows off a
+    line by a relative 3e-12 are regular: fk gives the point equidistant from all three."""
+    rig = RIG.replace(geometry__link_length_m=0.18)
+    y_line = 0.5 * (rig.base[0, 1] + rig.base[1, 1])
+    theta = np.array([math.asin((y_line - by) / rig.L) for by in rig.base[:, 1]])
+
+    def den_ratio(t):
+        P = rig.base + rig.L * np.stack([np.cos(t), np.sin(t)], axis=1)
+        (x1, y1), (x2, y2), (x3, y3) = P
+        den = 2.0 * (x1 * (y2 - y3) + x2 * (y3 - y1) + x3 * (y1 - y2))
+        return den / max(abs(x1) + abs(y1), abs(x2) + abs(y2), abs(x3) + abs(y3)) ** 2, P
+    h = 1e-6
+    slope = (den_ratio(theta + [h, 0, 0])[0] - den_ratio(theta - [h, 0, 0])[0]) / (2 * h)
+    t = theta + [(3e-12 - den_ratio(theta)[0]) / slope, 0, 0]
+    ratio, P = den_ratio(t)
+    assert 2e-12 < abs(ratio) < 4e-12
+    X = fk(rig, t)
+    d = np.linalg.norm(P - X, axis=1)
+    np.testing.assert_allclose(d, d[0], rtol=1e-3)
+    with pytest.raises(SingularityError):
+        fk(rig, t + [(0.5e-12 - ratio) / slope, 0, 0])
