@@ -169,3 +169,54 @@ def test_given_a_single_open_segment_after_warmup_then_it_is_scored():
     true = np.where(t[:, None] >= 6.0, [[15.5, 0.0]], [[0.0, 0.0]])
     m = compute_metrics(ref_t, ref, t, true, warmup_s=5.0)
     assert m['segments'] == 1 and m['steady_state_error_px'] == pytest.approx(0.5)
+
+
+# --- edges (mutation check: each of these was a surviving mutant) --------------------------------
+def test_given_no_position_samples_then_refused_and_one_sample_is_enough():
+    with pytest.raises(ValueError, match='at least one'):
+        compute_metrics([0.0], [[0.0, 0.0]], [], np.zeros((0, 2)))
+    m = compute_metrics([0.0], [[3.0, 4.0]], [7.0], [[0.0, 0.0]], warmup_s=0.0)
+    assert m['segments'] == 1 and m['steady_state_error_px'] == 5.0 and m['duration_s'] == 0.0
+
+
+def test_given_a_clock_that_does_not_start_at_zero_then_the_duration_is_end_minus_start():
+    t_ref, ref, t, true = step_series(response=exponential())
+    m = compute_metrics(t_ref + 100.0, ref, t + 100.0, true, warmup_s=105.0)
+    assert m['duration_s'] == pytest.approx(10.0 - DT, abs=1e-9) and m['segments'] == 1
+
+
+def test_given_the_first_segment_scored_then_it_has_no_step_so_no_overshoot():
+    """With no warm-up the first segment is scored, but nothing stepped into it: its excursion
+    away from the next reference is not overshoot."""
+    t = np.arange(0.0, 4.0, DT)
+    t_ref, ref = np.array([0.0, 2.0]), np.array([[60.0, 64.0], [70.0, 64.0]])
+    true = np.where(t[:, None] < 2.0, [[57.0, 64.0]], [[70.0, 64.0]])       # 3 px on the far side of 60
+    m = compute_metrics(t_ref, ref, t, true, warmup_s=0.0)
+    assert m['segments'] == 2
+    assert [s['overshoot_px'] for s in m['per_segment']] == [0.0, 0.0] and m['overshoot_px'] == 0.0
+
+
+def test_given_measurements_in_one_segment_only_then_the_measured_error_ignores_the_empty_one():
+    t_ref, ref, t, true = step_series(t_end=10.0, t_step=5.0, response=exponential(tau_s=0.1))
+    t_ref, ref = np.array([0.0, 2.5, 5.0]), np.array([[60.0, 64.0], [60.0, 64.0 + 1e-3], [70.0, 64.0]])
+    t_meas = np.arange(6.0, 10.0, 0.005)
+    meas = np.tile([69.0, 64.0], (len(t_meas), 1))
+    m = compute_metrics(t_ref, ref, t, true, t_meas, meas, warmup_s=2.5)
+    assert m['segments'] == 2
+    assert math.isnan(m['per_segment'][0]['steady_state_error_measured_px'])
+    assert m['steady_state_error_measured_px'] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize('short_by, scored', [(0, True), (1, True), (2, False)])
+def test_given_an_open_final_segment_then_it_counts_if_at_most_two_samples_short(short_by, scored):
+    """A full 1 s final segment sampled every 1 ms has its last sample at 0.999 s (short_by 0):
+    its measured length (first to last sample) may be up to two sample spacings shorter than a
+    complete segment's and still be scored; one more sample less and it is not."""
+    t_ref = np.array([0.0, 1.0, 2.0])
+    ref = np.array([[60.0, 64.0], [70.0, 64.0], [60.0, 64.0]])
+    t = np.arange(0, 3000 - short_by) * DT
+    true = np.where(t[:, None] < 2.0, [[60.0, 64.0]], [[59.0, 64.0]])
+    true = np.where((t[:, None] >= 1.0) & (t[:, None] < 2.0), [[70.0, 64.0]], true)
+    m = compute_metrics(t_ref, ref, t, true, warmup_s=0.5)
+    assert m['segments'] == (2 if scored else 1)
+    assert m['steady_state_error_px'] == (1.0 if scored else 0.0)
