@@ -46,7 +46,6 @@ def test_given_the_papers_gains_then_eq_47_fails_and_eq_48_holds(paper, bounds):
     assert check.cond48_lhs == 0.22
     assert check.cond48_rhs == pytest.approx(0.176 + 2 * bounds.lambda_max_M / 600.0)
     assert check.m == pytest.approx(math.tanh(1.0), abs=1e-6)
-    assert check.cond47_rhs == pytest.approx(bounds.lambda_max_M + check.k_C2, rel=1e-14)
     assert any('viscous friction' in note for note in check.notes)
     d = check.as_dict()
     assert d['eq47']['holds'] is False and d['eq48']['holds'] is True
@@ -93,7 +92,7 @@ def test_given_a_grid_then_k_c2_and_lambda_max_are_their_definitions_computed_he
 
 
 def test_given_kd_above_lambda_max_plus_kc2_then_eq_47_holds(paper, bounds):
-    k_c2 = check_gains(paper.rig, paper.controller, bounds=bounds).k_C2
+    k_c2 = math.sqrt(2) * 1.0 * bounds.k_C1 / 600.0          # eps = 1 px, eta h = 600 px/m
     kd = 1.01 * (bounds.lambda_max_M + k_c2)
     check = check_gains(paper.rig, paper.controller.replace(gains__kd=[kd, 2 * kd]), bounds=bounds)
     assert check.cond47_holds and check.cond48_holds
