@@ -73,8 +73,8 @@ from pprobot_model.control_law import CONTROLLER_PARAMS
 from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
 from pprobot_model.timing import LoopStats, set_realtime_priority
 
-from .controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
-                              WAITING, ControllerCore, CoreConfig)
+from pprobot_model.controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
+                                           WAITING, ControllerCore, CoreConfig)
 from .pacing import DeadlineClock, set_timer_slack_ns
 
 __all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup', 'RawJointState',

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pprobot_control.controller_core import (CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
+from pprobot_model.controller_core import (CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
                                              WAITING, ControllerCore, CoreConfig)
 from pprobot_control.pacing import DeadlineClock
 from pprobot_model.experiment import load_experiment, run_experiment
@@ -465,7 +465,7 @@ class Block(importlib.abc.MetaPathFinder):
                                   'diagnostic_msgs', 'builtin_interfaces', 'pprobot_interfaces'):
             raise ImportError('blocked: ' + name)
 sys.meta_path.insert(0, Block())
-import pprobot_control.controller_core, pprobot_control.pacing
+import pprobot_model.controller_core, pprobot_control.pacing
 print('ok')
 '''
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
