@@ -14,11 +14,13 @@ setup(
     zip_safe=True,
     maintainer='pprobot developers',
     maintainer_email='pprobot@example.com',
-    description='The pprobot command: offline experiment, gain check, bag record/play/report.',
+    description='The pprobot command (offline experiment, gain check, bag record/play/report, '
+                'Foxglove view) and robot_markers_node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'pprobot = pprobot_tools.cli:main',
+            'robot_markers_node = pprobot_tools.robot_markers_node:main',
         ],
     },
 )
