@@ -34,6 +34,8 @@
 #   --health-timeout S     seconds for every node to publish (default 10)
 #   --venv DIR             virtual environment whose executables to use (default .venv)
 #   --ros-arg ARG          extra argument for every node after --ros-args (repeatable)
+#   --view [PORT]          also start robot_markers_node and `pprobot view` (Foxglove WebSocket
+#                          server on ws://127.0.0.1:PORT, default 8765) once the nodes are healthy
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 
@@ -48,6 +50,7 @@ network=0
 health_timeout=10
 venv=$root/.venv
 extra_ros_args=()
+view_port=
 declare -A enabled=([plant]=1 [tracker]=1 [controller]=1 [reference]=1)
 
 die_usage() { echo "run_graph: $*" >&2; exit 2; }
@@ -67,6 +70,7 @@ while [[ $# -gt 0 ]]; do
         --health-timeout) need_value "$@"; health_timeout=$2; shift 2 ;;
         --venv) need_value "$@"; venv=$2; shift 2 ;;
         --ros-arg) need_value "$@"; extra_ros_args+=("$2"); shift 2 ;;
+        --view) if [[ ${2:-} =~ ^[0-9]+$ ]]; then view_port=$2; shift 2; else view_port=8765; shift; fi ;;
         -h|--help) sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
         *) die_usage "unknown option $1 (see --help)" ;;
     esac
@@ -297,6 +301,21 @@ if [[ ${#nodes[@]} -gt 0 ]]; then
         done
         echo "run_graph: recorder receives ${streams[*]}"
     fi
+fi
+if [[ -n $view_port ]]; then
+    command_of_tool() { if command -v ros2 > /dev/null 2>&1; then cmd=(ros2 run pprobot_tools "$1")
+        elif [[ -x $venv/bin/$1 ]]; then cmd=("$venv/bin/$1")
+        else echo "run_graph: $1 not found" >&2; return 1; fi; }
+    command_of_tool robot_markers_node || fail "cannot start robot_markers"
+    start robot_markers "${cmd[@]}" "${ros_args[@]}"
+    pprobot_cmd
+    start viewer "${cmd[@]}" view --port "$view_port"
+    for _ in $(seq 100); do
+        if grep -q '^view: serving' "$log_dir/viewer.log" 2> /dev/null; then break; fi
+        alive "${pid_of[viewer]}" || { report_dead viewer; fail "pprobot view exited at start"; }
+        nap 0.1
+    done
+    echo "run_graph: Foxglove: ws://127.0.0.1:$view_port (layout: $root/config/foxglove_layout.json)"
 fi
 echo "run_graph: all up: ${names[*]}${duration:+ (running ${duration} s)}"
 

@@ -15,6 +15,8 @@ On the graph (ROS 2):
   (:mod:`pprobot_tools.recorder`).
 - ``pprobot play BAG``: republish a bag with its recorded timing (:mod:`pprobot_tools.player`).
 - ``pprobot health``: wait until the nodes publish their streams (:mod:`pprobot_tools.health`).
+- ``pprobot view``: a read-only Foxglove WebSocket server relaying the graph (or a bag) live
+  (:mod:`pprobot_tools.view`).
 
 Exit status: 0 on success, 2 on bad arguments or configuration (the message names the
 parameter), 1 on other failures.
@@ -160,7 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     h = sub.add_parser('health', help='wait until the graph\'s nodes publish their streams')
     health.add_arguments(h)
     h.set_defaults(func=health.cmd_health)
+    _add_view(sub, cfg_dir)
     return ap
+
+
+def _add_view(sub, cfg_dir: Path) -> None:
+    """``pprobot view``: the Foxglove WebSocket server (:mod:`pprobot_tools.view`)."""
+    from . import view
+    v = sub.add_parser('view', help='read-only Foxglove WebSocket server of the live graph or a bag')
+    view.add_arguments(v, cfg_dir / 'rig.yaml')
+    v.set_defaults(func=view.cmd_view)
 
 
 def main(argv=None) -> int:

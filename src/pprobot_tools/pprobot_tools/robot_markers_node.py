@@ -24,7 +24,9 @@ warnings); the node keeps running.  A bad parameter at start prints
 """
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 
 import rclpy
@@ -35,6 +37,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -197,9 +200,13 @@ class RobotMarkersNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``robot_markers_node``; 0 after a normal shutdown, 2 on bad parameters."""
+    """Entry point of ``robot_markers_node``; 0 after a normal shutdown, 2 on bad parameters.
+
+    SIGINT and SIGTERM end the spin between two callbacks (rclpy's own handler would raise
+    KeyboardInterrupt inside one, possibly in the middle of a message conversion).
+    """
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:
         print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
         return 2
@@ -209,10 +216,14 @@ def main(args=None) -> int:
         print(f'{NODE_NAME}: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     executor = SingleThreadedExecutor()
     try:
         executor.add_node(node)
-        executor.spin()
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
