@@ -44,7 +44,7 @@ def test_expected_executables_are_declared():
     assert found['pprobot_sim'] == ['plant_node']
     assert found['pprobot_vision'] == ['tracker_node']
     assert sorted(found['pprobot_control']) == ['controller_node', 'reference_node']
-    assert found['pprobot_tools'] == ['pprobot']
+    assert sorted(found['pprobot_tools']) == ['pprobot', 'robot_markers_node']
 
 
 @pytest.fixture(scope='module')

@@ -27,8 +27,9 @@ Safe by default: it binds 127.0.0.1 unless ``--host`` says otherwise, and prints
 any host that is not a loopback address.  Read-only: it advertises no capability (no
 ``clientPublish``, ``services``, ``parameters``); foxglove-sdk answers a client's ``advertise``,
 data message, ``getParameters`` or ``setParameters`` with an error status and drops it, and the
-listener counts anything that reaches it (:class:`ReadOnlyListener`).  Its ROS node has no
-parameter services.  Exit: 0 on SIGINT / SIGTERM (or the bag's end), 2 on a bad argument.
+listener counts anything that reaches it (:class:`ReadOnlyListener`).  Its ROS node offers no
+service (no parameter services, no type-description service) and publishes nothing but rclpy's
+own ``/rosout`` and ``/parameter_events``.  Exit: 0 on SIGINT / SIGTERM (or the bag's end), 2 on a bad argument.
 """
 from __future__ import annotations
 
@@ -211,6 +212,7 @@ class LiveRelay:
     def __init__(self, image_rate_hz: float = 30.0, stream_rate_hz: float = 100.0, context=None,
                  domain_id: int | None = None):
         import rclpy
+        from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
 
         from pprobot_interfaces.realtime import PolledCallbackGroup
@@ -226,8 +228,10 @@ class LiveRelay:
         self.context = rclpy.Context()
         kwargs = {} if domain_id is None else {'domain_id': int(domain_id)}
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
-        self.node = rclpy.create_node('viewer', namespace='/pprobot', context=self.context,
-                                      start_parameter_services=False)
+        # no services at all: neither parameters nor the type-description service
+        self.node = rclpy.create_node(
+            'viewer', namespace='/pprobot', context=self.context, start_parameter_services=False,
+            parameter_overrides=[Parameter('start_type_description_service', value=False)])
         group = PolledCallbackGroup()
         self._polled = []
         for t in self.topics:
