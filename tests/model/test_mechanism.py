@@ -50,7 +50,10 @@ def test_field_of_view_and_axes_project_to_the_image_edges(rig, beta):
     np.testing.assert_allclose(ex - o, (32.0, 0.0), atol=1e-9)
     np.testing.assert_allclose(ey - o, (0.0, 32.0), atol=1e-9)
     origin, axes = camera_frame(r, 0.3)
-    np.testing.assert_allclose(origin, (*r['camera.optical_axis_m'], 0.3))
+    # the optical axis z_c goes from the camera through O on the plane
+    np.testing.assert_allclose(origin + 0.3 * axes[2], (*r['camera.optical_axis_m'], 0.0), atol=1e-12)
+    # eta*h > 0 and the row growing along +y make z_c = +z: the camera is drawn under the plane
+    assert origin[2] == pytest.approx(-0.3)
     np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-12)
     # x_c is the direction in which the column grows
     step = project(r, origin[:2] + 1e-3 * axes[0, :2]) - project(r, origin[:2])

@@ -107,8 +107,8 @@ def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(ru
                                          'median': 1994.5, 'max': 1999.0}
     assert loop['values']['mode'] == {'last': 'running'}
     assert loop['levels'] == {'OK': 10}
-    assert {p.name for p in plots} == {'positions.png', 'errors.png', 'errors_true.png',
-                                       'torques.png'}
+    assert {p.name for p in plots} - {'robot.mp4'} == {
+        'positions.png', 'errors.png', 'errors_true.png', 'torques.png', 'robot.png', 'robot.gif'}
     assert all(p.stat().st_size > 10_000 for p in plots)
 
 

@@ -13,9 +13,9 @@ frame (metres, the plane of the robot at ``z = 0``, the camera above it):
 - the set-point and the tracked position, image positions [px] unprojected onto the plane
   (inverse of eq. 30);
 - the camera's field of view (the image rectangle, pixel edges, unprojected), the image axes
-  (column and row directions from the image's origin pixel) and the camera frame: origin above
-  ``O`` at ``camera_height_m``, ``x_c``/``y_c`` along the image's column/row directions,
-  ``z_c`` down the optical axis towards the plane.  The rig knows only ``eta*h`` (eq. 30), not
+  (column and row directions from the image's origin pixel) and the camera frame:
+  ``x_c``/``y_c`` along the image's column/row directions, ``z_c`` the optical axis through
+  ``O``, the origin ``camera_height_m`` before the plane along it (:func:`camera_frame`).  The rig knows only ``eta*h`` (eq. 30), not
   the height ``h``: ``camera_height_m`` places the camera in a drawing, nothing else.
 
 :class:`MechanismDrawing` is used by ``robot_markers_node`` (MarkerArray) and by the reports'
@@ -64,7 +64,7 @@ class MechanismDrawing:
     image_axes : ndarray (3, 2)
         Image origin, end of its column (x_i) axis, end of its row (y_i) axis on the plane.
     camera_origin : ndarray (3,)
-        Camera frame origin (x, y, z) [m].
+        Camera frame origin (x, y, z) [m]; ``camera_origin + h z_c`` is ``(O, 0)``.
     camera_axes : ndarray (3, 3)
         Unit vectors x_c, y_c, z_c of the camera frame (rows), robot frame.
     """
@@ -109,7 +109,11 @@ def camera_frame(rig: Rig, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M
     """Origin (3,) [m] and unit axes (3, 3) (rows x_c, y_c, z_c) of the drawn camera frame.
 
     ``x_c``, ``y_c`` are the directions in which the column and the row grow (eq. 30:
-    ``R(beta)^T`` e_x, e_y, times the sign of ``eta*h``), ``z_c = x_c x y_c``.
+    ``R(beta)^T`` e_x, e_y, times the sign of ``eta*h``), ``z_c = x_c x y_c`` is the optical
+    axis, and the camera sits on the side it looks from: origin ``(O, 0) - camera_height_m z_c``.
+    ``eta*h > 0`` (the rig's range) makes the row grow along ``R(beta)^T e_y``, so ``z_c`` is
+    ``+z`` and the drawn camera is under the plane looking up: a camera above the plane, looking
+    down, with these image axes would see the image mirrored.
     """
     if not camera_height_m > 0:
         raise ValueError(f'camera_height_m must be > 0, got {camera_height_m}')
@@ -119,7 +123,7 @@ def camera_frame(rig: Rig, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M
     y_c = np.append(sign * R.T[:, 1], 0.0)
     z_c = np.cross(x_c, y_c)
     O = np.asarray(rig['camera.optical_axis_m'], dtype=float)
-    return np.array([O[0], O[1], camera_height_m]), np.array([x_c, y_c, z_c])
+    return np.array([O[0], O[1], 0.0]) - camera_height_m * z_c, np.array([x_c, y_c, z_c])
 
 
 def mechanism_drawing(rig: Rig, theta, alpha=None, set_point_px=None, tracked_px=None,

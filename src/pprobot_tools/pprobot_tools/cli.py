@@ -3,7 +3,8 @@
 Sub-commands, offline (no ROS needed):
 
 - ``pprobot experiment --config config/experiments/paper.yaml --duration 20 --out DIR``: the
-  offline closed loop; writes ``DIR/metrics.json`` and Fig. 12/13-style PNG plots, prints the
+  offline closed loop; writes ``DIR/metrics.json``, Fig. 12/13-style PNG plots and the rig's
+  pictures (``robot.png``, ``robot.gif``: :mod:`pprobot_tools.robot_pictures`), prints the
   metrics.
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
@@ -94,12 +95,21 @@ def cmd_experiment(a) -> int:
     np.savez_compressed(out / 'trajectory.npz', t_s=result.t_s, X_m=result.X_m, Xi_true_px=result.Xi_true_px,
                         Xi_ref_px=result.Xi_ref_px, tau_nm=result.tau_nm, integral_px_s=result.integral_px_s,
                         t_exposure_s=result.t_exposure_s, Xi_meas_px=result.Xi_meas_px)
+    plots += _robot_pictures(out, setup, result, name)
     print(f'experiment {name}: {setup.duration_s:g} s simulated')
     print('\n'.join(_summary_lines(metrics)))
     print(f'  metrics: {out / "metrics.json"}')
     for p in plots:
         print(f'  plot:    {p}')
     return 0
+
+
+def _robot_pictures(out: Path, setup, result, name: str) -> list[Path]:
+    """robot.png and robot.gif of an offline run (:mod:`pprobot_tools.robot_pictures`)."""
+    from .robot_pictures import experiment_pictures
+
+    files, _ = experiment_pictures(out, setup, result, name)
+    return files
 
 
 def cmd_check_gains(a) -> int:

@@ -23,7 +23,9 @@ the fraction of ``rate x duration`` received), ``diagnostics`` (per ``/diagnosti
 level counts and, per numeric key, last / min / median / max over the run) and
 ``controller_loop`` (the same for the controller's statuses); and the plots ``positions.png``
 (Fig. 12: desired and measured x_i, y_i), ``errors.png`` (Fig. 13: x~_i, y~_i from the measured
-positions), ``errors_true.png`` (from the true positions) and ``torques.png``.
+positions), ``errors_true.png`` (from the true positions) and ``torques.png``; and the rig's
+pictures ``robot.png`` and ``robot.gif`` (:mod:`pprobot_tools.robot_pictures`, with the recorded
+camera images).
 
 ``--verify-mcap`` also decodes every message of an mcap bag with the independent ``mcap`` +
 ``mcap_ros2`` reader and records the per-topic counts (``bag_check``), failing if they differ
@@ -366,7 +368,19 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
         step = max(1, len(t_tau) // 20000)
         plots.append(plot_torques(out / 'torques.png', t_tau[::step], s.tau_nm[::step],
                                   f'{name}: active joint torques'))
+    plots += _robot_pictures(bag, out, rig, t_true, s, t_meas, t_ref, t0_ns, t_end)
     return metrics, plots
+
+
+def _robot_pictures(bag, out: Path, rig, t_true, s: BagSeries, t_meas, t_ref, t0_ns: int,
+                    t_end: float) -> list:
+    """robot.png and robot.gif of the run up to the loop's end
+    (:func:`pprobot_tools.robot_pictures.report_pictures`)."""
+    from .robot_pictures import report_pictures
+
+    files, _ = report_pictures(bag, out, rig, t_true, s.gt_m, t_meas, s.meas_px, t_ref, s.ref_px,
+                               t0_ns, t_end)
+    return files
 
 
 def add_arguments(p, default_rig: Path) -> None:
