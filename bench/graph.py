@@ -34,6 +34,11 @@ the run (a second publisher of ``joint_states`` aborts it).  Usage: ``.venv/bin/
 bench/graph.py [--duration 60] [--experiment paper] [--domain-id N]``.  Exit code 0
 after a complete run (targets met or not), 2 when a process failed or a figure could not be
 measured.  Needs the project's .venv (scripts/setup.sh).
+
+``--view`` also starts ``robot_markers_node``, ``pprobot view`` and a client subscribed to
+every channel (``bench/view_client.py``); ``cpu_percent`` then has ``robot_markers``,
+``viewer`` and ``view_client`` (not counted in ``graph_total``) and ``view`` what the client got.
+Compare the controller loop with and without it in alternate runs.
 """
 from __future__ import annotations
 
@@ -441,6 +446,8 @@ def measure(args) -> dict:
         out['node_params'] = list(args.param)
     try:
         run.start()
+        if args.view:
+            start_view(run)
         if not run.wait_running(60.0):
             raise RuntimeError('the controller never reached running')
         run.run_for(args.warmup)
@@ -451,8 +458,11 @@ def measure(args) -> dict:
         run.check_alive()
         run.check_alone()
     finally:
+        view = stop_view(run) if args.view else None
         codes = run.stop()
     out['exit_codes'] = codes
+    if view is not None:
+        out['view'] = view
     span_s = wall1 - wall0
     cpu = {n: round(100.0 * (cpu1[n] - cpu0[n]) / span_s, 1) for n in cpu1}
     cpu['graph_total'] = round(sum(cpu[n] for n in NODES), 1)
@@ -494,8 +504,33 @@ def measure(args) -> dict:
     return out
 
 
+VIEW = ('robot_markers', 'viewer', 'view_client')
+
+
+def start_view(run: GraphRun) -> None:
+    """``--view``: robot_markers_node, ``pprobot view --port 0`` and a client of every channel."""
+    run.procs.start('robot_markers', _node('robot_markers_node', CONFIG / 'rig.yaml'))
+    run.procs.start('viewer', [VENV_BIN / 'pprobot', 'view', '--port', '0'])
+    if not run._wait(lambda: 'view: serving' in run.procs.log('viewer'), 30.0):
+        raise RuntimeError(f'pprobot view did not start: {run.procs.log("viewer")[-2000:]}')
+    port = re.search(r'ws://127\.0\.0\.1:(\d+)', run.procs.log('viewer')).group(1)
+    run.procs.start('view_client', [VENV_BIN / 'python', BENCH / 'view_client.py', port])
+
+
+def stop_view(run: GraphRun) -> dict:
+    """Stop the client, the viewer and the markers node; what the client received."""
+    from controller import _stop
+
+    codes = {n: _stop(run.procs.procs[n]) for n in reversed(VIEW) if n in run.procs.procs}
+    log = run.procs.log('view_client') if 'view_client' in run.procs.procs else ''
+    lines = [ln for ln in log.splitlines() if ln.startswith('{')]
+    return {'exit_codes': codes, 'client': json.loads(lines[-1]) if lines else None}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--view', action='store_true',
+                        help='also run robot_markers_node, pprobot view and a client of it')
     parser.add_argument('--duration', type=float, default=60.0, help='measurement window [s]')
     parser.add_argument('--warmup', type=float, default=3.0,
                         help='after the controller runs, before the window [s]')
