@@ -81,3 +81,17 @@ def test_given_joint_states_when_one_is_bad_then_it_is_counted_and_drawing_goes_
     np.testing.assert_allclose(project(rig, marker_points(markers[-1], 'set_point')[0, :2]),
                                (70.0, 60.0), atol=1e-9)
     assert proc.poll() is None
+
+
+def test_plot_marker_array_renders_the_markers(rig, tmp_path):
+    from PIL import Image
+
+    from pprobot_tools.robot_markers import plot_marker_array
+
+    d = mechanism_drawing(rig, ik(rig, (0.0, 0.02)), set_point_px=(70.0, 60.0))
+    path = plot_marker_array(make_marker_array(d, 0), tmp_path / 'markers.png', 'markers')
+    with Image.open(path) as png:
+        pixels = np.asarray(png.convert('RGB'))
+    # the proximal links' blue is in the picture
+    blue = np.all(np.abs(pixels.astype(int) - (31, 89, 204)) < 40, axis=2)
+    assert blue.sum() > 100

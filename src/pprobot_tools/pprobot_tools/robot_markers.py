@@ -29,7 +29,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from pprobot_interfaces.contract import ROBOT_FRAME
 from pprobot_interfaces.conversions import ns_to_stamp
 
-__all__ = ['COLOURS', 'LINK_WIDTH_M', 'JOINT_DIAMETER_M', 'make_marker_array', 'marker_points']
+__all__ = ['COLOURS', 'LINK_WIDTH_M', 'JOINT_DIAMETER_M', 'make_marker_array', 'marker_points',
+           'plot_marker_array']
 
 LINK_WIDTH_M = 0.008
 """Line width of the links [m]."""
@@ -141,3 +142,55 @@ def marker_points(array: MarkerArray, ns: str) -> np.ndarray:
                 return np.array([[p.x, p.y, p.z] for p in m.points])
             return np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]])
     raise KeyError(f'no marker {ns!r} in the array')
+
+
+def plot_marker_array(array: MarkerArray, path, title: str = '', elev: float = 35.0,
+                      azim: float = -60.0):
+    """Render the LINE_STRIP / LINE_LIST / SPHERE / SPHERE_LIST markers of ``array`` in 3D with
+    matplotlib (a picture of what a MarkerArray viewer shows; not Foxglove's renderer).
+
+    Returns the path written.
+    """
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    fig = plt.figure(figsize=(7.0, 6.0))
+    ax = fig.add_subplot(projection='3d')
+    pts_all = []
+    for m in array.markers:
+        if m.action != Marker.ADD:
+            continue
+        colour = (m.color.r, m.color.g, m.color.b, max(m.color.a, 0.25))
+        if m.type in (Marker.LINE_STRIP, Marker.LINE_LIST):
+            p = np.array([[q.x, q.y, q.z] for q in m.points])
+            cols = [(c.r, c.g, c.b, c.a) for c in m.colors] or [colour] * len(p)
+            segments = [(p[i], p[i + 1], cols[i]) for i in range(len(p) - 1)] \
+                if m.type == Marker.LINE_STRIP else \
+                [(p[i], p[i + 1], cols[i]) for i in range(0, len(p) - 1, 2)]
+            for a, b, c in segments:
+                ax.plot(*np.stack([a, b]).T, color=c, lw=max(0.6, 300 * m.scale.x))
+            pts_all.append(p)
+        elif m.type in (Marker.SPHERE, Marker.SPHERE_LIST):
+            p = np.array([[q.x, q.y, q.z] for q in m.points]) if m.type == Marker.SPHERE_LIST \
+                else np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]])
+            ax.scatter(p[:, 0], p[:, 1], p[:, 2], color=colour, s=2500 * m.scale.x,
+                       edgecolors='k', linewidths=0.5, depthshade=False)
+            pts_all.append(p)
+        elif m.type == Marker.TEXT_VIEW_FACING:
+            ax.text(m.pose.position.x, m.pose.position.y, m.pose.position.z, m.text, fontsize=8)
+    pts = np.vstack(pts_all)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = (lo + hi) / 2, (hi - lo).max() / 2
+    for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        setter(c - half, c + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_zlabel('z [m]')
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
