@@ -5,7 +5,7 @@
 ``ws://127.0.0.1:8765`` (and *Import layout* ``config/foxglove_layout.json``).
 
 Channels (the server is foxglove-sdk's, protocol ``foxglove.sdk.v1``): one per relayed topic
-(:data:`RELAYED`: the camera image, ``end_effector_px``, ``reference_px``, ``motor_torques``,
+(:func:`relayed_topics`: the camera image, ``end_effector_px``, ``reference_px``, ``motor_torques``,
 ``robot_markers``, ``joint_states_absolute`` and ``/diagnostics``), message encoding ``cdr``,
 schema encoding ``ros2msg`` with the full message definition (the type's own fields, then every
 type it uses, each after a ``MSG: pkg/Name`` separator, as rosbag2 writes it in mcap), so
@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ['RELAYED', 'RelayedTopic', 'relayed_topics', 'RateGate', 'ros2msg_schema',
+__all__ = ['RelayedTopic', 'relayed_topics', 'RateGate', 'ros2msg_schema',
            'ReadOnlyListener', 'LiveRelay', 'BagRelay', 'is_loopback', 'add_arguments',
            'cmd_view', 'DEFAULT_PORT', 'MARKERS_RATE_HZ']
 
@@ -82,11 +82,6 @@ def relayed_topics() -> list[RelayedTopic]:
     out.append(RelayedTopic(resolve_topic(ROBOT_MARKERS), MarkerArray, msgtype_of(MarkerArray),
                             False, MARKERS_RATE_HZ, markers_qos()))
     return out
-
-
-RELAYED = ('camera/image_raw', 'end_effector_px', 'reference_px', 'motor_torques',
-           'joint_states_absolute', '/diagnostics', 'robot_markers')
-"""Names of the relayed topics (relative to /pprobot unless absolute)."""
 
 
 class RateGate:
@@ -206,8 +201,8 @@ class LiveRelay:
         ROS domain (default ``ROS_DOMAIN_ID``).
     """
 
-    POLL_S = 0.002
-    """Poll period of the topics forwarded whole (diagnostics, set-point) [s]."""
+    MAX_POLL_S = 0.005
+    """Longest wait between two polls [s]; shorter for bounds above 100 Hz (half a period)."""
 
     def __init__(self, image_rate_hz: float = 30.0, stream_rate_hz: float = 100.0, context=None,
                  domain_id: int | None = None):
@@ -224,6 +219,7 @@ class LiveRelay:
         self.channels = _channels(self.topics, context)
         self.forwarded = {t.topic: 0 for t in self.topics}
         self.taken = {t.topic: 0 for t in self.topics}
+        self.poll_s = min(self.MAX_POLL_S, 0.5 / max(image_rate_hz, stream_rate_hz))
         self._stop = threading.Event()
         self.context = rclpy.Context()
         kwargs = {} if domain_id is None else {'domain_id': int(domain_id)}
@@ -270,7 +266,7 @@ class LiveRelay:
         try:
             while not self._stop.is_set():
                 self.poll_once(time.monotonic_ns())
-                self._stop.wait(self.POLL_S)
+                self._stop.wait(self.poll_s)
         finally:
             self.close()
 
