@@ -132,3 +132,15 @@ def test_given_a_bag_when_served_on_any_host_then_a_warning_and_its_messages_wit
         theta = np.arctan2(legs[:, 1, 1] - legs[:, 0, 1], legs[:, 1, 0] - legs[:, 0, 0])
         assert np.min(np.max(np.abs(thetas - theta), axis=1)) < 1e-9
         np.testing.assert_allclose(marker_points(a, 'end_effector')[0, :2], fk(rig, theta), atol=1e-9)
+
+
+def test_a_port_in_use_exits_2_naming_it():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([PPROBOT, 'view', '--port', str(port)], capture_output=True, text=True,
+                           timeout=60)
+    assert r.returncode == 2 and f'--port {port}' in r.stderr, r.stderr
