@@ -95,3 +95,20 @@ def test_plot_marker_array_renders_the_markers(rig, tmp_path):
     # the proximal links' blue is in the picture
     blue = np.all(np.abs(pixels.astype(int) - (31, 89, 204)) < 40, axis=2)
     assert blue.sum() > 100
+
+
+def test_the_writer_serializes_what_rclpy_would(rig):
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from pprobot_tools.robot_markers import MarkerArrayWriter
+
+    writer = MarkerArrayWriter()
+    for X, sp, tr in (((0.01, 0.03), (80, 48), (70, 60)), ((0.0, 0.02), None, None),
+                      ((0.02, 0.0), (60, 60), None), ((-0.01, 0.01), (81.5, 47.25), (70.1, 60.3))):
+        d = mechanism_drawing(rig, ik(rig, X), None, sp, tr)
+        stamp = 1_797_339_878_270_664_214
+        ours = deserialize_message(writer.serialize(d, stamp), MarkerArray)
+        # (float32 colours round-trip through CDR: compare both after it)
+        theirs = deserialize_message(serialize_message(make_marker_array(d, stamp)), MarkerArray)
+        assert ours == theirs
+        np.testing.assert_allclose(marker_points(ours, 'end_effector')[0, :2], X, atol=1e-12)

@@ -21,6 +21,8 @@ One marker per part, each with a namespace and a fixed id so a viewer replaces i
 """
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
@@ -29,8 +31,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from pprobot_interfaces.contract import ROBOT_FRAME
 from pprobot_interfaces.conversions import ns_to_stamp
 
-__all__ = ['COLOURS', 'LINK_WIDTH_M', 'JOINT_DIAMETER_M', 'make_marker_array', 'marker_points',
-           'plot_marker_array']
+__all__ = ['COLOURS', 'LINK_WIDTH_M', 'JOINT_DIAMETER_M', 'make_marker_array', 'marker_geometry',
+           'MarkerArrayWriter', 'marker_points', 'plot_marker_array']
 
 LINK_WIDTH_M = 0.008
 """Line width of the links [m]."""
@@ -76,62 +78,136 @@ def _sphere(ns: str, mid: int, stamp, xy, diameter: float) -> Marker:
     return m
 
 
+def marker_geometry(drawing) -> dict:
+    """Every coordinate of the markers of ``drawing``, by namespace: (k, 3) arrays [m] in the
+    order the markers list them (a sphere is one point; ``labels`` one point per label), None
+    for an absent part (no set-point, no tracked pixel yet)."""
+    d = drawing
+
+    def xyz(points, z=0.0):
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        return np.column_stack([p, np.full(len(p), z)])
+
+    o, ex, ey = d.image_axes
+    tips = d.camera_origin + _AXIS_M * d.camera_axes
+    return {
+        'base': xyz([*d.base, d.base[0]]),
+        'proximal_links': xyz([q for a, e in zip(d.base, d.elbows) for q in (a, e)]),
+        'distal_links': xyz([q for e, t in zip(d.elbows, d.distal_ends) for q in (e, t)]),
+        'active_joints': xyz(d.base),
+        'passive_joints': xyz(d.elbows),
+        'end_effector': xyz(d.end_effector),
+        'set_point': None if d.set_point is None else xyz(d.set_point),
+        'tracked': None if d.tracked is None else xyz(d.tracked),
+        'camera_fov': xyz([*d.fov, d.fov[0]]),
+        'camera_frustum': np.array([q for c in xyz(d.fov) for q in (d.camera_origin, c)]),
+        'camera_frame': np.array([q for tip in tips for q in (d.camera_origin, tip)]),
+        'image_axes': xyz([o, ex, o, ey]),
+        'labels': np.vstack([xyz(d.base, 0.02), d.camera_origin + [0.0, 0.0, 0.02],
+                             xyz([ex, ey], 0.01)]),
+    }
+
+
+_LABELS = ('A1', 'A2', 'A3', 'camera', 'x_i', 'y_i')
+_LINES = {'base': (Marker.LINE_STRIP, 0.6 * LINK_WIDTH_M), 'proximal_links': (Marker.LINE_LIST, LINK_WIDTH_M),
+          'distal_links': (Marker.LINE_LIST, LINK_WIDTH_M), 'camera_fov': (Marker.LINE_STRIP, 0.003),
+          'camera_frustum': (Marker.LINE_LIST, 0.0015), 'camera_frame': (Marker.LINE_LIST, 0.004),
+          'image_axes': (Marker.LINE_LIST, 0.003)}
+_SPHERES = {'end_effector': 1.4 * JOINT_DIAMETER_M, 'set_point': 1.1 * JOINT_DIAMETER_M,
+            'tracked': 1.1 * JOINT_DIAMETER_M}
+_AXIS_COLOURS = {'camera_frame': (_RED, _RED, _GREEN, _GREEN, _BLUE, _BLUE),
+                 'image_axes': (_RED, _RED, _GREEN, _GREEN)}
+
+
+def _array_of(geometry: dict, stamp) -> MarkerArray:
+    out = MarkerArray()
+    ms = out.markers
+    for ns, pts in geometry.items():
+        if ns in _LINES:
+            mtype, width = _LINES[ns]
+            m = _marker(ns, 0, mtype, stamp, (width, 0, 0), (1, 1, 1, 1) if ns in _AXIS_COLOURS else None)
+            m.points = [_p(q) for q in pts]
+            if ns in _AXIS_COLOURS:
+                m.colors = [_c(c) for c in _AXIS_COLOURS[ns]]
+            ms.append(m)
+        elif ns in ('active_joints', 'passive_joints'):
+            m = _marker(ns, 0, Marker.SPHERE_LIST, stamp, (JOINT_DIAMETER_M,) * 3)
+            m.points = [_p(q) for q in pts]
+            ms.append(m)
+        elif ns in _SPHERES:
+            if pts is None:
+                gone = _marker(ns, 0, Marker.SPHERE, stamp, (0.01,) * 3)
+                gone.action = Marker.DELETE
+                ms.append(gone)
+            else:
+                ms.append(_sphere(ns, 0, stamp, pts[0], _SPHERES[ns]))
+        else:                                           # labels
+            for k, (name, xyz) in enumerate(zip(_LABELS, pts)):
+                t = _marker('labels', k, Marker.TEXT_VIEW_FACING, stamp, (0, 0, 0.02))
+                t.pose.position = _p(xyz)
+                t.text = name
+                ms.append(t)
+    return out
+
+
 def make_marker_array(drawing, stamp_ns: int) -> MarkerArray:
     """The markers of ``drawing`` (a :class:`~pprobot_model.mechanism.MechanismDrawing`),
     stamped ``stamp_ns`` [ns], frame ``pprobot_base``.  A part that is absent (no set-point
     yet) is sent with action DELETE so a viewer drops a stale one."""
-    stamp = ns_to_stamp(int(stamp_ns))
-    d = drawing
-    out = MarkerArray()
-    ms = out.markers
-    w = LINK_WIDTH_M
-    base = _marker('base', 0, Marker.LINE_STRIP, stamp, (w * 0.6, 0, 0))
-    base.points = [_p(a) for a in (*d.base, d.base[0])]
-    ms.append(base)
-    prox = _marker('proximal_links', 0, Marker.LINE_LIST, stamp, (w, 0, 0))
-    prox.points = [_p(q) for a, e in zip(d.base, d.elbows) for q in (a, e)]
-    ms.append(prox)
-    dist = _marker('distal_links', 0, Marker.LINE_LIST, stamp, (w, 0, 0))
-    dist.points = [_p(q) for e, t in zip(d.elbows, d.distal_ends) for q in (e, t)]
-    ms.append(dist)
-    for ns, pts in (('active_joints', d.base), ('passive_joints', d.elbows)):
-        m = _marker(ns, 0, Marker.SPHERE_LIST, stamp, (JOINT_DIAMETER_M,) * 3)
-        m.points = [_p(q) for q in pts]
-        ms.append(m)
-    ms.append(_sphere('end_effector', 0, stamp, d.end_effector, 1.4 * JOINT_DIAMETER_M))
-    for ns, xy in (('set_point', d.set_point), ('tracked', d.tracked)):
-        if xy is None:
-            gone = _marker(ns, 0, Marker.SPHERE, stamp, (0.01,) * 3)
-            gone.action = Marker.DELETE
-            ms.append(gone)
-        else:
-            ms.append(_sphere(ns, 0, stamp, xy, 1.1 * JOINT_DIAMETER_M))
-    fov = _marker('camera_fov', 0, Marker.LINE_STRIP, stamp, (0.003, 0, 0))
-    fov.points = [_p(q) for q in (*d.fov, d.fov[0])]
-    ms.append(fov)
-    frustum = _marker('camera_frustum', 0, Marker.LINE_LIST, stamp, (0.0015, 0, 0))
-    frustum.points = [_p(q) for c in d.fov for q in (d.camera_origin, c)]
-    ms.append(frustum)
-    axes = _marker('camera_frame', 0, Marker.LINE_LIST, stamp, (0.004, 0, 0), (1, 1, 1, 1))
-    for axis, colour in zip(d.camera_axes, (_RED, _GREEN, _BLUE)):
-        axes.points += [_p(d.camera_origin), _p(d.camera_origin + _AXIS_M * axis)]
-        axes.colors += [_c(colour), _c(colour)]
-    ms.append(axes)
-    img = _marker('image_axes', 0, Marker.LINE_LIST, stamp, (0.003, 0, 0), (1, 1, 1, 1))
-    o, ex, ey = d.image_axes
-    for end, colour in ((ex, _RED), (ey, _GREEN)):
-        img.points += [_p(o), _p(end)]
-        img.colors += [_c(colour), _c(colour)]
-    ms.append(img)
-    names = [f'A{i + 1}' for i in range(3)] + ['camera', 'x_i', 'y_i']
-    spots = [np.append(a, 0.02) for a in d.base] + [d.camera_origin + [0, 0, 0.02],
-                                                    np.append(ex, 0.01), np.append(ey, 0.01)]
-    for k, (name, xyz) in enumerate(zip(names, spots)):
-        t = _marker('labels', k, Marker.TEXT_VIEW_FACING, stamp, (0, 0, 0.02))
-        t.pose.position = _p(xyz)
-        t.text = name
-        ms.append(t)
-    return out
+    return _array_of(marker_geometry(drawing), ns_to_stamp(int(stamp_ns)))
+
+
+class MarkerArrayWriter:
+    """Serialized MarkerArrays of drawings, byte for byte ``serialize_message(make_marker_array(
+    drawing, stamp_ns))``, without building and converting ~20 messages per frame.
+
+    The first drawing of each shape (set-point and tracked pixel present or not) is serialized
+    once with a unique sentinel in every coordinate and stamp; each later one only writes its
+    coordinates and stamp at the located offsets (the CDR layout of a message depends on its
+    sequence lengths and strings, which a shape fixes).
+    """
+
+    def __init__(self):
+        self._templates: dict = {}
+
+    def _template(self, geometry: dict):
+        from rclpy.serialization import serialize_message
+
+        n = sum(p.size for p in geometry.values() if p is not None)
+        sentinels = -1.2345678901234567e-300 * (1.0 + np.arange(n))
+        fake, k = {}, 0
+        for ns, pts in geometry.items():
+            if pts is not None:
+                fake[ns] = sentinels[k:k + pts.size].reshape(pts.shape)
+                k += pts.size
+            else:
+                fake[ns] = None
+        raw = serialize_message(_array_of(fake, ns_to_stamp(0x5A5A1234 * 1_000_000_000 + 0x2C3C5678)))
+        order = '<' if raw[1] == 1 else '>'
+        offsets = []
+        for value in sentinels:
+            packed = struct.pack(order + 'd', value)
+            if raw.count(packed) != 1:
+                raise ValueError('cannot locate a marker coordinate in the serialized MarkerArray')
+            offsets.append(raw.index(packed))
+        stamp = struct.pack(order + 'iI', 0x5A5A1234, 0x2C3C5678)
+        stamps = [i for i in range(len(raw) - 7) if raw[i:i + 8] == stamp]
+        return bytearray(raw), offsets, stamps, struct.Struct(order + 'd'), struct.Struct(order + 'iI')
+
+    def serialize(self, drawing, stamp_ns: int) -> bytes:
+        """CDR bytes of the MarkerArray of ``drawing`` stamped ``stamp_ns`` [ns]."""
+        geometry = marker_geometry(drawing)
+        key = tuple(p is None for p in geometry.values())
+        if key not in self._templates:
+            self._templates[key] = self._template(geometry)
+        buf, offsets, stamps, double, time_ = self._templates[key]
+        values = np.concatenate([p.ravel() for p in geometry.values() if p is not None])
+        for at, v in zip(offsets, values.tolist()):
+            double.pack_into(buf, at, v)
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        for at in stamps:
+            time_.pack_into(buf, at, sec, nanosec)
+        return bytes(buf)
 
 
 def marker_points(array: MarkerArray, ns: str) -> np.ndarray:

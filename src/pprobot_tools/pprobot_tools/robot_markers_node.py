@@ -53,7 +53,7 @@ from pprobot_model.mechanism import DEFAULT_CAMERA_HEIGHT_M, mechanism_drawing
 from pprobot_model.params import ParameterError, ParamSpec
 from pprobot_model.rig import RIG_PARAMS, Rig
 
-from .robot_markers import make_marker_array
+from .robot_markers import MarkerArrayWriter
 
 __all__ = ['RobotMarkersNode', 'NODE_NAME', 'ROBOT_MARKERS', 'NODE_PARAMS', 'NODE_DEFAULTS',
            'markers_qos', 'main']
@@ -112,6 +112,7 @@ class RobotMarkersNode(Node):
         self._types = {'joints': JointState, 'reference': PointStamped, 'tracked': PointStamped}
         self._pub = self.create_publisher(MarkerArray, ROBOT_MARKERS, markers_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+        self._writer = MarkerArrayWriter()
         self.rejects = RejectCounter()
         self.theta = self.alpha = self.set_point_px = self.tracked_px = None
         self.received = {k: 0 for k in self._subs}
@@ -183,7 +184,8 @@ class RobotMarkersNode(Node):
         d = self.drawing()
         if d is None:
             return
-        self._pub.publish(make_marker_array(d, self.get_clock().now().nanoseconds))
+        # serialized in place (MarkerArrayWriter): rclpy's conversion of ~20 markers costs ~20x more
+        self._pub.publish(self._writer.serialize(d, self.get_clock().now().nanoseconds))
         self.published += 1
         self.publish_time_s = time.perf_counter() - t0
 

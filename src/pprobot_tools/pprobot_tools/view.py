@@ -331,20 +331,20 @@ class BagRelay:
         self.passes = 0
         self._stop = threading.Event()
         self._pixels: dict[str, object] = {}
+        from .robot_markers import MarkerArrayWriter
+        self._writer = MarkerArrayWriter()
 
     def stop(self) -> None:
         self._stop.set()
 
     def _draw(self, data: bytes, t_ns: int) -> bytes | None:
         """Serialized MarkerArray of a recorded joint_states_absolute, or None if rejected."""
-        from rclpy.serialization import deserialize_message, serialize_message
+        from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
 
         from pprobot_interfaces import ACTIVE_JOINTS, PASSIVE_JOINTS, MessageRejected, \
             joint_state_to_array
         from pprobot_model.mechanism import mechanism_drawing
-
-        from .robot_markers import make_marker_array
 
         msg = deserialize_message(data, JointState)
         try:
@@ -353,7 +353,7 @@ class BagRelay:
                                   self._pixels.get('reference'), self._pixels.get('tracked'))
         except (MessageRejected, ValueError):
             return None
-        return serialize_message(make_marker_array(d, t_ns))
+        return self._writer.serialize(d, t_ns)
 
     def _note_pixel(self, topic: str, data: bytes) -> None:
         from geometry_msgs.msg import PointStamped
