@@ -511,7 +511,7 @@ def start_view(run: GraphRun) -> None:
     """``--view``: robot_markers_node, ``pprobot view --port 0`` and a client of every channel."""
     run.procs.start('robot_markers', _node('robot_markers_node', CONFIG / 'rig.yaml'))
     run.procs.start('viewer', [VENV_BIN / 'pprobot', 'view', '--port', '0'])
-    if not run._wait(lambda: 'view: serving' in run.procs.log('viewer'), 30.0):
+    if not run._wait(lambda: 'view: serving' in run.procs.log('viewer'), 90.0):
         raise RuntimeError(f'pprobot view did not start: {run.procs.log("viewer")[-2000:]}')
     port = re.search(r'ws://127\.0\.0\.1:(\d+)', run.procs.log('viewer')).group(1)
     run.procs.start('view_client', [VENV_BIN / 'python', BENCH / 'view_client.py', port])
