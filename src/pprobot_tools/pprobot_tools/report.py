@@ -363,7 +363,7 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
         step = max(1, len(t_tau) // 20000)
         plots.append(plot_torques(out / 'torques.png', t_tau[::step], s.tau_nm[::step],
                                   f'{name}: active joint torques'))
-    plots += _robot_pictures(bag, out, rig, t_true, s, t_meas, t_ref, t0_ns, t_end)
+    plots += _robot_pictures(bag, out, rig, t_true, s, t_meas, t_ref, t0_ns, (end_ns - t0_ns) / 1e9)
     return metrics, plots
 
 
