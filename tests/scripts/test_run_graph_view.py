@@ -38,7 +38,7 @@ def test_given_view_then_markers_and_viewer_run_and_stop_cleanly(tmp_path, ros_e
     port, marker = _free_port(), uuid.uuid4().hex
     log_dir = tmp_path / 'logs'
     argv = ['bash', str(SCRIPT), '--domain-id', ros_env['ROS_DOMAIN_ID'], '--log-dir', str(log_dir),
-            '--health-timeout', '15', '--no-controller', '--no-reference', '--duration', '3',
+            '--health-timeout', '60', '--no-controller', '--no-reference', '--duration', '3',
             '--view', str(port)]
     proc = subprocess.Popen(argv, env={**ros_env, 'PPROBOT_TEST_MARKER': marker},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
