@@ -39,6 +39,8 @@ async def watch(port: int, stop: asyncio.Event, save_markers: str | None) -> dic
                 raw = await asyncio.wait_for(ws.recv(), 0.2)
             except asyncio.TimeoutError:
                 continue
+            except websockets.ConnectionClosed:      # the server stopped first
+                break
             if isinstance(raw, str):
                 msg = json.loads(raw)
                 if msg.get('op') == 'advertise':

@@ -49,6 +49,7 @@ from pprobot_interfaces import (
 )
 from pprobot_interfaces.parameters import declare_and_read
 from pprobot_interfaces.realtime import PolledCallbackGroup
+from pprobot_model.kinematics import fk
 from pprobot_model.mechanism import DEFAULT_CAMERA_HEIGHT_M, mechanism_drawing
 from pprobot_model.params import ParameterError, ParamSpec
 from pprobot_model.rig import RIG_PARAMS, Rig
@@ -149,7 +150,7 @@ class RobotMarkersNode(Node):
                 theta = joint_state_to_array(msg, ACTIVE_JOINTS)
                 alpha = joint_state_to_array(msg, PASSIVE_JOINTS) \
                     if self.joint_source == 'absolute' else None
-                mechanism_drawing(self.rig, theta, alpha)   # reject singular angles here
+                fk(self.rig, theta)          # singular angles (no FK) are rejected here
                 self.theta, self.alpha = theta, alpha
             except MessageRejected as exc:
                 self._reject(exc, 'joint state')
