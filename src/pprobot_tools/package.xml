@@ -14,6 +14,13 @@
   <!-- pprobot export: the tracker for the images, tables, progress (pyarrow: pip, requirements.lock) -->
   <exec_depend>pprobot_vision</exec_depend>
   <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>pprobot_interfaces</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -3,7 +3,8 @@
 Sub-commands, offline (no ROS needed):
 
 - ``pprobot experiment --config config/experiments/paper.yaml --duration 20 --out DIR``: the
-  offline closed loop; writes ``DIR/metrics.json`` and Fig. 12/13-style PNG plots, prints the
+  offline closed loop; writes ``DIR/metrics.json``, Fig. 12/13-style PNG plots and the rig's
+  pictures (``robot.png``, ``robot.gif``: :mod:`pprobot_tools.robot_pictures`), prints the
   metrics.
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
@@ -18,6 +19,8 @@ On the graph (ROS 2):
   (:mod:`pprobot_tools.recorder`).
 - ``pprobot play BAG``: republish a bag with its recorded timing (:mod:`pprobot_tools.player`).
 - ``pprobot health``: wait until the nodes publish their streams (:mod:`pprobot_tools.health`).
+- ``pprobot view``: a read-only Foxglove WebSocket server relaying the graph (or a bag) live
+  (:mod:`pprobot_tools.view`).
 
 Exit status: 0 on success, 2 on bad arguments or configuration (the message names the
 parameter), 1 on other failures.
@@ -97,12 +100,21 @@ def cmd_experiment(a) -> int:
     np.savez_compressed(out / 'trajectory.npz', t_s=result.t_s, X_m=result.X_m, Xi_true_px=result.Xi_true_px,
                         Xi_ref_px=result.Xi_ref_px, tau_nm=result.tau_nm, integral_px_s=result.integral_px_s,
                         t_exposure_s=result.t_exposure_s, Xi_meas_px=result.Xi_meas_px)
+    plots += _robot_pictures(out, setup, result, name)
     print(f'experiment {name}: {setup.duration_s:g} s simulated')
     print('\n'.join(_summary_lines(metrics)))
     print(f'  metrics: {out / "metrics.json"}')
     for p in plots:
         print(f'  plot:    {p}')
     return 0
+
+
+def _robot_pictures(out: Path, setup, result, name: str) -> list[Path]:
+    """robot.png and robot.gif of an offline run (:mod:`pprobot_tools.robot_pictures`)."""
+    from .robot_pictures import experiment_pictures
+
+    files, _ = experiment_pictures(out, setup, result, name)
+    return files
 
 
 def cmd_check_gains(a) -> int:
@@ -172,7 +184,16 @@ def build_parser() -> argparse.ArgumentParser:
     h = sub.add_parser('health', help='wait until the graph\'s nodes publish their streams')
     health.add_arguments(h)
     h.set_defaults(func=health.cmd_health)
+    _add_view(sub, cfg_dir)
     return ap
+
+
+def _add_view(sub, cfg_dir: Path) -> None:
+    """``pprobot view``: the Foxglove WebSocket server (:mod:`pprobot_tools.view`)."""
+    from . import view
+    v = sub.add_parser('view', help='read-only Foxglove WebSocket server of the live graph or a bag')
+    view.add_arguments(v, cfg_dir / 'rig.yaml')
+    v.set_defaults(func=view.cmd_view)
 
 
 def main(argv=None) -> int:
