@@ -121,7 +121,7 @@ def main(argv=None) -> int:
                         run.stdout)
         from pprobot_model.experiment import load_experiment, run_experiment
         from pprobot_tools.report import make_report
-        report, _ = make_report(bag, tmp / 'report', [ROOT / 'config' / 'rig.yaml'])
+        report, _ = make_report(bag, tmp / 'report', [ROOT / 'config' / 'rig.yaml'], pictures=False)
         setup = load_experiment(exp).replace(vision='rendered')
         t1 = time.perf_counter()
         offline = run_experiment(setup, duration_s=a.duration)

@@ -76,7 +76,8 @@ def busy_cores():
 
 def _compare(tmp_path, exp_file, bag):
     from pprobot_tools.report import make_report, read_series
-    report, _ = make_report(bag, tmp_path / 'report', [ROOT / 'config' / 'rig.yaml'], warmup_s=0.5)
+    report, _ = make_report(bag, tmp_path / 'report', [ROOT / 'config' / 'rig.yaml'], warmup_s=0.5,
+                            pictures=False)
     setup = load_experiment(exp_file, ROOT / 'config').replace(vision='rendered')
     offline = run_experiment(setup, duration_s=RUN_S)
     keys = [k for k in offline.metrics if k != 'per_segment']

@@ -261,7 +261,7 @@ def _clean(d):
 
 
 def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
-                verify_mcap: bool = False) -> tuple[dict, list[Path]]:
+                verify_mcap: bool = False, pictures: bool = True) -> tuple[dict, list[Path]]:
     """Compute the metrics of ``bag``, write ``metrics.json`` and the plots into ``out_dir``.
 
     Parameters
@@ -276,6 +276,8 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
         Segments beginning earlier (from the time origin) are not scored, s.
     verify_mcap : bool
         Decode the bag with the independent mcap reader too (``bag_check``).
+    pictures : bool
+        Also draw ``robot.png`` and ``robot.gif`` (the slow part of a report).
 
     Returns
     -------
@@ -363,7 +365,9 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
         step = max(1, len(t_tau) // 20000)
         plots.append(plot_torques(out / 'torques.png', t_tau[::step], s.tau_nm[::step],
                                   f'{name}: active joint torques'))
-    plots += _robot_pictures(bag, out, rig, t_true, s, t_meas, t_ref, t0_ns, (end_ns - t0_ns) / 1e9)
+    if pictures:
+        plots += _robot_pictures(bag, out, rig, t_true, s, t_meas, t_ref, t0_ns,
+                                 (end_ns - t0_ns) / 1e9)
     return metrics, plots
 
 
@@ -386,13 +390,16 @@ def add_arguments(p, default_rig: Path) -> None:
                    help=f'rig parameter file(s), applied in order (default {default_rig})')
     p.add_argument('--warmup', type=float, default=5.0,
                    help='segments starting earlier are not scored [s] (default 5)')
+    p.add_argument('--no-pictures', action='store_true',
+                   help='skip robot.png and robot.gif (the metrics and time plots only)')
     p.add_argument('--verify-mcap', action='store_true',
                    help='also decode every message with the mcap + mcap_ros2 reader')
 
 
 def cmd_report(a, summary_lines) -> int:
     """Run ``pprobot report``: print the metrics and the files written."""
-    metrics, plots = make_report(a.bag, a.out, a.rig, a.warmup, a.verify_mcap)
+    metrics, plots = make_report(a.bag, a.out, a.rig, a.warmup, a.verify_mcap,
+                                 pictures=not a.no_pictures)
     print(f'report {a.bag}:')
     print('\n'.join(summary_lines(_clean(metrics))))
     for topic, st in metrics['streams'].items():
