@@ -483,10 +483,14 @@ class PlantNode(Node):
 
     def _publish_samples(self, stamp: int, flags: int) -> None:
         """``/clock`` and the tick's encoder samples (sent again by a resend)."""
-        plant, counts = self.clock.plant, self.counts
         msg = self._clock_msg
         msg.clock.sec, msg.clock.nanosec = divmod(stamp, 1_000_000_000)
         self._pub_clock.publish(msg)
+        self._publish_encoders(stamp, flags)
+
+    def _publish_encoders(self, stamp: int, flags: int) -> None:
+        """The tick's incremental (every tick) and absolute (at ABSOLUTE ticks) encoder samples."""
+        plant, counts = self.clock.plant, self.counts
         self._pub_joints.publish(self._raw_joints.fill(stamp, plant.incremental_encoders()))
         counts['joint_states'] += 1
         if flags & ABSOLUTE:
@@ -583,12 +587,7 @@ class PlantNode(Node):
         self._poll_commands()
         k = clock.k
         flags = clock.begin_tick()
-        self._pub_joints.publish(self._raw_joints.fill(stamp_ns, plant.incremental_encoders()))
-        counts['joint_states'] += 1
-        if flags & ABSOLUTE:
-            theta, alpha = plant.absolute_encoders()
-            self._pub_absolute.publish(self._raw_absolute.fill(stamp_ns, theta + alpha))
-            counts['joint_states_absolute'] += 1
+        self._publish_encoders(stamp_ns, flags)
         clock.end_tick()
         # the state at the end of the tick, stamped with its instant (as in lockstep)
         x, y = plant.ground_truth()
