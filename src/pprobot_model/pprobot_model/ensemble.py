@@ -1,0 +1,442 @@
+"""N offline closed loops stepped together in numpy arrays: the research engine's core.
+
+:func:`run_ensemble` runs N :class:`~pprobot_model.experiment.ExperimentSetup` at once, each
+with its own rig, gains, reference, noise and seed, with the offline experiment's timing model
+unchanged (see :mod:`pprobot_model.experiment`): per 0.5 ms tick the quantised incremental
+encoders and their backward-difference velocity (and optional low-pass), every 15 ms the
+absolute encoders and S rebuilt from them (a near-singular S gives zero torque until the next
+sample), every 5 ms an exposure delivered 5 ms later with the run's noise drawn exactly as
+``run_experiment`` draws it (``np.random.default_rng(seed).normal`` per exposure), zero torque
+until the first vision sample, the law of eq. 44 with its saturation, integral clamp and torque
+clip, then the plant (RK4 substeps, actuator limits, mechanical stops).
+
+Run by run the result equals ``run_experiment`` of the same setup (the tests check 1e-9 px on
+the trajectory and 1e-9 on every metric); only ulp-level differences of numpy's ``tanh`` and
+``arctan2`` against :mod:`math` remain.
+
+A run that leaves the workspace (a mechanical stop), meets a near-singular S, or diverges
+(non-finite, or an image error above :attr:`EnsembleOptions.max_error_px`) is flagged:
+``stable`` false with a ``reason``, its metrics computed over what was simulated until then, and
+it is masked out of further stepping.  It never stops the batch.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .control_law import SATURATIONS
+from .ensemble_dynamics import (COMMON_TIMING, LegArrays, PlantArrays, leg_geometry_arrays,
+                                quantise_array, rk4_substeps, unwrap_theta, wrap_array)
+from .experiment import ExperimentSetup
+from .metrics import compute_metrics
+from .plant import Plant
+from .reference import Reference
+
+__all__ = ['EnsembleOptions', 'EnsembleRun', 'run_ensemble', 'reference_events', 'FLAG_REASONS']
+
+FLAG_REASONS = ('mechanical_stop', 'singular_jacobian', 'diverged', 'non_finite')
+"""Why a run was flagged (``EnsembleRun.reason``)."""
+
+
+@dataclass(frozen=True)
+class EnsembleOptions:
+    """What flags a run, and what is recorded.
+
+    Parameters
+    ----------
+    flag_on_stop : bool
+        A tick at a mechanical stop flags the run (``mechanical_stop``).  False: the run goes on
+        held at the stop, as the scalar experiment does, and ``stops`` counts the ticks.
+    flag_on_singular : bool
+        A near-singular S flags the run (``singular_jacobian``).  False: zero torque until the
+        next absolute sample, as the scalar experiment does; ``faults`` counts them.
+    max_error_px : float
+        An exposure whose true image error ``||Xi* - Xi||`` exceeds this flags the run
+        (``diverged``) [px]; ``inf`` disables it.
+    record : bool
+        Keep every run's time series (the fields of ExperimentResult) in ``EnsembleRun.series``;
+        otherwise only what the metrics need.
+    """
+
+    flag_on_stop: bool = True
+    flag_on_singular: bool = True
+    max_error_px: float = 200.0
+    record: bool = False
+
+    def __post_init__(self):
+        if not self.max_error_px > 0.0:
+            raise ValueError(f'max_error_px must be > 0 px, got {self.max_error_px!r}')
+
+
+@dataclass
+class EnsembleRun:
+    """One run of an ensemble: its metrics (the keys of ``ExperimentResult.as_dict()``) and flag."""
+
+    index: int                 # position in the setups given to run_ensemble
+    metrics: dict              # metrics.json keys + min_abs_sin_alpha, stops, faults
+    stable: bool               # not flagged
+    reason: str | None         # one of FLAG_REASONS, None when stable
+    flagged_at_s: float | None  # end time of the tick that flagged it [s]
+    simulated_s: float         # simulated time actually stepped [s]
+    series: dict = field(default_factory=dict, repr=False)   # with options.record: t_s, X_m, Xi_true_px, ...
+
+    def as_row(self) -> dict:
+        """Flat metrics (``per_segment`` left out), ``stable`` and ``reason``."""
+        row = {k: v for k, v in self.metrics.items() if k != 'per_segment'}
+        row.update(stable=self.stable, reason=self.reason or '')
+        return row
+
+
+def reference_events(setup: ExperimentSetup, n: int, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ticks at which ``run_experiment`` re-evaluates the reference, and the values it gets.
+
+    Returns ``(ticks (e,), values (e, 2) [px])``: the set-point is ``values[j]`` from tick
+    ``ticks[j]`` on.  The same test ``k T >= next_change`` as the scalar loop, so the same ticks.
+    """
+    ref = Reference(setup.reference)
+    ticks, values = [], []
+    k = 0
+    while k < n:
+        tk = k * T
+        ticks.append(k)
+        values.append(ref.at(tk))
+        nc = ref.next_change_s(tk)
+        if not math.isfinite(nc):
+            break
+        k2 = max(k + 1, int(math.ceil(nc / T)) - 2)
+        while k2 * T < nc:
+            k2 += 1
+        k = k2
+    return np.array(ticks, dtype=np.int64), np.array(values, dtype=float).reshape(-1, 2)
+
+
+def _common(setups: Sequence[ExperimentSetup], name: str):
+    v0 = setups[0].rig[name]
+    for i, s in enumerate(setups):
+        if s.rig[name] != v0:
+            raise ValueError(f'{name}: every run of an ensemble needs the same value '
+                             f'(run 0 has {v0!r}, run {i} has {s.rig[name]!r})')
+    return v0
+
+
+def _saturate_f(names: np.ndarray, y: np.ndarray, eps: np.ndarray) -> np.ndarray:
+    """f(y, eps) of Definition 1, per run (``names`` (N,) of SATURATIONS keys)."""
+    out = np.empty_like(y)
+    for name in np.unique(names):
+        m = names == name
+        if name == 'tanh':
+            out[..., m] = eps[m] * np.tanh(y[..., m] / eps[m])
+        elif name == 'atan':
+            out[..., m] = (2.0 * eps[m] / math.pi) * np.arctan(0.5 * math.pi * y[..., m] / eps[m])
+        else:
+            raise ValueError(f'saturation.function: {name!r} has no vectorised form (known: {sorted(SATURATIONS)})')
+    return out
+
+
+class _Runs:
+    """Per-run controller constants and state of the active runs (run axis last)."""
+
+    def __init__(self, setups: Sequence[ExperimentSetup]):
+        cfgs = [s.controller for s in setups]
+        self.P = PlantArrays.from_rigs([s.rig for s in setups])
+        arr = lambda f: np.array([f(c) for c in cfgs], dtype=float)   # noqa: E731
+        self.kp = arr(lambda c: c.kp).T.copy()                      # (2, N)
+        self.ki = arr(lambda c: c.ki).T.copy()
+        self.kd = arr(lambda c: c.kd).T.copy()
+        self.has_ki = np.array([bool(c.ki[0] or c.ki[1]) for c in cfgs])
+        self.sat = np.array([c.saturation for c in cfgs])
+        self.eps = arr(lambda c: c.epsilon_px)
+        self.rc = arr(lambda c: math.cos(c.rotation_rad))
+        self.rs = arr(lambda c: math.sin(c.rotation_rad))
+        self.Lc = arr(lambda c: c.link_length_m)
+        self.clamp = arr(lambda c: c.integral_clamp_px_s)
+        self.tlim = arr(lambda c: c.torque_limit_nm)
+        self.min_cond = arr(lambda c: c.min_jacobian_conditioning)
+        self.cutoff = arr(lambda c: c.filter_cutoff_hz)
+        self.noise = np.array([s.vision_noise_px for s in setups], dtype=float)
+        plants = [Plant(s.rig) for s in setups]
+        self.x = np.array([p.state[0] for p in plants])
+        self.y = np.array([p.state[1] for p in plants])
+        self.vx = np.zeros(len(setups))
+        self.vy = np.zeros(len(setups))
+        self.theta = np.array([p.theta() for p in plants]).T.copy()  # (3, N)
+        self.geom = LegArrays.from_plants(plants)
+        self.last_q = np.zeros((3, len(setups)))                     # velocity estimator
+        self.qdot = np.zeros((3, len(setups)))
+        self.z = np.zeros((2, len(setups)))                          # integral of f(Y)
+        self.S_ok = np.zeros(len(setups), dtype=bool)
+        self.Sp = np.zeros((2, 3, len(setups)))                      # S^+ rows
+        self.STp = np.zeros((3, 2, len(setups)))                     # (S^T)^+ rows
+        self.latest = np.full((2, len(setups)), np.nan)
+        self.tau_peak = np.zeros((3, len(setups)))
+        self.min_sin = np.full(len(setups), np.inf)
+        self.stops = np.zeros(len(setups), dtype=np.int64)
+        self.faults = np.zeros(len(setups), dtype=np.int64)
+        self.noise_draws = None                                      # (m, 2, N), set by the caller
+
+    _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'clamp', 'tlim', 'min_cond',
+                'cutoff', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'qdot', 'z', 'S_ok', 'Sp',
+                'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the runs where ``mask`` is false (masked out of further stepping)."""
+        for name in self._PER_RUN:
+            setattr(self, name, getattr(self, name)[..., mask])
+        self.P = self.P.take(mask)
+        self.geom = self.geom.take(mask)
+
+
+def _rebuild_S(R: _Runs, th_abs: np.ndarray, al_abs: np.ndarray) -> np.ndarray:
+    """S, its conditioning and pseudo-inverses from absolute angles (PseudoInverses); (N,) bool ok."""
+    s = np.sin(al_abs)
+    nonsingular = np.all(np.abs(s) >= 1e-12, axis=0)
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        p = th_abs + al_abs
+        k = 1.0 / (R.Lc * s)
+        a, b = np.cos(p) * k, np.sin(p) * k                       # (3, N) rows of S
+        g11 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+        g12 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+        g22 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+        half_tr = 0.5 * (g11 + g22)
+        disc = np.sqrt(np.maximum(half_tr * half_tr - (g11 * g22 - g12 * g12), 0.0))
+        lmax, lmin = half_tr + disc, half_tr - disc
+        cond = np.where(lmax > 0.0, np.sqrt(np.maximum(lmin, 0.0) / lmax), 0.0)
+        ok = nonsingular & (cond >= R.min_cond)
+        det = g11 * g22 - g12 * g12
+        i11, i12, i22 = g22 / det, -g12 / det, g11 / det
+        c1, c2 = a * i11 + b * i12, a * i12 + b * i22            # (S^T)^+ columns, (3, N)
+    R.STp = np.stack([c1, c2], axis=1)
+    R.Sp = np.stack([c1, c2], axis=0)
+    return ok
+
+
+def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = None,
+                 options: EnsembleOptions = EnsembleOptions(),
+                 progress: Callable[[int, int], None] | None = None) -> list[EnsembleRun]:
+    """Run N closed loops together; one :class:`EnsembleRun` per setup, in order.
+
+    Parameters
+    ----------
+    setups : sequence of ExperimentSetup (N >= 1)
+        Rigs, gains, references, seeds and noise may all differ; the timing parameters
+        (:data:`~pprobot_model.ensemble_dynamics.COMMON_TIMING`) and the duration must not.
+    duration_s : float, optional
+        Simulated time of every run [s] (default: the setups' common ``duration_s``).
+    options : EnsembleOptions
+    progress : callable(done_ticks, total_ticks), optional
+        Called every 1000 ticks.
+
+    Raises
+    ------
+    ValueError
+        No setups, differing timing or durations (the message names the parameter).
+    """
+    setups = list(setups)
+    if not setups:
+        raise ValueError('setups: an ensemble needs at least one run')
+    T, vision_period, vision_delay_s, abs_period, substeps = (_common(setups, n) for n in COMMON_TIMING)
+    if duration_s is None:
+        durations = {s.duration_s for s in setups}
+        if len(durations) != 1:
+            raise ValueError(f'duration_s: every run of an ensemble needs the same duration, got {sorted(durations)}')
+        duration_s = durations.pop()
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise ValueError(f'duration_s must be finite and > 0 s, got {duration_s!r}')
+    N = len(setups)
+    n = int(round(duration_s / T))
+    vision_every = max(1, int(round(vision_period / T)))
+    vision_delay = int(round(vision_delay_s / T))
+    abs_every = max(1, int(round(abs_period / T)))
+    n_exp = len(range(0, n, vision_every))
+
+    R = _Runs(setups)
+    # the scalar loop's noise: one rng.normal(0, sigma, 2) per exposure, the same stream drawn at once
+    R.noise_draws = np.zeros((n_exp, 2, N))
+    for i, s in enumerate(setups):
+        if s.vision_noise_px > 0.0:
+            R.noise_draws[:, :, i] = np.random.default_rng(s.seed).normal(0.0, s.vision_noise_px, (n_exp, 2))
+    events = [reference_events(s, n, T) for s in setups]
+    xr = np.array([ev[1][0] for ev in events]).T.copy()            # (2, N) current set-point
+    by_tick: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for i, (ticks, values) in enumerate(events):
+        for k, v in zip(ticks[1:], values[1:]):
+            by_tick.setdefault(int(k), []).append((i, v))
+    alpha_filter = np.array([1.0 - math.exp(-2.0 * math.pi * c * T) if c > 0.0 else 0.0 for c in R.cutoff])
+    filtered = R.cutoff > 0.0
+    coulomb = R.P.uses_coulomb
+
+    ids = np.arange(N)                       # original index of each active run
+    X_log = np.full((n, 2, N), np.nan)
+    meas_log = np.full((n_exp, 2, N), np.nan)
+    if options.record:
+        tau_log = np.full((n, 3, N), np.nan)
+        used_log = np.full((n, 2, N), np.nan)
+        integ_log = np.full((n, 2, N), np.nan)
+    end_tick = np.full(N, n, dtype=np.int64)   # ticks simulated per run
+    reason = [None] * N
+    final = {}                               # counters of runs that left the active set
+    two_pi = 2.0 * math.pi
+
+    def retire(mask_out: np.ndarray, k: int, why: np.ndarray) -> None:
+        nonlocal ids
+        for j in np.nonzero(mask_out)[0]:
+            i = ids[j]
+            end_tick[i] = k + 1
+            reason[i] = str(why[j])
+            final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy())
+        keep = ~mask_out
+        R.keep(keep)
+        ids = ids[keep]
+        alpha_keep[0] = alpha_keep[0][keep]
+        alpha_keep[1] = alpha_keep[1][keep]
+
+    alpha_keep = [alpha_filter, filtered]
+    err_state = np.seterr(all='ignore')
+    try:
+        for k in range(n):
+            if not len(ids):
+                break
+            if k in by_tick:
+                for i, v in by_tick[k]:
+                    xr[:, i] = v
+            xr_a = xr[:, ids]
+            P = R.P
+            # incremental encoders and backward-difference velocity
+            theta_q = quantise_array(R.theta, P.inc_quantum)
+            if k > 0:
+                d = theta_q - R.last_q
+                wrap = (d > math.pi) | (d <= -math.pi)
+                if wrap.any():
+                    d = np.where(wrap, math.pi - np.mod(math.pi - d, two_pi), d)
+                raw = d / T
+                af, filt = alpha_keep
+                if filt.any():
+                    R.qdot = np.where(filt, R.qdot + af * (raw - R.qdot), raw)
+                else:
+                    R.qdot = raw
+            R.last_q = theta_q
+            if k % abs_every == 0:
+                g = R.geom
+                al = np.arctan2(g.sa, g.ca)
+                R.min_sin = np.minimum(R.min_sin, np.min(np.abs(np.sin(al)), axis=0))
+                th_abs = wrap_array(quantise_array(R.theta, P.abs_quantum))
+                al_abs = wrap_array(quantise_array(al, P.abs_quantum))
+                R.S_ok = _rebuild_S(R, th_abs, al_abs)
+                R.faults += ~R.S_ok
+            flag = np.zeros(len(ids), dtype=bool)
+            why = np.empty(len(ids), dtype=object)
+            if k % vision_every == 0:
+                j = k // vision_every
+                cx, cy = P.project(R.x, R.y)
+                e = np.hypot(xr_a[0] - cx, xr_a[1] - cy)
+                bad = ~np.isfinite(e)
+                big = e > options.max_error_px
+                why[big] = 'diverged'
+                why[bad] = 'non_finite'
+                flag |= bad | big
+                nz = R.noise > 0.0
+                nd = R.noise_draws[j]
+                mx = np.where(nz, cx + nd[0], cx)
+                my = np.where(nz, cy + nd[1], cy)
+                meas_log[j, 0, ids] = mx
+                meas_log[j, 1, ids] = my
+                if j * vision_every + vision_delay == k:       # delivered at once (no delay)
+                    R.latest = np.stack([mx, my])
+            if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
+                jd = (k - vision_delay) // vision_every
+                R.latest = meas_log[jd][:, ids]
+            ctrl = R.S_ok & np.isfinite(R.latest[0])
+            # eq. 44
+            ex, ey = xr_a[0] - R.latest[0], xr_a[1] - R.latest[1]
+            y1, y2 = R.rc * ex + R.rs * ey, -R.rs * ex + R.rc * ey
+            qd = R.qdot
+            Sp = R.Sp
+            vx = Sp[0, 0] * qd[0] + Sp[0, 1] * qd[1] + Sp[0, 2] * qd[2]
+            vy = Sp[1, 0] * qd[0] + Sp[1, 1] * qd[1] + Sp[1, 2] * qd[2]
+            integrate = ctrl & R.has_ki
+            if integrate.any():
+                f = _saturate_f(R.sat, np.stack([y1, y2]), R.eps)
+                zn = R.z + f * T
+                c = R.clamp
+                zn = np.where(c > 0.0, np.maximum(-c, np.minimum(c, zn)), zn)
+                R.z = np.where(integrate, zn, R.z)
+            u1 = R.kp[0] * y1 + R.ki[0] * R.z[0] - R.kd[0] * vx
+            u2 = R.kp[1] * y2 + R.ki[1] * R.z[1] - R.kd[1] * vy
+            tau = R.STp[:, 0] * u1 + R.STp[:, 1] * u2                  # (3, N)
+            tau = np.maximum(-R.tlim, np.minimum(R.tlim, tau))
+            tau = np.where(ctrl, tau, 0.0)
+            if options.record:
+                used_log[k, 0, ids] = np.where(ctrl, R.latest[0], np.nan)
+                used_log[k, 1, ids] = np.where(ctrl, R.latest[1], np.nan)
+            # the plant: actuator limits (NaN -> 0), RK4, stops
+            m = P.tau_max
+            tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
+            (x, y, vxs, vys), failed = rk4_substeps(P, (R.x, R.y, R.vx, R.vy), tau_s, T, substeps, coulomb)
+            ok = ~failed & np.isfinite(x + y + vxs + vys)
+            g_new, past = leg_geometry_arrays(P, x, y)
+            stop = ~ok | past
+            if stop.any():
+                x, y = np.where(stop, R.x, x), np.where(stop, R.y, y)
+                vxs, vys = np.where(stop, 0.0, vxs), np.where(stop, 0.0, vys)
+                g_new = R.geom.where(stop, g_new)
+                R.stops += stop
+            R.x, R.y, R.vx, R.vy = x, y, vxs, vys
+            R.geom = g_new
+            R.theta = unwrap_theta(R.theta, g_new)
+            R.tau_peak = np.maximum(R.tau_peak, np.abs(tau_s))
+            X_log[k, 0, ids] = x
+            X_log[k, 1, ids] = y
+            if options.record:
+                tau_log[k][:, ids] = tau_s
+                integ_log[k][:, ids] = R.z
+            if options.flag_on_stop and stop.any():
+                why[stop & ~flag] = 'mechanical_stop'
+                flag |= stop
+            if options.flag_on_singular and k % abs_every == 0 and not R.S_ok.all():
+                why[~R.S_ok & ~flag] = 'singular_jacobian'
+                flag |= ~R.S_ok
+            if flag.any():
+                retire(flag, k, why)
+            if progress is not None and (k + 1) % 1000 == 0:
+                progress(k + 1, n)
+    finally:
+        np.seterr(**err_state)
+    for j, i in enumerate(ids):
+        final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy())
+    if progress is not None:
+        progress(n, n)
+
+    t = np.arange(n) * T
+    t_exp = np.arange(0, n, vision_every) * T
+    runs = []
+    for i, s in enumerate(setups):
+        ne = int(end_tick[i])
+        me = len(range(0, ne, vision_every))
+        ticks, values = events[i]
+        ref = values[np.searchsorted(ticks, np.arange(ne), side='right') - 1]
+        Xm = X_log[:ne, :, i]
+        rig = s.rig
+        kc, b = rig['camera.scale_px_per_m'], rig['camera.rotation_rad']
+        c_, s_ = math.cos(b), math.sin(b)
+        ox, oy = rig['camera.optical_axis_m']
+        cx0, cy0 = rig['camera.image_centre_px']
+        dx, dy = Xm[:, 0] - ox, Xm[:, 1] - oy
+        Xi_true = np.stack([kc * (c_ * dx - s_ * dy) + cx0, kc * (s_ * dx + c_ * dy) + cy0], axis=1)
+        meas = meas_log[:me, :, i]
+        min_sin, stops, faults, peak = final[i]
+        metrics = compute_metrics(t[:ne], ref, t[:ne] + T, Xi_true, t_exp[:me], meas,
+                                  t[:1], peak[None, :], warmup_s=s.warmup_s)
+        metrics.update(min_abs_sin_alpha=min_sin, stops=stops, faults=faults)
+        series = {}
+        if options.record:
+            series = dict(t_s=t[:ne] + T, X_m=Xm.copy(), Xi_true_px=Xi_true, Xi_ref_px=ref,
+                          Xi_used_px=used_log[:ne, :, i].copy(), tau_nm=tau_log[:ne, :, i].copy(),
+                          integral_px_s=integ_log[:ne, :, i].copy(), t_exposure_s=t_exp[:me],
+                          Xi_meas_px=meas.copy())
+        flagged = reason[i] is not None
+        runs.append(EnsembleRun(i, metrics, not flagged, reason[i], float(ne * T) if flagged else None,
+                                float(ne * T), series))
+    return runs
