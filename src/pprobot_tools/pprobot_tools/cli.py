@@ -6,6 +6,9 @@ Sub-commands, offline (no ROS needed):
   offline closed loop; writes ``DIR/metrics.json`` and Fig. 12/13-style PNG plots, prints the
   metrics.
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
+- ``pprobot sweep --config FILE [--set|--grid|--random NODE:NAME=...] --out DIR``: many runs as
+  ensembles, locally or on Dask (:mod:`pprobot_tools.sweep`); ``--set NODE:NAME=VALUE`` also
+  applies to ``pprobot experiment`` (:mod:`pprobot_tools.overrides`).
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
 
@@ -69,7 +72,9 @@ def cmd_experiment(a) -> int:
 
     from .plots import plot_errors, plot_positions, plot_torques
 
-    setup = load_experiment(a.config, a.config_dir)
+    from .overrides import apply_overrides, overrides_from_text
+
+    setup = apply_overrides(load_experiment(a.config, a.config_dir), overrides_from_text(a.set))
     if a.duration is not None:
         if not a.duration > 0:
             raise ValueError('--duration must be > 0 s')
@@ -77,7 +82,7 @@ def cmd_experiment(a) -> int:
     result = run_experiment(setup)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = _clean(dict(result.as_dict(), config=str(a.config), files=list(setup.files)))
+    metrics = _clean(dict(result.as_dict(), config=str(a.config), files=list(setup.files), set=list(a.set)))
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     name = Path(a.config).stem
     # as in the paper: the measured (vision) positions, one per exposure, and the errors from them
@@ -140,7 +145,14 @@ def build_parser() -> argparse.ArgumentParser:
                    '(default: the parent of the experiment file\'s folder)')
     e.add_argument('--duration', type=float, default=None, help='simulated time [s] (default: the file\'s)')
     e.add_argument('--out', required=True, help='output folder for metrics.json and plots')
+    e.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
+                   help='override a parameter-file value, e.g. controller:gains.kp[1]=0.3 '
+                   '(NODE: rig, controller, reference, experiment)')
     e.set_defaults(func=cmd_experiment)
+    from . import sweep
+    sw = sub.add_parser('sweep', help='many offline runs over parameter-file names, as ensembles (local or Dask)')
+    sweep.add_arguments(sw, str(cfg_dir / 'experiments' / 'paper.yaml'))
+    sw.set_defaults(func=sweep.cmd_sweep)
     g = sub.add_parser('check-gains', help='Proposition 2 (eq. 47-48) for the configured gains')
     g.add_argument('--config', default=str(cfg_dir / 'experiments' / 'paper.yaml'))
     g.add_argument('--config-dir', default=None)
