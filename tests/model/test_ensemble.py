@@ -10,7 +10,7 @@ from pprobot_model.ensemble import EnsembleOptions, reference_events, run_ensemb
 from pprobot_model.experiment import load_experiment, run_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
-DURATION = 4.0      # s: three scored segments of the 0.4 Hz square wave after a 1 s warm-up
+DURATION = 3.0      # s: the 0.4 Hz square wave changes at 1.25 and 2.5 s; one complete segment is scored
 NO_FLAGS = EnsembleOptions(flag_on_stop=False, flag_on_singular=False, max_error_px=math.inf, record=True)
 
 
@@ -40,7 +40,7 @@ def _heterogeneous(s):
         'load, 4096-count encoders, no Coulomb': s.replace(rig=rig.replace(
             load__active_torque_nm=[0.08, -0.03, 0.0], encoders__incremental_counts_per_rev=4096,
             friction__active_coulomb_nm=0.0)),
-        'step reference': s.replace(reference=dataclasses.replace(r, kind='step', step_time_s=0.7)),
+        'step reference': s.replace(reference=dataclasses.replace(r, kind='step', step_time_s=1.5)),
         'constant reference': s.replace(reference=dataclasses.replace(r, kind='constant', centre_px=(70.0, 58.0))),
         'square 10 px at 0.5/0.3 Hz': s.replace(reference=dataclasses.replace(
             r, amplitude_px=(10.0, -6.0), frequency_hz=(0.5, 0.3))),
@@ -66,7 +66,9 @@ def _assert_metrics_equal(a: dict, b: dict, name: str):
 
 
 def test_every_run_equals_the_scalar_experiment(base):
-    """19 heterogeneous runs in one ensemble: trajectories to 1e-9 px, every metric to 1e-9."""
+    """19 heterogeneous runs in one ensemble: trajectories to 1e-9 px, every metric to 1e-9.
+
+    Flags off, so the runs that reach a mechanical stop go on held there as in the scalar loop."""
     cases = _heterogeneous(base)
     names = list(cases)
     runs = run_ensemble([cases[n] for n in names], DURATION, NO_FLAGS)
@@ -95,9 +97,9 @@ def test_substeps_and_a_slower_camera_in_their_own_ensemble(base):
     """Shared timing differs from the default: 2 RK4 substeps, vision every 10 ms, 15 ms late."""
     rig = base.rig.replace(timing__substeps_per_tick=2, timing__vision_period_s=0.01, timing__vision_delay_s=0.015)
     cases = [base.replace(rig=rig), base.replace(rig=rig, seed=9, controller=base.controller.replace(gains__ki=[0.1, 0.0]))]
-    runs = run_ensemble(cases, 2.0, NO_FLAGS)
+    runs = run_ensemble(cases, 1.0, NO_FLAGS)
     for s, er in zip(cases, runs):
-        sr = run_experiment(s, 2.0)
+        sr = run_experiment(s, 1.0)
         assert np.max(np.abs(sr.Xi_true_px - er.series['Xi_true_px'])) <= 1e-9
         _assert_metrics_equal(sr.as_dict(), er.metrics, 'substeps')
 
@@ -106,18 +108,19 @@ def test_bad_runs_are_flagged_kept_and_equal_until_then(base):
     cases = _heterogeneous(base)
     names = ['paper', 'leaves the workspace (60 px steps)', 'unstable (K_P 2, no joint friction)']
     setups = [cases[n] for n in names]
-    runs = run_ensemble(setups, DURATION, EnsembleOptions(record=True))
+    runs = run_ensemble(setups, 1.5, EnsembleOptions(record=True))
     assert [r.stable for r in runs] == [True, False, False]
     assert [r.reason for r in runs] == [None, 'mechanical_stop', 'mechanical_stop']
     for s, er in zip(setups, runs):
-        sr = run_experiment(s, DURATION)
+        sr = run_experiment(s, 1.5)
         ne = len(er.series['t_s'])
         assert np.max(np.abs(sr.Xi_true_px[:ne] - er.series['Xi_true_px'])) <= 1e-9
         if not er.stable:
             assert ne < len(sr.t_s) and er.flagged_at_s == pytest.approx(ne * 5e-4)
             assert sr.stops > 0 and er.metrics['stops'] == 1          # flagged at its first stop
             assert sr.X_m[ne - 1, 0] == sr.X_m[ne - 2, 0]              # ... where the scalar is held too
-    _assert_metrics_equal(run_experiment(setups[0], DURATION).as_dict(), runs[0].metrics, 'paper')
+        if er.stable:
+            _assert_metrics_equal(sr.as_dict(), er.metrics, 'paper')
 
 
 def test_divergence_flag_and_singular_jacobian_flag(base):

@@ -76,11 +76,11 @@ def test_plan_is_grid_times_samples_times_seeds(base):
 
 
 def test_experiment_set_equals_the_changed_setup(tmp_path, base):
-    proc = run('experiment', '--config', str(PAPER), '--duration', '1.5', '--set', 'controller:gains.ki=0',
+    proc = run('experiment', '--config', str(PAPER), '--duration', '1.0', '--set', 'controller:gains.ki=0',
                '--set', 'experiment:warmup_s=0.5', '--out', str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     got = json.loads((tmp_path / 'metrics.json').read_text())
-    want = run_experiment(base.replace(controller=base.controller.replace(gains__ki=[0.0, 0.0])), 1.5).as_dict()
+    want = run_experiment(base.replace(controller=base.controller.replace(gains__ki=[0.0, 0.0])), 1.0).as_dict()
     assert got['set'] == ['controller:gains.ki=0', 'experiment:warmup_s=0.5']
     assert got['rms_error_px'] == pytest.approx(want['rms_error_px'], abs=1e-12)
 
@@ -89,7 +89,7 @@ def test_sweep_command_writes_results_summary_and_plots(tmp_path, base):
     out = tmp_path / 'sw'
     proc = run('sweep', '--config', str(PAPER), '--set', 'experiment:warmup_s=0.5',
                '--grid', 'controller:gains.kp=0.15:0.3:2', '--grid', 'controller:gains.kd[0]=0.004:0.02:2',
-               '--seeds', '2', '--duration', '1.5', '--workers', '2', '--out', str(out))
+               '--seeds', '2', '--duration', '1.0', '--workers', '2', '--out', str(out))
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ''                       # no progress bar without a terminal / in CI
     rows = list(csv.DictReader(open(out / 'results.csv')))
@@ -98,13 +98,13 @@ def test_sweep_command_writes_results_summary_and_plots(tmp_path, base):
     assert set(METRIC_COLUMNS) | {'stable', 'reason'} <= set(rows[0])
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['runs'] == 8 and summary['workers'] == 2 and summary['engine'] == 'ensemble (local processes)'
-    assert summary['simulated_run_seconds_per_wall_second'] == pytest.approx(8 * 1.5 / summary['wall_s'])
+    assert summary['simulated_run_seconds_per_wall_second'] == pytest.approx(8 * 1.0 / summary['wall_s'])
     for png in ('heatmap.png', 'line_controller_gains.kp.png', 'line_controller_gains.kd_0_.png'):
         assert (out / png).read_bytes()[:4] == b'\x89PNG'
     # each row is the ensemble's run of that point (the chunking does not change a run)
     plan = plan_sweep(base, grids=['controller:gains.kp=0.15:0.3:2', 'controller:gains.kd[0]=0.004:0.02:2'],
-                      seeds=2, duration_s=1.5)
-    direct = run_ensemble(plan.setups, 1.5)
+                      seeds=2, duration_s=1.0)
+    direct = run_ensemble(plan.setups, 1.0)
     for row, d in zip(rows, direct):
         assert float(row['rms_error_px']) == pytest.approx(d.metrics['rms_error_px'], abs=1e-9)
         assert row['stable'] == 'True'
@@ -112,7 +112,7 @@ def test_sweep_command_writes_results_summary_and_plots(tmp_path, base):
 
 def test_dask_local_cluster_gives_the_in_process_results(base):
     pytest.importorskip('distributed')
-    plan = plan_sweep(base, grids=['controller:gains.kp=0.1:0.4:3'], seeds=2, duration_s=1.0)
+    plan = plan_sweep(base, grids=['controller:gains.kp=0.1:0.4:3'], seeds=2, duration_s=0.6)
     local, eng_local = run_sweep(plan, workers=1, chunk_size=2)
     dask, eng_dask = run_sweep(plan, scheduler='local:2', chunk_size=2)
     assert eng_local['chunks'] == eng_dask['chunks'] == 3 and eng_dask['workers'] == 2

@@ -124,6 +124,12 @@ def _common(setups: Sequence[ExperimentSetup], name: str):
 
 def _saturate_f(names: np.ndarray, y: np.ndarray, eps: np.ndarray) -> np.ndarray:
     """f(y, eps) of Definition 1, per run (``names`` (N,) of SATURATIONS keys)."""
+    first = names[0]
+    if (names == first).all():
+        if first == 'tanh':
+            return eps * np.tanh(y / eps)
+        if first == 'atan':
+            return (2.0 * eps / math.pi) * np.arctan(0.5 * math.pi * y / eps)
     out = np.empty_like(y)
     for name in np.unique(names):
         m = names == name
@@ -375,9 +381,8 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             m = P.tau_max
             tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
             (x, y, vxs, vys), failed = rk4_substeps(P, (R.x, R.y, R.vx, R.vy), tau_s, T, substeps, coulomb)
-            ok = ~failed & np.isfinite(x + y + vxs + vys)
             g_new, past = leg_geometry_arrays(P, x, y)
-            stop = ~ok | past
+            stop = failed | past
             if stop.any():
                 x, y = np.where(stop, R.x, x), np.where(stop, R.y, y)
                 vxs, vys = np.where(stop, 0.0, vxs), np.where(stop, 0.0, vys)

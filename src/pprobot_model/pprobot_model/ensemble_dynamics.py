@@ -46,6 +46,7 @@ class PlantArrays:
     sign: np.ndarray       # (3, N) working-mode branch signs [-]
     lam: np.ndarray        # leg inertia lambda (rotor reflected) [kg m^2]
     lbeta: np.ndarray      # leg inertia beta [kg m^2]
+    two_lbeta: np.ndarray  # 2 beta, as the scalar forms it first [kg m^2]
     gam: np.ndarray        # leg inertia gamma [kg m^2]
     m_ee: np.ndarray       # end-effector pin mass [kg]
     b_a: np.ndarray        # active viscous friction [N m s/rad]
@@ -64,6 +65,7 @@ class PlantArrays:
     cam_oy: np.ndarray
     cam_cx: np.ndarray     # image centre [px]
     cam_cy: np.ndarray
+    sum_start: np.ndarray = None   # (5, N) (0, 0, m_ee, 0, m_ee): where xddot's sums over the legs start
 
     @classmethod
     def from_rigs(cls, rigs: Sequence[Rig]) -> 'PlantArrays':
@@ -76,7 +78,7 @@ class PlantArrays:
             cols.append(dict(
                 L=rig.L, inv_L=1.0 / rig.L, L2=rig.L * rig.L,
                 bx=[xy[0] for xy in rig.base_xy], by=[xy[1] for xy in rig.base_xy],
-                sign=[float(s) for s in rig.mode], lam=lam, lbeta=beta, gam=gam,
+                sign=[float(s) for s in rig.mode], lam=lam, lbeta=beta, two_lbeta=2.0 * beta, gam=gam,
                 m_ee=p['links.end_effector_mass_kg'], b_a=p['friction.active_viscous_nms'],
                 b_p=p['friction.passive_viscous_nms'], c_a=p['friction.active_coulomb_nm'],
                 v_c=p['friction.coulomb_smoothing_rad_s'], n_bar=list(p['load.active_torque_nm']),
@@ -88,8 +90,12 @@ class PlantArrays:
                 cam_cx=p['camera.image_centre_px'][0], cam_cy=p['camera.image_centre_px'][1]))
         out = {}
         for f in fields(cls):
+            if f.name == 'sum_start':
+                continue
             a = np.array([c[f.name] for c in cols], dtype=float)
             out[f.name] = a.T.copy() if a.ndim == 2 else a
+        z = np.zeros_like(out['m_ee'])
+        out['sum_start'] = np.stack([z, z, out['m_ee'], z, out['m_ee']])
         return cls(**out)
 
     def take(self, idx) -> 'PlantArrays':
@@ -146,15 +152,16 @@ def xddot(P: PlantArrays, x, y, vx, vy, tau, coulomb: bool):
 
     Returns
     -------
-    ax, ay : (N,) [m/s^2]
-    bad : (N,) bool, true where some leg cannot reach ``(x, y)`` (the scalar raises
-        WorkspaceError there); ``ax, ay`` are then meaningless.
+    ax, ay : (N,) [m/s^2], NaN where some leg cannot reach ``(x, y)`` (where the scalar
+        raises WorkspaceError).
     """
     dx = x - P.bx
     dy = y - P.by
     xi2 = dx * dx + dy * dy
     h2 = P.L2 - 0.25 * xi2
-    bad = np.any((h2 <= 0.0) | (xi2 == 0.0), axis=0)
+    # where the scalar raises WorkspaceError (h2 <= 0, or xi2 = 0) this gives NaN, which reaches
+    # the accelerations and so the state: the caller's finiteness test catches it
+    h2 = np.where(h2 > 0.0, h2, np.nan)
     sg = P.sign * np.sqrt(h2 / xi2)
     px, py = 0.5 * dx - sg * dy, 0.5 * dy + sg * dx
     iL = P.inv_L
@@ -174,55 +181,48 @@ def xddot(P: PlantArrays, x, y, vx, vy, tau, coulomb: bool):
     tdd_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
     tk = td * k
     add_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
-    lbeta, gam = P.lbeta, P.gam
-    a11 = P.lam + 2.0 * lbeta * ca
-    a12 = gam + lbeta * ca
-    bs = lbeta * sa
+    gam = P.gam
+    a11 = P.lam + P.two_lbeta * ca
+    a12 = gam + P.lbeta * ca
+    bs = P.lbeta * sa
     ta = tau - P.b_a * td - P.n_bar - (a11 * tdd_v + a12 * add_v - bs * ad * (td + pd))
     if coulomb:
         ta = ta - P.c_a * np.tanh(td / P.v_c)
     tp = -P.b_p * ad - (a12 * tdd_v + gam * add_v + bs * td * td)
-    fxl = s1 * ta + h1 * tp
-    fyl = s2 * ta + h2_ * tp
     u1, u2 = a11 * s1 + a12 * h1, a12 * s1 + gam * h1
-    m11l = s1 * u1 + h1 * u2
-    m12l = s2 * u1 + h2_ * u2
-    m22l = s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)
-    # the scalar accumulates leg by leg from (m_ee, 0): keep that order
-    m11 = P.m_ee + m11l[0] + m11l[1] + m11l[2]
-    m22 = P.m_ee + m22l[0] + m22l[1] + m22l[2]
-    m12 = m12l[0] + m12l[1] + m12l[2]
-    fx = fxl[0] + fxl[1] + fxl[2]
-    fy = fyl[0] + fyl[1] + fyl[2]
+    # per leg: fx, fy, m11, m12, m22 terms, then summed over the legs in the scalar's order
+    # (m11 and m22 start from m_ee, fx, fy and m12 from 0)
+    legs = np.stack([s1 * ta + h1 * tp, s2 * ta + h2_ * tp, s1 * u1 + h1 * u2, s2 * u1 + h2_ * u2,
+                     s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)])
+    fx, fy, m11, m12, m22 = P.sum_start + legs[:, 0] + legs[:, 1] + legs[:, 2]
     det = m11 * m22 - m12 * m12
-    return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det, bad
+    return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det
 
 
 def rk4_substeps(P: PlantArrays, state, tau, dt_s: float, substeps: int, coulomb: bool):
     """``substeps`` classical RK4 steps of ``dt_s / substeps`` each, torque ``tau`` (3, N) held.
 
     ``state`` is ``(x, y, vx, vy)``, each (N,) [m, m/s].  Returns the new state and a (N,) bool
-    that is true where an evaluation left the reachable workspace (the scalar plant's failed
-    integration).
+    that is true where the integration failed (an evaluation outside the reachable workspace,
+    or a non-finite result: the scalar plant's failed integration).
     """
     h_step = dt_s / substeps
     x, y, vx, vy = state
-    failed = np.zeros(x.shape, dtype=bool)
     for _ in range(substeps):
-        a1x, a1y, b1 = xddot(P, x, y, vx, vy, tau, coulomb)
+        a1x, a1y = xddot(P, x, y, vx, vy, tau, coulomb)
         h = 0.5 * h_step
         x2, y2, vx2, vy2 = x + h * vx, y + h * vy, vx + h * a1x, vy + h * a1y
-        a2x, a2y, b2 = xddot(P, x2, y2, vx2, vy2, tau, coulomb)
+        a2x, a2y = xddot(P, x2, y2, vx2, vy2, tau, coulomb)
         x3, y3, vx3, vy3 = x + h * vx2, y + h * vy2, vx + h * a2x, vy + h * a2y
-        a3x, a3y, b3 = xddot(P, x3, y3, vx3, vy3, tau, coulomb)
+        a3x, a3y = xddot(P, x3, y3, vx3, vy3, tau, coulomb)
         x4, y4, vx4, vy4 = x + h_step * vx3, y + h_step * vy3, vx + h_step * a3x, vy + h_step * a3y
-        a4x, a4y, b4 = xddot(P, x4, y4, vx4, vy4, tau, coulomb)
+        a4x, a4y = xddot(P, x4, y4, vx4, vy4, tau, coulomb)
         k = h_step / 6.0
         x, y, vx, vy = (x + k * (vx + 2 * vx2 + 2 * vx3 + vx4),
                         y + k * (vy + 2 * vy2 + 2 * vy3 + vy4),
                         vx + k * (a1x + 2 * a2x + 2 * a3x + a4x),
                         vy + k * (a1y + 2 * a2y + 2 * a3y + a4y))
-        failed |= b1 | b2 | b3 | b4
+    failed = ~np.isfinite(x + y + vx + vy)
     return (x, y, vx, vy), failed
 
 
@@ -236,7 +236,7 @@ def leg_geometry_arrays(P: PlantArrays, x, y) -> tuple[LegArrays, np.ndarray]:
     dy = y - P.by
     xi2 = dx * dx + dy * dy
     h2 = P.L2 - 0.25 * xi2
-    unreachable = np.any((h2 <= 0.0) | (xi2 == 0.0), axis=0)
+    unreachable = ((h2 <= 0.0) | (xi2 == 0.0)).any(axis=0)
     dist = np.sqrt(xi2)
     s = P.sign * np.sqrt(h2) / dist
     px, py = 0.5 * dx - s * dy, 0.5 * dy + s * dx
@@ -245,7 +245,7 @@ def leg_geometry_arrays(P: PlantArrays, x, y) -> tuple[LegArrays, np.ndarray]:
     upx, upy = (dx - px) / L, (dy - py) / L
     sa = utx * upy - uty * upx
     ca = utx * upx + uty * upy
-    past = unreachable | np.any(np.abs(sa) < P.min_sin, axis=0) | ~np.isfinite(sa).all(axis=0)
+    past = unreachable | (np.abs(sa) < P.min_sin).any(axis=0) | ~np.isfinite(sa).all(axis=0)
     return LegArrays(utx, uty, sa, ca), past
 
 
