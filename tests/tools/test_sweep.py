@@ -121,3 +121,28 @@ def test_dask_local_cluster_gives_the_in_process_results(base):
         assert a.keys() == b.keys()
         for k in a:
             assert a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])), k
+
+
+def test_study_gains_maps_stability_against_proposition_2(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from pprobot_tools import study_gains
+    # two K_P, two K_D (one where eq. 47 holds: K_D > lambda_max(M) + k_C2, about 25 N s/m) and two K_I
+    monkeypatch.setattr(study_gains, 'gain_points',
+                        lambda quick: (np.array([0.05, 0.5]), np.array([0.004, 40.0]), np.array([0.0, 1.0])))
+    a = SimpleNamespace(config=str(PAPER), config_dir=None, out=str(tmp_path), quick=True, duration=5.6, workers=1)
+    assert study_gains.cmd_study_gains(a) == 0
+    rows = list(csv.DictReader(open(tmp_path / 'gains.csv')))
+    assert len(rows) == 2 * (4 + 2)
+    paper_like = [r for r in rows if r['map'] == 'kp_kd' and r['kd'] == '0.004']
+    assert all(r['eq47'] == 'False' and r['guaranteed'] == 'False' for r in paper_like)
+    strong = [r for r in rows if r['map'] == 'kp_kd' and r['kp'] == '0.5' and r['kd'] == '40.0']
+    assert all(r['guaranteed'] == 'True' for r in strong)
+    # the paper's K_D is stable only thanks to the joint viscous friction
+    with_f = [r for r in paper_like if r['friction'].startswith('with ') and r['kp'] == '0.5']
+    without = [r for r in paper_like if r['friction'].startswith('without') and r['kp'] == '0.5']
+    assert with_f[0]['stable'] == 'True' and without[0]['stable'] == 'False'
+    for png in ('gains_kp_kd.png', 'gains_ki.png'):
+        assert (tmp_path / png).read_bytes()[:4] == b'\x89PNG'

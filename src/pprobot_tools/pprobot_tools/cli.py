@@ -9,6 +9,9 @@ Sub-commands, offline (no ROS needed):
 - ``pprobot sweep --config FILE [--set|--grid|--random NODE:NAME=...] --out DIR``: many runs as
   ensembles, locally or on Dask (:mod:`pprobot_tools.sweep`); ``--set NODE:NAME=VALUE`` also
   applies to ``pprobot experiment`` (:mod:`pprobot_tools.overrides`).
+- ``pprobot study gains --out DIR [--quick]``: the simulated stable region over (K_P, K_D) and
+  K_I, with and without the joint viscous friction, against Proposition 2
+  (:mod:`pprobot_tools.study_gains`).
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
 
@@ -153,6 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser('sweep', help='many offline runs over parameter-file names, as ensembles (local or Dask)')
     sweep.add_arguments(sw, str(cfg_dir / 'experiments' / 'paper.yaml'))
     sw.set_defaults(func=sweep.cmd_sweep)
+    from . import study_gains
+    st = sub.add_parser('study', help='research studies built on sweeps')
+    st_sub = st.add_subparsers(dest='study', required=True)
+    sg = st_sub.add_parser('gains', help='simulated stable region over (K_P, K_D) and K_I against Proposition 2')
+    study_gains.add_arguments(sg, str(cfg_dir / 'experiments' / 'paper.yaml'))
+    sg.set_defaults(func=study_gains.cmd_study_gains)
     g = sub.add_parser('check-gains', help='Proposition 2 (eq. 47-48) for the configured gains')
     g.add_argument('--config', default=str(cfg_dir / 'experiments' / 'paper.yaml'))
     g.add_argument('--config-dir', default=None)
