@@ -162,6 +162,10 @@ class _Runs:
         self.tlim = arr(lambda c: c.torque_limit_nm)
         self.min_cond = arr(lambda c: c.min_jacobian_conditioning)
         self.cutoff = arr(lambda c: c.filter_cutoff_hz)
+        T = setups[0].rig['timing.control_period_s']
+        # the velocity filter's coefficient, as VelocityEstimator.update forms it
+        self.alpha_f = np.array([1.0 - math.exp(-2.0 * math.pi * c * T) if c > 0.0 else 0.0 for c in self.cutoff])
+        self.filtered = self.cutoff > 0.0
         self.noise = np.array([s.vision_noise_px for s in setups], dtype=float)
         plants = [Plant(s.rig) for s in setups]
         self.x = np.array([p.state[0] for p in plants])
@@ -184,7 +188,7 @@ class _Runs:
         self.noise_draws = None                                      # (m, 2, N), set by the caller
 
     _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'clamp', 'tlim', 'min_cond',
-                'cutoff', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'qdot', 'z', 'S_ok', 'Sp',
+                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'qdot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
 
     def keep(self, mask: np.ndarray) -> None:
@@ -270,8 +274,6 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     for i, (ticks, values) in enumerate(events):
         for k, v in zip(ticks[1:], values[1:]):
             by_tick.setdefault(int(k), []).append((i, v))
-    alpha_filter = np.array([1.0 - math.exp(-2.0 * math.pi * c * T) if c > 0.0 else 0.0 for c in R.cutoff])
-    filtered = R.cutoff > 0.0
     coulomb = R.P.uses_coulomb
 
     ids = np.arange(N)                       # original index of each active run
@@ -296,10 +298,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         keep = ~mask_out
         R.keep(keep)
         ids = ids[keep]
-        alpha_keep[0] = alpha_keep[0][keep]
-        alpha_keep[1] = alpha_keep[1][keep]
 
-    alpha_keep = [alpha_filter, filtered]
     err_state = np.seterr(all='ignore')
     try:
         for k in range(n):
@@ -318,9 +317,8 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 if wrap.any():
                     d = np.where(wrap, math.pi - np.mod(math.pi - d, two_pi), d)
                 raw = d / T
-                af, filt = alpha_keep
-                if filt.any():
-                    R.qdot = np.where(filt, R.qdot + af * (raw - R.qdot), raw)
+                if R.filtered.any():
+                    R.qdot = np.where(R.filtered, R.qdot + R.alpha_f * (raw - R.qdot), raw)
                 else:
                     R.qdot = raw
             R.last_q = theta_q
