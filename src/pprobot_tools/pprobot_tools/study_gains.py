@@ -28,6 +28,7 @@ import numpy as np
 from pprobot_model.experiment import load_experiment
 from pprobot_model.stability import check_gains, workspace_bounds
 
+from .overrides import apply_overrides, overrides_from_text
 from .sweep import SweepPlan, run_sweep
 
 __all__ = ['add_arguments', 'cmd_study_gains', 'gain_points']
@@ -49,6 +50,8 @@ def gain_points(quick: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def add_arguments(ap, default_config: str) -> None:
     ap.add_argument('--config', default=default_config, help='experiment parameter file (the paper\'s)')
     ap.add_argument('--config-dir', default=None)
+    ap.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
+                    help='override a parameter of the base experiment, as pprobot sweep --set')
     ap.add_argument('--out', required=True, help='output folder')
     ap.add_argument('--quick', action='store_true', help='7 x 7 (K_P, K_D) grid, 7 K_I values, 7.5 s runs')
     ap.add_argument('--duration', type=float, default=None, help='simulated time per run [s] (default 10, quick 7.5)')
@@ -57,7 +60,7 @@ def add_arguments(ap, default_config: str) -> None:
 
 def cmd_study_gains(a) -> int:
     t0 = time.perf_counter()
-    base = load_experiment(a.config, a.config_dir)
+    base = apply_overrides(load_experiment(a.config, a.config_dir), overrides_from_text(a.set))
     duration = a.duration if a.duration is not None else (7.5 if a.quick else 10.0)
     if not duration > base.warmup_s:
         raise ValueError(f'--duration must exceed the warm-up {base.warmup_s:g} s, got {duration:g}')
@@ -185,6 +188,9 @@ def _sse(r) -> float:
 
 
 def _edges(v: np.ndarray) -> np.ndarray:
+    """Cell edges around log-spaced values (a factor 1.5 either side of a single value)."""
     lv = np.log(v)
+    if len(lv) == 1:
+        return np.exp(lv[0] + np.log(1.5) * np.array([-1.0, 1.0]))
     mid = 0.5 * (lv[1:] + lv[:-1])
     return np.exp(np.concatenate([[lv[0] - (mid[0] - lv[0])], mid, [lv[-1] + (lv[-1] - mid[-1])]]))
