@@ -378,7 +378,9 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             # the plant: actuator limits (NaN -> 0), RK4, stops
             m = P.tau_max
             tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
-            (x, y, vxs, vys), failed = rk4_substeps(P, (R.x, R.y, R.vx, R.vy), tau_s, T, substeps, coulomb)
+            pos, vel, failed = rk4_substeps(P, np.stack([R.x, R.y]), np.stack([R.vx, R.vy]), tau_s, T,
+                                            substeps, coulomb)
+            x, y, vxs, vys = pos[0], pos[1], vel[0], vel[1]
             g_new, past = leg_geometry_arrays(P, x, y)
             stop = failed | past
             if stop.any():

@@ -66,6 +66,7 @@ class PlantArrays:
     cam_cx: np.ndarray     # image centre [px]
     cam_cy: np.ndarray
     sum_start: np.ndarray = None   # (5, N) (0, 0, m_ee, 0, m_ee): where xddot's sums over the legs start
+    base: np.ndarray = None        # (2, 3, N) (bx, by) stacked
 
     @classmethod
     def from_rigs(cls, rigs: Sequence[Rig]) -> 'PlantArrays':
@@ -90,12 +91,13 @@ class PlantArrays:
                 cam_cx=p['camera.image_centre_px'][0], cam_cy=p['camera.image_centre_px'][1]))
         out = {}
         for f in fields(cls):
-            if f.name == 'sum_start':
+            if f.name in ('sum_start', 'base'):
                 continue
             a = np.array([c[f.name] for c in cols], dtype=float)
             out[f.name] = a.T.copy() if a.ndim == 2 else a
         z = np.zeros_like(out['m_ee'])
         out['sum_start'] = np.stack([z, z, out['m_ee'], z, out['m_ee']])
+        out['base'] = np.stack([out['bx'], out['by']])
         return cls(**out)
 
     def take(self, idx) -> 'PlantArrays':
@@ -139,48 +141,63 @@ class LegArrays:
                            zip((self.utx, self.uty, self.sa, self.ca), (other.utx, other.uty, other.sa, other.ca))))
 
 
-def xddot(P: PlantArrays, x, y, vx, vy, tau, coulomb: bool):
+_FLIP = np.array([-1.0, 1.0])[:, None, None]     # (a, b) -> (-a, b): perp(d) = _FLIP * d[::-1]
+_FLOP = np.array([1.0, -1.0])[:, None, None]     # (a, b) -> (a, -b)
+
+
+def xddot(P: PlantArrays, pos, vel, tau, coulomb: bool):
     """End-effector accelerations of N runs (eq. 28 with friction and load).
+
+    The scalar :meth:`~pprobot_model.dynamics.Dynamics.xddot` with x/y pairs stacked: every
+    element gets the scalar's operations in its order (``a - b`` written as ``a + (-b)`` and
+    ``(-a) b`` as ``-(a b)``, which IEEE arithmetic makes the same numbers).
 
     Parameters
     ----------
     P : PlantArrays
-    x, y, vx, vy : (N,) [m, m/s]
+    pos, vel : (2, N) end-effector position and velocity [m, m/s]
     tau : (3, N) applied active torques [N m]
     coulomb : bool
         Include the smoothed Coulomb term (false when every run has zero Coulomb friction).
 
     Returns
     -------
-    ax, ay : (N,) [m/s^2], NaN where some leg cannot reach ``(x, y)`` (where the scalar
-        raises WorkspaceError).
+    (2, N) accelerations [m/s^2], NaN where some leg cannot reach the position (where the
+    scalar raises WorkspaceError).
     """
-    dx = x - P.bx
-    dy = y - P.by
-    xi2 = dx * dx + dy * dy
+    D = pos[:, None, :] - P.base                      # (2, 3, N): X - A_i
+    xi2 = D[0] * D[0] + D[1] * D[1]
     h2 = P.L2 - 0.25 * xi2
     # where the scalar raises WorkspaceError (h2 <= 0, or xi2 = 0) this gives NaN, which reaches
     # the accelerations and so the state: the caller's finiteness test catches it
     h2 = np.where(h2 > 0.0, h2, np.nan)
     sg = P.sign * np.sqrt(h2 / xi2)
-    px, py = 0.5 * dx - sg * dy, 0.5 * dy + sg * dx
+    Pe = 0.5 * D + sg * (_FLIP * D[::-1])             # elbow P_i - A_i: (0.5 dx - sg dy, 0.5 dy + sg dx)
     iL = P.inv_L
-    utx, uty = px * iL, py * iL
-    upx, upy = (dx - px) * iL, (dy - py) * iL
+    ut = Pe * iL
+    up = (D - Pe) * iL
+    utx, uty, upx, upy = ut[0], ut[1], up[0], up[1]
     sa = utx * upy - uty * upx
     ca = utx * upx + uty * upy
     k = iL / sa
-    s1, s2 = upx * k, upy * k
-    wx, wy = utx + upx, uty + upy
-    h1, h2_ = -wx * k, -wy * k
-    td = s1 * vx + s2 * vy
-    ad = h1 * vx + h2_ * vy
+    Srow = up * k                                     # (s1, s2), eq. 11
+    w = ut + up
+    Hrow = -w * k                                     # (h1, h2), eq. 12
+    V = vel[:, None, :]
+    SV, HV = Srow * V, Hrow * V
+    td = SV[0] + SV[1]
+    ad = HV[0] + HV[1]
     pd = td + ad
     q = ca * ad * k / sa
     pk = pd * k
-    tdd_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
+    Z = pk * up[::-1]                                 # (pk upy, pk upx)
+    G = Z * _FLIP - up * q                            # (-pk upy - upx q, pk upx - upy q)
+    GV = G * V
+    tdd_v = GV[0] + GV[1]
     tk = td * k
-    add_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
+    Hh = (tk * ut[::-1]) * _FLOP + Z * _FLOP + w * q  # (tk uty + pk upy + wx q, -tk utx - pk upx + wy q)
+    HhV = Hh * V
+    add_v = HhV[0] + HhV[1]
     gam = P.gam
     a11 = P.lam + P.two_lbeta * ca
     a12 = gam + P.lbeta * ca
@@ -189,41 +206,41 @@ def xddot(P: PlantArrays, x, y, vx, vy, tau, coulomb: bool):
     if coulomb:
         ta = ta - P.c_a * np.tanh(td / P.v_c)
     tp = -P.b_p * ad - (a12 * tdd_v + gam * add_v + bs * td * td)
+    s1, s2, h1, h2_ = Srow[0], Srow[1], Hrow[0], Hrow[1]
     u1, u2 = a11 * s1 + a12 * h1, a12 * s1 + gam * h1
-    # per leg: fx, fy, m11, m12, m22 terms, then summed over the legs in the scalar's order
-    # (m11 and m22 start from m_ee, fx, fy and m12 from 0)
-    legs = np.stack([s1 * ta + h1 * tp, s2 * ta + h2_ * tp, s1 * u1 + h1 * u2, s2 * u1 + h2_ * u2,
+    F = Srow * ta + Hrow * tp                         # (fx, fy) per leg
+    legs = np.stack([F[0], F[1], s1 * u1 + h1 * u2, s2 * u1 + h2_ * u2,
                      s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)])
-    fx, fy, m11, m12, m22 = P.sum_start + legs[:, 0] + legs[:, 1] + legs[:, 2]
+    # summed over the legs in the scalar's order, from (0, 0, m_ee, 0, m_ee)
+    sums = P.sum_start + legs[:, 0] + legs[:, 1] + legs[:, 2]
+    m11, m12, m22 = sums[2], sums[3], sums[4]
     det = m11 * m22 - m12 * m12
-    return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det
+    # (m22 fx - m12 fy, m11 fy - m12 fx) / det
+    return (sums[[4, 2]] * sums[0:2] - m12 * sums[1::-1]) / det
 
 
-def rk4_substeps(P: PlantArrays, state, tau, dt_s: float, substeps: int, coulomb: bool):
+def rk4_substeps(P: PlantArrays, pos, vel, tau, dt_s: float, substeps: int, coulomb: bool):
     """``substeps`` classical RK4 steps of ``dt_s / substeps`` each, torque ``tau`` (3, N) held.
 
-    ``state`` is ``(x, y, vx, vy)``, each (N,) [m, m/s].  Returns the new state and a (N,) bool
-    that is true where the integration failed (an evaluation outside the reachable workspace,
-    or a non-finite result: the scalar plant's failed integration).
+    ``pos``, ``vel`` (2, N) [m, m/s].  Returns the new ``(pos, vel)`` and a (N,) bool that is
+    true where the integration failed (an evaluation outside the reachable workspace, or a
+    non-finite result: the scalar plant's failed integration).
     """
     h_step = dt_s / substeps
-    x, y, vx, vy = state
+    h = 0.5 * h_step
+    k = h_step / 6.0
     for _ in range(substeps):
-        a1x, a1y = xddot(P, x, y, vx, vy, tau, coulomb)
-        h = 0.5 * h_step
-        x2, y2, vx2, vy2 = x + h * vx, y + h * vy, vx + h * a1x, vy + h * a1y
-        a2x, a2y = xddot(P, x2, y2, vx2, vy2, tau, coulomb)
-        x3, y3, vx3, vy3 = x + h * vx2, y + h * vy2, vx + h * a2x, vy + h * a2y
-        a3x, a3y = xddot(P, x3, y3, vx3, vy3, tau, coulomb)
-        x4, y4, vx4, vy4 = x + h_step * vx3, y + h_step * vy3, vx + h_step * a3x, vy + h_step * a3y
-        a4x, a4y = xddot(P, x4, y4, vx4, vy4, tau, coulomb)
-        k = h_step / 6.0
-        x, y, vx, vy = (x + k * (vx + 2 * vx2 + 2 * vx3 + vx4),
-                        y + k * (vy + 2 * vy2 + 2 * vy3 + vy4),
-                        vx + k * (a1x + 2 * a2x + 2 * a3x + a4x),
-                        vy + k * (a1y + 2 * a2y + 2 * a3y + a4y))
-    failed = ~np.isfinite(x + y + vx + vy)
-    return (x, y, vx, vy), failed
+        a1 = xddot(P, pos, vel, tau, coulomb)
+        p2, v2 = pos + h * vel, vel + h * a1
+        a2 = xddot(P, p2, v2, tau, coulomb)
+        p3, v3 = pos + h * v2, vel + h * a2
+        a3 = xddot(P, p3, v3, tau, coulomb)
+        p4, v4 = pos + h_step * v3, vel + h_step * a3
+        a4 = xddot(P, p4, v4, tau, coulomb)
+        pos, vel = (pos + k * (vel + 2 * v2 + 2 * v3 + v4),
+                    vel + k * (a1 + 2 * a2 + 2 * a3 + a4))
+    failed = ~np.isfinite(pos[0] + pos[1] + vel[0] + vel[1])
+    return pos, vel, failed
 
 
 def leg_geometry_arrays(P: PlantArrays, x, y) -> tuple[LegArrays, np.ndarray]:
