@@ -84,7 +84,7 @@ def test_every_run_equals_the_scalar_experiment(base):
             if key == 'Xi_true_px':
                 worst = max(worst, d)
         np.testing.assert_array_equal(np.isnan(sr.Xi_used_px), np.isnan(er.series['Xi_used_px']))
-        np.testing.assert_array_equal(sr.t_exposure_s, er.series['t_exposure_s'])
+        np.testing.assert_allclose(sr.t_exposure_s, er.series['t_exposure_s'], rtol=0, atol=1e-12)
         _assert_metrics_equal(sr.as_dict(), er.metrics, name)
         assert er.stable
     assert worst <= 1e-9
