@@ -14,6 +14,9 @@ Sub-commands, offline (no ROS needed):
   (:mod:`pprobot_tools.study_gains`).
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
+- ``pprobot export BAG --out FILE.parquet|.csv``: one table per topic (stamps, fields by name,
+  the tracker's measurement of the images) for pandas, or one wide table resampled at a rate
+  (:mod:`pprobot_tools.export`, :mod:`pprobot_tools.resample`).
 
 On the graph (ROS 2):
 
@@ -82,6 +85,8 @@ def cmd_experiment(a) -> int:
         if not a.duration > 0:
             raise ValueError('--duration must be > 0 s')
         setup = setup.replace(duration_s=a.duration)
+    if a.vision is not None:
+        setup = setup.replace(vision=a.vision)
     result = run_experiment(setup)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -147,6 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--config-dir', default=None, help='folder of the base parameter files '
                    '(default: the parent of the experiment file\'s folder)')
     e.add_argument('--duration', type=float, default=None, help='simulated time [s] (default: the file\'s)')
+    e.add_argument('--vision', choices=('projected', 'rendered'), default=None,
+                   help='how exposures are measured: projected (true projection + noise) or '
+                        'rendered (the image through the graph\'s tracker, as a lockstep graph '
+                        'computes); default: the file\'s experiment section, else projected')
     e.add_argument('--out', required=True, help='output folder for metrics.json and plots')
     e.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
                    help='override a parameter-file value, e.g. controller:gains.kp[1]=0.3 '
@@ -168,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--json', action='store_true', help='print the figures as JSON')
     g.set_defaults(func=cmd_check_gains)
 
-    from . import health, player, recorder, report
+    from . import export, health, player, recorder, report
     r = sub.add_parser('record', help='record the graph\'s topics into a rosbag2 bag')
     recorder.add_arguments(r)
     r.set_defaults(func=recorder.cmd_record)
@@ -178,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser('report', help='metrics, plots and loop statistics of a recorded bag')
     report.add_arguments(rp, cfg_dir / 'rig.yaml')
     rp.set_defaults(func=lambda a: report.cmd_report(a, _summary_lines))
+    x = sub.add_parser('export', help='tables (parquet or csv) of a recorded bag for analysis')
+    export.add_arguments(x, cfg_dir / 'vision.yaml')
+    x.set_defaults(func=export.cmd_export)
     h = sub.add_parser('health', help='wait until the graph\'s nodes publish their streams')
     health.add_arguments(h)
     h.set_defaults(func=health.cmd_health)

@@ -1,0 +1,160 @@
+"""Lockstep on the DDS graph: the four nodes and the recorder compute what the offline experiment
+computes, bit for bit, on a quiet machine and with both cores kept busy.
+
+Each test runs ``scripts/run_graph.sh --lockstep`` (its own ROS domain, every process stopped by
+its process group at the end) on ``config/experiments/paper.yaml`` with a short warm-up, records
+the run, scores the bag with ``pprobot report`` and compares with
+``run_experiment(vision='rendered')`` on the same files: every metric and every torque of every
+tick.  A controller that stops answering makes the plant say what it waits for and stop.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geometry_msgs.msg import PointStamped
+from sensor_msgs.msg import JointState
+
+from pprobot_interfaces.contract import END_EFFECTOR_PX, MOTOR_TORQUES, lockstep_qos
+from pprobot_model.experiment import load_experiment, run_experiment
+from pprobot_model.lockstep import SIM_EPOCH_NS
+
+pytestmark = pytest.mark.node
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
+PAPER = ROOT / 'config' / 'experiments' / 'paper.yaml'
+RUN_S = 2.5
+T_NS = 500_000
+
+
+def _experiment_file(tmp_path: Path) -> Path:
+    """paper.yaml with a 0.5 s warm-up, so a 2.5 s run scores the segment from 1.25 s."""
+    f = tmp_path / 'paper_short.yaml'
+    text = PAPER.read_text()
+    assert text.count('warmup_s: 5.0') == 1
+    f.write_text(text.replace('warmup_s: 5.0', 'warmup_s: 0.5'))
+    return f
+
+
+def _run_graph(env, tmp_path, *args, timeout_s=240.0):
+    argv = ['bash', str(SCRIPT), '--lockstep', '--domain-id', env['ROS_DOMAIN_ID'],
+            '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60', *args]
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+        pytest.fail(f'run_graph.sh did not end in {timeout_s} s:\n{out.decode(errors="replace")}')
+    return proc.returncode, out.decode(errors='replace')
+
+
+@pytest.fixture
+def busy_cores():
+    """Two processes spinning at normal priority: both cores busy while they run."""
+    procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'], start_new_session=True)
+             for _ in range(2)]
+    yield procs
+    for p in procs:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+def _compare(tmp_path, exp_file, bag):
+    from pprobot_tools.report import make_report, read_series
+    report, _ = make_report(bag, tmp_path / 'report', [ROOT / 'config' / 'rig.yaml'], warmup_s=0.5)
+    setup = load_experiment(exp_file, ROOT / 'config').replace(vision='rendered')
+    offline = run_experiment(setup, duration_s=RUN_S)
+    keys = [k for k in offline.metrics if k != 'per_segment']
+    assert report['segments'] >= 1
+    for key in keys:
+        a, b = report[key], offline.metrics[key]
+        if b is None or a is None:
+            assert a == b, key
+        else:
+            assert abs(a - b) <= 1e-9, (key, a, b)
+    for sa, sb in zip(report['per_segment'], offline.metrics['per_segment'], strict=True):
+        for key, b in sb.items():
+            assert (sa[key] == b) if b is None or isinstance(b, str) else abs(sa[key] - b) <= 1e-9
+    s = read_series(bag)
+    n = int(round(RUN_S / 0.0005))
+    # every tick of simulated time is in the bag and its torque is the offline one (a tick the
+    # plant sent again on a loaded machine is answered again: the same torque, the same stamp)
+    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
+    tau = np.asarray(s.tau_nm)
+    assert sorted(set(ticks.tolist())) == list(range(n))
+    for k, row in zip(ticks, tau):
+        assert np.array_equal(row, offline.tau_nm[k]), k
+    gt_ticks = sorted(((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS).tolist())
+    assert gt_ticks == list(range(1, n + 1))
+    return report
+
+
+def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_experiment(
+        ros_env, ros_probe, tmp_path):
+    exp = _experiment_file(tmp_path)
+    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
+                         '--record', str(tmp_path / 'bag'))
+    assert rc == 0, out
+    assert 'real-time factor' in out
+    _compare(tmp_path, exp, tmp_path / 'bag')
+    # the lockstep bag plays back: every measured pixel, with its simulated-time stamp
+    probe = ros_probe()
+    points = probe.collect(PointStamped, END_EFFECTOR_PX, lockstep_qos())
+    play = subprocess.run([str(Path(sys.executable).parent / 'pprobot'), 'play', str(tmp_path / 'bag'),
+                           '--topics', END_EFFECTOR_PX, '--rate', '4'], env=ros_env,
+                          capture_output=True, timeout=120)
+    assert play.returncode == 0, play.stderr.decode(errors='replace')
+    n = int(round(RUN_S / 0.005))
+    assert probe.wait_for_messages(points, n, timeout_s=10), len(points)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in points]
+    assert stamps == [SIM_EPOCH_NS + 5_000_000 * j for j in range(n)]
+
+
+def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_experiment(
+        ros_env, tmp_path, busy_cores):
+    exp = _experiment_file(tmp_path)
+    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
+                         '--record', str(tmp_path / 'bag'))
+    assert rc == 0, out
+    _compare(tmp_path, exp, tmp_path / 'bag')
+
+
+def test_given_a_controller_that_stops_answering_then_the_plant_says_what_it_waits_for_and_stops(
+        node_procs, ros_probe, tmp_path):
+    overlay = tmp_path / 'timeout.yaml'
+    overlay.write_text('/**/plant:\n  ros__parameters:\n    lockstep_timeout_s: 1.0\n'
+                       '    lockstep_on_timeout: stop\n/**/controller:\n  ros__parameters:\n'
+                       '    check_gains_at_start: false\n')
+    config = ROOT / 'config'
+    files = [config / f for f in ('rig.yaml', 'plant.yaml', 'controller.yaml', 'reference.yaml',
+                                  'vision.yaml', 'lockstep.yaml')] + [PAPER, overlay]
+    args = ['--ros-args'] + [x for f in files for x in ('--params-file', str(f))]
+    plant = node_procs(['plant_node', *args], name='plant')
+    node_procs(['tracker_node', *args], name='tracker')
+    node_procs(['reference_node', *args], name='reference')
+    controller = node_procs(['controller_node', *args], name='controller')
+    probe = ros_probe()
+    torques = probe.collect(JointState, MOTOR_TORQUES, lockstep_qos())
+    # the loop runs: the controller answers tick after tick
+    assert probe.wait_for_messages(torques, 200, timeout_s=60), node_procs.log(plant, 'stderr')
+    assert plant.poll() is None, node_procs.log(plant, 'stderr')
+    os.killpg(controller.pid, signal.SIGKILL)
+    assert plant.wait(timeout=30) == 1
+    text = node_procs.log(plant, 'stderr')
+    assert 'no answer for 1 s, waiting for motor_torques stamped' in text, text
+    assert 'stopping the run' in text
