@@ -136,11 +136,16 @@ def test_divergence_flag_and_singular_jacobian_flag(base):
 
 
 def test_reference_events_are_the_ticks_the_scalar_loop_reevaluates(base):
-    ticks, values = reference_events(base, 20000, 5e-4)
+    ticks, values, stamps = reference_events(base, 20000, 500_000)
     assert ticks[0] == 0 and np.all(np.diff(ticks) > 0)
     # square waves at 0.2 and 0.4 Hz change every 1.25 s = 2500 ticks
     assert list(ticks[:4]) == [0, 2500, 5000, 7500]
     assert values[0].tolist() == [80.0, 80.0] and values[1].tolist() == [80.0, 48.0]
+    assert stamps[1] - stamps[0] == 1_250_000_000
+    # a change between two ticks applies from the tick after it: 1/0.6 s = 3333.33 ticks
+    odd = base.replace(reference=dataclasses.replace(base.reference, frequency_hz=(0.3, 0.0)))
+    ticks, _, stamps = reference_events(odd, 10000, 500_000)
+    assert stamps[1] - stamps[0] == 1_666_666_667 and ticks[1] == 3334
 
 
 def test_bad_input_is_refused_naming_the_parameter(base):

@@ -31,9 +31,10 @@ from .control_law import SATURATIONS
 from .ensemble_dynamics import (COMMON_TIMING, LegArrays, PlantArrays, leg_geometry_arrays,
                                 quantise_array, rk4_substeps, unwrap_theta, wrap_array)
 from .experiment import ExperimentSetup
-from .metrics import compute_metrics
+from .lockstep import SIM_EPOCH_NS
+from .metrics import metrics_from_stamps
 from .plant import Plant
-from .reference import Reference
+from .reference import Reference, set_points
 
 __all__ = ['EnsembleOptions', 'EnsembleRun', 'run_ensemble', 'reference_events', 'FLAG_REASONS']
 
@@ -90,27 +91,24 @@ class EnsembleRun:
         return row
 
 
-def reference_events(setup: ExperimentSetup, n: int, T: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ticks at which ``run_experiment`` re-evaluates the reference, and the values it gets.
+def reference_events(setup: ExperimentSetup, n: int, T_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The set-points ``run_experiment`` feeds its controller over ``n`` ticks of ``T_ns`` [ns].
 
-    Returns ``(ticks (e,), values (e, 2) [px])``: the set-point is ``values[j]`` from tick
-    ``ticks[j]`` on.  The same test ``k T >= next_change`` as the scalar loop, so the same ticks.
+    Returns ``(ticks (e,), values (e, 2) [px], stamps (e,) [ns])``: the set-points of
+    :func:`~pprobot_model.reference.set_points` stamped before the run's end, each in force from
+    the first tick whose stamp ``SIM_EPOCH_NS + k T_ns`` reaches its own (integer nanoseconds,
+    as the lockstep inputs apply them).
     """
-    ref = Reference(setup.reference)
-    ticks, values = [], []
-    k = 0
-    while k < n:
-        tk = k * T
-        ticks.append(k)
-        values.append(ref.at(tk))
-        nc = ref.next_change_s(tk)
-        if not math.isfinite(nc):
+    horizon = SIM_EPOCH_NS + n * T_ns
+    ticks, values, stamps = [], [], []
+    for stamp, value in set_points(Reference(setup.reference), SIM_EPOCH_NS):
+        if stamps and stamp >= horizon:
             break
-        k2 = max(k + 1, int(math.ceil(nc / T)) - 2)
-        while k2 * T < nc:
-            k2 += 1
-        k = k2
-    return np.array(ticks, dtype=np.int64), np.array(values, dtype=float).reshape(-1, 2)
+        ticks.append(max(0, -(-(stamp - SIM_EPOCH_NS) // T_ns)))
+        values.append(value)
+        stamps.append(stamp)
+    return (np.array(ticks, dtype=np.int64), np.array(values, dtype=float).reshape(-1, 2),
+            np.array(stamps, dtype=np.int64))
 
 
 def _common(setups: Sequence[ExperimentSetup], name: str):
@@ -247,6 +245,10 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     setups = list(setups)
     if not setups:
         raise ValueError('setups: an ensemble needs at least one run')
+    for i, s in enumerate(setups):
+        if getattr(s, 'vision', 'projected') != 'projected':
+            raise ValueError(f'vision: the ensemble measures the projected image position only; run {i} has '
+                             f'{s.vision!r} (use run_experiment)')
     T, vision_period, vision_delay_s, abs_period, substeps = (_common(setups, n) for n in COMMON_TIMING)
     if duration_s is None:
         durations = {s.duration_s for s in setups}
@@ -268,10 +270,11 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     for i, s in enumerate(setups):
         if s.vision_noise_px > 0.0:
             R.noise_draws[:, :, i] = np.random.default_rng(s.seed).normal(0.0, s.vision_noise_px, (n_exp, 2))
-    events = [reference_events(s, n, T) for s in setups]
+    T_ns = int(round(T * 1e9))
+    events = [reference_events(s, n, T_ns) for s in setups]
     xr = np.array([ev[1][0] for ev in events]).T.copy()            # (2, N) current set-point
     by_tick: dict[int, list[tuple[int, np.ndarray]]] = {}
-    for i, (ticks, values) in enumerate(events):
+    for i, (ticks, values, _) in enumerate(events):
         for k, v in zip(ticks[1:], values[1:]):
             by_tick.setdefault(int(k), []).append((i, v))
     coulomb = R.P.uses_coulomb
@@ -414,13 +417,11 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     if progress is not None:
         progress(n, n)
 
-    t = np.arange(n) * T
-    t_exp = np.arange(0, n, vision_every) * T
     runs = []
     for i, s in enumerate(setups):
         ne = int(end_tick[i])
         me = len(range(0, ne, vision_every))
-        ticks, values = events[i]
+        ticks, values, stamps = events[i]
         ref = values[np.searchsorted(ticks, np.arange(ne), side='right') - 1]
         Xm = X_log[:ne, :, i]
         rig = s.rig
@@ -432,14 +433,21 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         Xi_true = np.stack([kc * (c_ * dx - s_ * dy) + cx0, kc * (s_ * dx + c_ * dy) + cy0], axis=1)
         meas = meas_log[:me, :, i]
         min_sin, stops, faults, peak = final[i]
-        metrics = compute_metrics(t[:ne], ref, t[:ne] + T, Xi_true, t_exp[:me], meas,
-                                  t[:1], peak[None, :], warmup_s=s.warmup_s)
+        # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps
+        tick_ns = SIM_EPOCH_NS + np.arange(ne, dtype=np.int64) * T_ns
+        end_ns = SIM_EPOCH_NS + ne * T_ns
+        in_run = stamps < end_ns
+        in_run[0] = True
+        exp_ns = SIM_EPOCH_NS + np.arange(0, ne, vision_every, dtype=np.int64) * T_ns
+        metrics = metrics_from_stamps(SIM_EPOCH_NS, end_ns, stamps[in_run], values[in_run], tick_ns + T_ns,
+                                      Xi_true, exp_ns, meas, tick_ns[:1], peak[None, :], warmup_s=s.warmup_s)
+        metrics.pop('analysis_end_s', None)
         metrics.update(min_abs_sin_alpha=min_sin, stops=stops, faults=faults)
         series = {}
         if options.record:
-            series = dict(t_s=t[:ne] + T, X_m=Xm.copy(), Xi_true_px=Xi_true, Xi_ref_px=ref,
+            series = dict(t_s=(tick_ns + T_ns - SIM_EPOCH_NS) / 1e9, X_m=Xm.copy(), Xi_true_px=Xi_true, Xi_ref_px=ref,
                           Xi_used_px=used_log[:ne, :, i].copy(), tau_nm=tau_log[:ne, :, i].copy(),
-                          integral_px_s=integ_log[:ne, :, i].copy(), t_exposure_s=t_exp[:me],
+                          integral_px_s=integ_log[:ne, :, i].copy(), t_exposure_s=(exp_ns - SIM_EPOCH_NS) / 1e9,
                           Xi_meas_px=meas.copy())
         flagged = reason[i] is not None
         runs.append(EnsembleRun(i, metrics, not flagged, reason[i], float(ne * T) if flagged else None,
