@@ -7,6 +7,12 @@ Sub-commands, offline (no ROS needed):
   pictures (``robot.png``, ``robot.gif``: :mod:`pprobot_tools.robot_pictures`), prints the
   metrics.
 - ``pprobot check-gains [--config FILE]``: Proposition 2 (eq. 47-48) for the configured gains.
+- ``pprobot sweep --config FILE [--set|--grid|--random NODE:NAME=...] --out DIR``: many runs as
+  ensembles, locally or on Dask (:mod:`pprobot_tools.sweep`); ``--set NODE:NAME=VALUE`` also
+  applies to ``pprobot experiment`` (:mod:`pprobot_tools.overrides`).
+- ``pprobot study gains --out DIR [--quick]``: the simulated stable region over (K_P, K_D) and
+  K_I, with and without the joint viscous friction, against Proposition 2
+  (:mod:`pprobot_tools.study_gains`).
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
 - ``pprobot export BAG --out FILE.parquet|.csv``: one table per topic (stamps, fields by name,
@@ -75,7 +81,9 @@ def cmd_experiment(a) -> int:
 
     from .plots import plot_errors, plot_positions, plot_torques
 
-    setup = load_experiment(a.config, a.config_dir)
+    from .overrides import apply_overrides, overrides_from_text
+
+    setup = apply_overrides(load_experiment(a.config, a.config_dir), overrides_from_text(a.set))
     if a.duration is not None:
         if not a.duration > 0:
             raise ValueError('--duration must be > 0 s')
@@ -85,7 +93,7 @@ def cmd_experiment(a) -> int:
     result = run_experiment(setup)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = _clean(dict(result.as_dict(), config=str(a.config), files=list(setup.files)))
+    metrics = _clean(dict(result.as_dict(), config=str(a.config), files=list(setup.files), set=list(a.set)))
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     name = Path(a.config).stem
     # as in the paper: the measured (vision) positions, one per exposure, and the errors from them
@@ -161,7 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
                         'rendered (the image through the graph\'s tracker, as a lockstep graph '
                         'computes); default: the file\'s experiment section, else projected')
     e.add_argument('--out', required=True, help='output folder for metrics.json and plots')
+    e.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
+                   help='override a parameter-file value, e.g. controller:gains.kp[1]=0.3 '
+                   '(NODE: rig, controller, reference, experiment)')
     e.set_defaults(func=cmd_experiment)
+    from . import sweep
+    sw = sub.add_parser('sweep', help='many offline runs over parameter-file names, as ensembles (local or Dask)')
+    sweep.add_arguments(sw, str(cfg_dir / 'experiments' / 'paper.yaml'))
+    sw.set_defaults(func=sweep.cmd_sweep)
+    from . import study_gains
+    st = sub.add_parser('study', help='research studies built on sweeps')
+    st_sub = st.add_subparsers(dest='study', required=True)
+    sg = st_sub.add_parser('gains', help='simulated stable region over (K_P, K_D) and K_I against Proposition 2')
+    study_gains.add_arguments(sg, str(cfg_dir / 'experiments' / 'paper.yaml'))
+    sg.set_defaults(func=study_gains.cmd_study_gains)
     g = sub.add_parser('check-gains', help='Proposition 2 (eq. 47-48) for the configured gains')
     g.add_argument('--config', default=str(cfg_dir / 'experiments' / 'paper.yaml'))
     g.add_argument('--config-dir', default=None)
