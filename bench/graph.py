@@ -27,7 +27,12 @@ stamps.  The figures (``bench/README.md`` says how to read each):
   its diagnostics windows, lost frames and rejected images;
 - ``recorder``: messages and drops (sequence-number gaps) per topic, from its closing summary;
 - ``closed_loop``: ``pprobot report`` metrics of the bag (steady-state error, settling, ...);
-- ``targets``: the issue 7 targets with the measured value and whether it holds.
+- ``targets``: the issue 7 targets with the measured value and whether it holds;
+- ``platform``: the empty 2 kHz SCHED_FIFO loop (``bench/platform.py --mode sleep``) run in the
+  same invocation just before and just after the graph (``--platform-duration`` s each), and
+  ``versus_platform``: the controller's overruns per 10^5 ticks as a ratio to the empty loop's
+  (target <= 1.5), its period deviation p99 minus the empty loop's (target <= 30 µs) and the
+  nodes' and recorder's CPU in cores (target <= 1.0).
 
 The domain is checked to be free first (no node appears on it within 1.5 s), and again during
 the run (a second publisher of ``joint_states`` aborts it).  Usage: ``.venv/bin/python
@@ -433,6 +438,80 @@ def node_params(specs) -> dict:
     return out
 
 
+# --- the platform's floor in the same run (issue 11 part 4) ---------------------------------------
+
+PLATFORM_TARGETS = {
+    'overruns_vs_empty_loop': 1.5,
+    'period_deviation_p99_excess_us': 30.0,
+    'cores_with_recorder': 1.0,
+}
+"""Real-time mode judged against the machine in the same run: the controller's overruns per
+10^5 ticks at most 1.5 x the empty loop's, its period deviation p99 at most the empty loop's
++ 30 µs, and the four nodes with the recorder on at most one core."""
+
+
+def empty_loop(duration_s: float, priority: int = 50) -> dict:
+    """``bench/platform.py --mode sleep``: the empty 2 kHz loop at the nodes' SCHED_FIFO
+    ``priority``, in a process of its own for ``duration_s``; its figures and the load average.
+
+    Raises RuntimeError when it fails.
+    """
+    argv = [sys.executable, str(BENCH / 'platform.py'), '--mode', 'sleep',
+            '--duration', str(duration_s), '--priority', str(priority)]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 60.0)
+    if proc.returncode != 0:
+        raise RuntimeError(f'platform.py exited {proc.returncode}: {proc.stderr[-1000:]}')
+    out = json.loads(proc.stdout)
+    loop = out['sleep']
+    return {'scheduling': out['scheduling'], 'ticks': loop['ticks'],
+            'periods_gt_1ms': loop['periods_gt_1ms'],
+            'overruns_per_1e5_ticks': loop['periods_gt_1ms_per_1e5'],
+            'period_deviation_us': loop['period_deviation_us'],
+            'steal_percent': loop['steal_percent'],
+            'load_avg': out['machine'].get('load_avg_before')}
+
+
+def platform_floor(before: dict, after: dict) -> dict:
+    """The empty loop's figures over both runs: overruns pooled (all gaps / all periods), period
+    deviation p99 as the mean of the two runs' medians of 1 s windows' p99 (the controller's
+    statistic)."""
+    ticks = before['ticks'] + after['ticks']
+    gaps = before['periods_gt_1ms'] + after['periods_gt_1ms']
+    p99 = [r['period_deviation_us'].get('window_p99_median') for r in (before, after)]
+    p99 = [v for v in p99 if v is not None]
+    return {'before': before, 'after': after,
+            'overruns_per_1e5_ticks': round(1e5 * gaps / max(ticks, 1), 2),
+            'period_deviation_p99_us': round(sum(p99) / len(p99), 1) if p99 else None}
+
+
+def versus_platform(loop: dict, cpu: dict, floor: dict) -> dict:
+    """The controller's loop figures as ratios to the empty loop of the same run, and the CPU of
+    the nodes with the recorder, each with its target (:data:`PLATFORM_TARGETS`)."""
+    overruns = loop.get('overruns_per_1e5_ticks')
+    p99 = loop.get('period_deviation_us', {}).get('p99')
+    f_over, f_p99 = floor['overruns_per_1e5_ticks'], floor['period_deviation_p99_us']
+    ratio = None
+    holds_over = None
+    if overruns is not None:
+        ratio = round(overruns / f_over, 2) if f_over > 0 else (0.0 if overruns == 0 else None)
+        holds_over = overruns <= PLATFORM_TARGETS['overruns_vs_empty_loop'] * f_over
+    excess = round(p99 - f_p99, 1) if p99 is not None and f_p99 is not None else None
+    cores = round(cpu['with_recorder'] / 100.0, 3)
+    return {
+        'overruns_vs_empty_loop': {
+            'value': ratio, 'controller': overruns, 'empty_loop': f_over,
+            'target': f'<= {PLATFORM_TARGETS["overruns_vs_empty_loop"]:g}', 'holds': holds_over},
+        'period_deviation_p99_excess_us': {
+            'value': excess, 'controller': p99, 'empty_loop': f_p99,
+            'target': f'<= {PLATFORM_TARGETS["period_deviation_p99_excess_us"]:g}',
+            'holds': None if excess is None else
+            excess <= PLATFORM_TARGETS['period_deviation_p99_excess_us']},
+        'cores_with_recorder': {
+            'value': cores, 'target': f'<= {PLATFORM_TARGETS["cores_with_recorder"]:g}',
+            'holds': cores <= PLATFORM_TARGETS['cores_with_recorder']},
+    }
+
+
 def measure(args) -> dict:
     """One run of the graph; the JSON object (see the module doc)."""
     from pprobot_model.experiment import load_experiment
@@ -543,6 +622,9 @@ def main(argv=None) -> int:
     parser.add_argument('--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
                         help='a node parameter (-p) for one run, e.g. controller:busy_wait_s:=5e-05 '
                              '(repeatable; a value the node\'s parameter file sets needs a file)')
+    parser.add_argument('--platform-duration', type=float, default=10.0,
+                        help='the empty 2 kHz loop (bench/platform.py) before and after the graph, '
+                             'each this long; 0: not run [s]')
     args = parser.parse_args(argv)
     node_params(args.param)                 # a bad spec stops here
     try:
@@ -554,8 +636,14 @@ def main(argv=None) -> int:
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
               'domain_id': args.domain_id, 'machine': machine.figures}
     try:
+        before = empty_loop(args.platform_duration) if args.platform_duration > 0 else None
         result.update(measure(args))
-    except (RuntimeError, OSError) as exc:
+        if before is not None:
+            floor = platform_floor(before, empty_loop(args.platform_duration))
+            result['platform'] = floor
+            result['versus_platform'] = versus_platform(
+                result['controller_loop'], result['cpu_percent'], floor)
+    except (RuntimeError, OSError, ValueError) as exc:
         result['error'] = str(exc)
         print(json.dumps(result, indent=2))
         return 2

@@ -18,7 +18,8 @@ dynamics, no rendering.  Its ``cpu_percent`` (all threads) is what rclpy and the
 plant before it computes anything: the plant node's CPU minus it is the simulation's share.
 
 Per mode: ``lateness_us`` (wake-up minus deadline: p50, p99, p99_9, max), ``period_deviation_us``
-(``|period - 0.5 ms|``, as the controller reports it), ``periods_gt_1ms`` and
+(``|period - 0.5 ms|``: p50, p99, p99_9, max over the run, and ``window_p99_median``, the median
+of each 1 s window's p99, as the controller's diagnostics report it), ``periods_gt_1ms`` and
 ``periods_gt_1ms_per_1e5`` (what the graph bench counts as overruns), the longest gaps
 (``worst_gaps``: time into the run [s], length [µs]), ``cpu_percent`` of the loop and
 ``steal_percent``: the hypervisor's steal time over the run, in % of all CPUs.  Run it on a
@@ -177,7 +178,13 @@ def run(duration_s: float, spin_ns: int, work=None) -> dict:
                 'p99_9': round(percentile(values, 99.9) * 1e-3, 1),
                 'max': round(values[-1] * 1e-3, 1)}
 
-    return {'ticks': len(late), 'lateness_us': pct(late), 'period_deviation_us': pct(dev),
+    deviation = pct(dev)
+    # as the controller reports it: the median over 1 s windows of each window's p99
+    per_s = int(round(1e9 / PERIOD_NS))
+    windows = [sorted(dev[i:i + per_s]) for i in range(0, len(dev) - per_s + 1, per_s)]
+    deviation['window_p99_median'] = round(
+        percentile(sorted(percentile(w, 99) for w in windows), 50) * 1e-3, 1) if windows else None
+    return {'ticks': len(late), 'lateness_us': pct(late), 'period_deviation_us': deviation,
             'periods_gt_1ms': len(gaps),
             'periods_gt_1ms_per_1e5': round(1e5 * len(gaps) / max(len(dev), 1), 2),
             'worst_gaps': sorted(gaps, key=lambda g: -g[1])[:5],
