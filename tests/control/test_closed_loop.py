@@ -19,7 +19,7 @@ import pytest
 from pprobot_model.camera import project
 from pprobot_model.rig import Rig
 
-pytestmark = pytest.mark.node
+pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'

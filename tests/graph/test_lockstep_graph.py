@@ -27,7 +27,7 @@ from pprobot_interfaces.contract import END_EFFECTOR_PX, MOTOR_TORQUES, lockstep
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS
 
-pytestmark = pytest.mark.node
+pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'

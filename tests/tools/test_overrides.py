@@ -1,0 +1,58 @@
+"""NODE:NAME[i]=VALUE overrides of parameter-file names (pprobot sweep / experiment --set)."""
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pprobot_model.ensemble import run_ensemble
+from pprobot_model.experiment import load_experiment, run_experiment
+from pprobot_model.params import ParameterError
+from pprobot_tools.overrides import apply_overrides, overrides_from_text, parse_name
+from pprobot_tools.sweep import METRIC_COLUMNS, plan_sweep, run_sweep
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / 'config/experiments/paper.yaml'
+PPROBOT = Path(sys.executable).parent / 'pprobot'
+
+
+def run(*args):
+    return subprocess.run([str(PPROBOT), *args], capture_output=True, text=True, timeout=300,
+                          env={'PATH': '/usr/bin:/bin', 'CI': 'true'})
+
+
+@pytest.fixture(scope='module')
+def base():
+    return load_experiment(PAPER).replace(warmup_s=0.5)
+
+
+def test_an_element_a_whole_array_and_the_rig_section(base):
+    s = apply_overrides(base, overrides_from_text(['controller:gains.kp[1]=0.3']))
+    assert s.controller.kp == (0.22, 0.3) and s.controller.ki == base.controller.ki
+    s = apply_overrides(base, overrides_from_text(['controller:gains.ki=0', 'experiment:seed=4',
+                                                   'reference:amplitude_px=[10, 12]']))
+    assert s.controller.ki == (0.0, 0.0) and s.seed == 4 and s.reference.amplitude_px == (10.0, 12.0)
+    # rig: is the /** section: the controller's copy of camera.rotation_rad follows it
+    s = apply_overrides(base, overrides_from_text(['rig:camera.rotation_rad=0.1']))
+    assert s.rig['camera.rotation_rad'] == 0.1 and s.controller.rotation_rad == 0.1
+    assert base.rig['camera.rotation_rad'] == 0.0          # the original is untouched
+
+
+def test_unknown_or_bad_names_are_refused_with_the_nearest_valid_ones(base):
+    with pytest.raises(ParameterError, match='controller:gains.kp'):
+        parse_name('controller:gains.kpp')
+    with pytest.raises(ParameterError, match='rig:camera.rotation_rad'):
+        parse_name('rig:camera.rotaton_rad')
+    with pytest.raises(ParameterError, match='out of range'):
+        parse_name('controller:gains.kp[2]')
+    with pytest.raises(ParameterError, match='not an array'):
+        parse_name('experiment:seed[0]')
+    with pytest.raises(ParameterError, match='gains.kd'):
+        apply_overrides(base, overrides_from_text(['controller:gains.kd=-1']))
+    proc = run('sweep', '--config', str(PAPER), '--grid', 'controler:gains.kp=0.1:0.3:2', '--out', '/nonexistent/x')
+    assert proc.returncode == 2 and 'controller:gains.kp' in proc.stderr, proc.stderr
+    proc = run('experiment', '--config', str(PAPER), '--set', 'rig:frction.active_viscous_nms=0', '--out', '/nonexistent/x')
+    assert proc.returncode == 2 and 'rig:friction.active_viscous_nms' in proc.stderr, proc.stderr
