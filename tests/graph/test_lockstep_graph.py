@@ -117,7 +117,8 @@ def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_exp
     probe = ros_probe()
     points = probe.collect(PointStamped, END_EFFECTOR_PX, lockstep_qos())
     play = subprocess.run([str(Path(sys.executable).parent / 'pprobot'), 'play', str(tmp_path / 'bag'),
-                           '--topics', END_EFFECTOR_PX, '--rate', '4'], env=ros_env,
+                           '--topics', END_EFFECTOR_PX, '--rate', '4', '--delay', '1', '--wait', '30'],
+                          env=ros_env,
                           capture_output=True, timeout=120)
     assert play.returncode == 0, play.stderr.decode(errors='replace')
     n = int(round(RUN_S / 0.005))
