@@ -1,27 +1,21 @@
 """NODE:NAME[i]=VALUE overrides of parameter-file names (pprobot sweep / experiment --set)."""
-import csv
-import json
-import math
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from pprobot_model.ensemble import run_ensemble
-from pprobot_model.experiment import load_experiment, run_experiment
+from pprobot_model.experiment import load_experiment
 from pprobot_model.params import ParameterError
 from pprobot_tools.overrides import apply_overrides, overrides_from_text, parse_name
-from pprobot_tools.sweep import METRIC_COLUMNS, plan_sweep, run_sweep
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / 'config/experiments/paper.yaml'
-PPROBOT = Path(sys.executable).parent / 'pprobot'
+PAPER = Path(__file__).resolve().parents[2] / 'config/experiments/paper.yaml'
 
 
 def run(*args):
-    return subprocess.run([str(PPROBOT), *args], capture_output=True, text=True, timeout=300,
-                          env={'PATH': '/usr/bin:/bin', 'CI': 'true'})
+    """The ``pprobot`` command of this environment, as CI runs it."""
+    return subprocess.run([str(Path(sys.executable).parent / 'pprobot'), *args], capture_output=True,
+                          text=True, timeout=300, env={'PATH': '/usr/bin:/bin', 'CI': 'true'})
 
 
 @pytest.fixture(scope='module')

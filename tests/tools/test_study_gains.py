@@ -1,27 +1,8 @@
 """pprobot study gains: the simulated stable region of (K_P, K_D) and K_I against Proposition 2."""
 import csv
-import json
-import math
-import subprocess
-import sys
 from pathlib import Path
 
-import pytest
-
-from pprobot_model.ensemble import run_ensemble
-from pprobot_model.experiment import load_experiment, run_experiment
-from pprobot_model.params import ParameterError
-from pprobot_tools.overrides import apply_overrides, overrides_from_text, parse_name
-from pprobot_tools.sweep import METRIC_COLUMNS, plan_sweep, run_sweep
-
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / 'config/experiments/paper.yaml'
-PPROBOT = Path(sys.executable).parent / 'pprobot'
-
-
-def run(*args):
-    return subprocess.run([str(PPROBOT), *args], capture_output=True, text=True, timeout=300,
-                          env={'PATH': '/usr/bin:/bin', 'CI': 'true'})
+PAPER = Path(__file__).resolve().parents[2] / 'config/experiments/paper.yaml'
 
 
 def test_study_gains_maps_stability_against_proposition_2(tmp_path, monkeypatch):
