@@ -105,14 +105,20 @@ def _compare(tmp_path, exp_file, bag):
     return report
 
 
-def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_experiment(
-        ros_env, ros_probe, tmp_path):
+def _record_and_compare(ros_env, tmp_path) -> str:
+    """A recorded lockstep run of the short paper experiment, compared with the offline one;
+    returns run_graph.sh's output."""
     exp = _experiment_file(tmp_path)
     rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
                          '--record', str(tmp_path / 'bag'))
     assert rc == 0, out
-    assert 'real-time factor' in out
     _compare(tmp_path, exp, tmp_path / 'bag')
+    return out
+
+
+def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_experiment(
+        ros_env, ros_probe, tmp_path):
+    assert 'real-time factor' in _record_and_compare(ros_env, tmp_path)
     # the lockstep bag plays back: every measured pixel, with its simulated-time stamp
     probe = ros_probe()
     points = probe.collect(PointStamped, END_EFFECTOR_PX, lockstep_qos())
@@ -129,11 +135,7 @@ def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_exp
 
 def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_experiment(
         ros_env, tmp_path, busy_cores):
-    exp = _experiment_file(tmp_path)
-    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
-                         '--record', str(tmp_path / 'bag'))
-    assert rc == 0, out
-    _compare(tmp_path, exp, tmp_path / 'bag')
+    _record_and_compare(ros_env, tmp_path)
 
 
 def test_given_a_controller_that_stops_answering_then_the_plant_says_what_it_waits_for_and_stops(

@@ -220,7 +220,6 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     X, Xi_ref, Xi_used, tau_log, integ = [], [], [], [], []
     nan2 = (math.nan, math.nan)
     exposures, meas = [], []
-    faults = 0
     min_sin = math.inf
     horizon = SIM_EPOCH_NS + n * T_ns
     for k in range(n):
@@ -236,10 +235,7 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
             th_abs, al_abs = plant.absolute_encoders()
             inputs.offer_absolute(th_abs, al_abs, now)
             min_sin = min(min_sin, min(abs(math.sin(a)) for a in plant.alpha()))
-            singular = core.counters['singular_samples']
         _, tau = inputs.step()
-        if flags & ABSOLUTE and core.counters['singular_samples'] > singular:
-            faults += 1
         clock.feed(tau)
         clock.end_tick()
         state = plant.state
@@ -282,4 +278,4 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     modes = {m[len('ticks_'):]: v for m, v in core.counters.items() if m.startswith('ticks_')}
     return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ,
                             (exposures - SIM_EPOCH_NS) / 1e9, meas, min_sin, plant.stop_count,
-                            faults, metrics, modes)
+                            core.counters['singular_samples'], metrics, modes)

@@ -151,8 +151,8 @@ class LockstepInputs:
         item = (stamp_ns, (float(Xi_ref_px[0]), float(Xi_ref_px[1])))
         if self.last_tick is not None and stamp_ns <= self.stamp_ns(self.last_tick):
             self.counters['late_references'] += 1
-        i = bisect.bisect_right([s for s, _ in self._refs], stamp_ns)
-        self._refs.insert(i, item)
+        # after any held one of the same stamp: of two, the later one offered wins
+        bisect.insort_right(self._refs, item, key=lambda ref: ref[0])
 
     # --- the tick -------------------------------------------------------------------------------
     def missing(self, k: int | None = None) -> str:
