@@ -28,8 +28,6 @@ from pathlib import Path
 
 from benchproc import Machine  # bench/ is on sys.path
 
-# then off it: bench/platform.py would shadow the standard library's platform, which mcap imports
-sys.path[:] = [p for p in sys.path if Path(p or '.').resolve() != Path(__file__).resolve().parent]
 
 BIN = Path(sys.executable).parent
 

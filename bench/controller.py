@@ -56,6 +56,7 @@ VENV_BIN = Path(sys.executable).parent
 ACCEPT_RATE_HZ = 1995.0
 
 _FEEDER = r'''
+from pprobot_interfaces.realtime import sleep_until
 import math, sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -80,8 +81,7 @@ try:
         due, now = t0 + k * T, time.monotonic_ns()
         if now >= end:
             break
-        if due > now:
-            time.sleep((due - now) * 1e-9)
+        sleep_until(due)
         stamp = ros0 + k * T
         a = 1e-3 * math.sin(k * 0.001)
         theta = (TH[0] + a, TH[1] - a, TH[2] + a)
@@ -135,10 +135,10 @@ def _node(exe: str, *files, params=()):
 
 def _point_from_cdr(raw: bytes) -> tuple[int, float, float]:
     """(stamp ns, x, y) of a serialized geometry_msgs/PointStamped, read as the controller reads
-    it (:func:`pprobot_control.controller_node.parse_point_stamped`)."""
-    from pprobot_control.controller_node import parse_point_stamped
+    it (:func:`pprobot_interfaces.cdr.read_point_stamped`)."""
+    from pprobot_interfaces.cdr import read_point_stamped
 
-    m = parse_point_stamped(raw)
+    m = read_point_stamped(raw)
     return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m.point.x, m.point.y
 
 

@@ -28,7 +28,7 @@ stamps.  The figures (``bench/README.md`` says how to read each):
 - ``recorder``: messages and drops (sequence-number gaps) per topic, from its closing summary;
 - ``closed_loop``: ``pprobot report`` metrics of the bag (steady-state error, settling, ...);
 - ``targets``: the issue 7 targets with the measured value and whether it holds;
-- ``platform``: the empty 2 kHz SCHED_FIFO loop (``bench/platform.py --mode sleep``) run in the
+- ``platform``: the empty 2 kHz SCHED_FIFO loop (``bench/floor.py --mode sleep``) run in the
   same invocation just before and just after the graph (``--platform-duration`` s each), and
   ``versus_platform``: the controller's overruns per 10^5 ticks as a ratio to the empty loop's
   (target <= 1.5), its period deviation p99 minus the empty loop's (target <= 30 µs) and the
@@ -94,8 +94,8 @@ def _stamp_of_cdr(raw: bytes) -> int:
 
 def joint_state_values(raw: bytes, field: int) -> tuple[float, ...]:
     """``position`` (0), ``velocity`` (1) or ``effort`` (2) of a serialized JointState, read as
-    the controller reads it (:meth:`pprobot_control.controller_node.RawJointState.parse`)."""
-    from pprobot_control.controller_node import RawJointState
+    the controller reads it (:meth:`pprobot_interfaces.cdr.RawJointState.parse`)."""
+    from pprobot_interfaces.cdr import RawJointState
 
     m = RawJointState.parse(raw)
     return (m.position, m.velocity, m.effort)[field]
@@ -451,16 +451,16 @@ PLATFORM_TARGETS = {
 
 
 def empty_loop(duration_s: float, priority: int = 50) -> dict:
-    """``bench/platform.py --mode sleep``: the empty 2 kHz loop at the nodes' SCHED_FIFO
+    """``bench/floor.py --mode sleep``: the empty 2 kHz loop at the nodes' SCHED_FIFO
     ``priority``, in a process of its own for ``duration_s``; its figures and the load average.
 
     Raises RuntimeError when it fails.
     """
-    argv = [sys.executable, str(BENCH / 'platform.py'), '--mode', 'sleep',
+    argv = [sys.executable, str(BENCH / 'floor.py'), '--mode', 'sleep',
             '--duration', str(duration_s), '--priority', str(priority)]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 60.0)
     if proc.returncode != 0:
-        raise RuntimeError(f'platform.py exited {proc.returncode}: {proc.stderr[-1000:]}')
+        raise RuntimeError(f'floor.py exited {proc.returncode}: {proc.stderr[-1000:]}')
     out = json.loads(proc.stdout)
     loop = out['sleep']
     return {'scheduling': out['scheduling'], 'ticks': loop['ticks'],
@@ -623,7 +623,7 @@ def main(argv=None) -> int:
                         help='a node parameter (-p) for one run, e.g. controller:busy_wait_s:=5e-05 '
                              '(repeatable; a value the node\'s parameter file sets needs a file)')
     parser.add_argument('--platform-duration', type=float, default=10.0,
-                        help='the empty 2 kHz loop (bench/platform.py) before and after the graph, '
+                        help='the empty 2 kHz loop (bench/floor.py) before and after the graph, '
                              'each this long; 0: not run [s]')
     args = parser.parse_args(argv)
     node_params(args.param)                 # a bad spec stops here

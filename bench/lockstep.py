@@ -28,20 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchproc import Machine  # bench/ is on sys.path
+
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
-# bench/ is this script's folder, first on sys.path: its platform.py would shadow the standard
-# library's platform (which matplotlib imports, for the report's plots)
-sys.path[:] = [p for p in sys.path if Path(p or '.').resolve() != BENCH]
-sys.modules.pop('platform', None)
-
-
-def _benchproc():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location('benchproc', BENCH / 'benchproc.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 T_NS = 500_000
@@ -96,7 +86,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     exp = ROOT / 'config' / 'experiments' / f'{a.experiment}.yaml'
     domain = a.domain_id if a.domain_id is not None else 150 + os.getpid() % 60
-    machine = _benchproc().Machine()
+    machine = Machine()
     with tempfile.TemporaryDirectory(prefix='pprobot-lockstep-') as tmp:
         tmp = Path(tmp)
         bag = tmp / 'bag'

@@ -48,6 +48,7 @@ ACCEPT = {'joint_states': (1990.0, None), 'camera_image': (198.0, 202.0),
           'joint_states_absolute': (1000.0 / 15.0 - 1.0, 1000.0 / 15.0 + 1.0)}
 
 _TORQUE_PUBLISHER = r'''
+from pprobot_interfaces.realtime import sleep_until
 import sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -64,9 +65,7 @@ end = deadline + int(float(sys.argv[1]) * 1e9)
 try:
     while deadline < end:
         deadline += period
-        remaining = deadline - time.monotonic_ns()
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
+        sleep_until(deadline)
         pub.publish(fill_joint_state(msg, clock.now().nanoseconds, effort=(0.0, 0.0, 0.0)))
 except KeyboardInterrupt:
     pass

@@ -53,6 +53,7 @@ TARGETS = {'tracker_p99_us': 100.0, 'rms_noiseless_px': 0.05, 'rms_noise_sigma2_
 EXECUTORS = ('events', 'single_threaded')
 
 _CAMERA = r'''
+from pprobot_interfaces.realtime import sleep_until
 import json, math, sys, time
 import rclpy
 from rclpy.node import Node
@@ -79,9 +80,7 @@ next_ns = time.monotonic_ns()
 end_ns = next_ns + int(duration_s * 1e9)
 try:
     while next_ns < end_ns:
-        remaining = next_ns - time.monotonic_ns()
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
+        sleep_until(next_ns)
         stamp = time.time_ns()
         pub.publish(fill_image(msg, frames[len(stamps) % len(frames)], stamp))
         stamps.append(stamp)

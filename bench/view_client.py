@@ -9,21 +9,17 @@ to FILE.  It stands for a person watching in Foxglove, so the viewer is measured
 """
 from __future__ import annotations
 
-import os
 import sys
 
-# bench/ has a platform.py: started as a script, this folder would shadow the standard library's
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or '.') != _HERE]
 
-import argparse  # noqa: E402
-import asyncio  # noqa: E402
-import json  # noqa: E402
-import signal  # noqa: E402
-import struct  # noqa: E402
-import time  # noqa: E402
+import argparse
+import asyncio
+import json
+import signal
+import struct
+import time
 
-import websockets  # noqa: E402
+import websockets
 
 
 async def watch(port: int, stop: asyncio.Event, save_markers: str | None) -> dict:

@@ -16,7 +16,7 @@
 # steady_state_error_px <= 0.6, the mcap reader agrees with rosbags and, with --lockstep, the
 # bag holds every tick (2000 per simulated second on the 2 kHz streams). In real time a stream
 # under 99.5 % of rate x duration prints a WARNING naming the stream, the machine's steal and
-# load and the empty 2 kHz loop's figures (bench/platform.py, run then), and suggests --lockstep;
+# load and the empty 2 kHz loop's figures (bench/floor.py, run then), and suggests --lockstep;
 # with --strict it fails the demo instead.
 #
 # Needs: what scripts/setup.sh needs (python3 >= 3.11, PyPI), GNU coreutils, 2 free cores for
@@ -100,7 +100,7 @@ else:
         try:
             with open(floor, 'w') as f:
                 subprocess.run([os.environ['DEMO_PYTHON'], os.path.join(os.environ['DEMO_ROOT'],
-                                'bench', 'platform.py'), '--duration', '3', '--mode', 'sleep'],
+                                'bench', 'floor.py'), '--duration', '3', '--mode', 'sleep'],
                                stdout=f, check=True, timeout=60)
             sleep = json.load(open(floor))['sleep']
             empty = (f'the empty 2 kHz loop just now: {sleep["periods_gt_1ms_per_1e5"]:.0f} periods '

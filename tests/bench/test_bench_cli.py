@@ -30,7 +30,7 @@ def test_help_exits_0(script):
 
 
 def test_platform_prints_the_floor_of_an_empty_loop():
-    proc = subprocess.run([sys.executable, str(BENCH / 'platform.py'), '--duration', '0.5',
+    proc = subprocess.run([sys.executable, str(BENCH / 'floor.py'), '--duration', '0.5',
                            '--priority', '0'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

@@ -9,7 +9,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
@@ -22,12 +21,7 @@ from pprobot_interfaces import (
     JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, command_qos, diagnostics_qos,
     latched_qos, make_joint_state, pixel_to_point, sensor_qos,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from rclpy.serialization import deserialize_message, serialize_message
 
-from pprobot_control.controller_node import RawJointState, RawTorques, parse_point_stamped
-from pprobot_interfaces import MessageRejected, check_stamp, joint_state_to_array, point_to_pixel
 from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
 
 
@@ -38,101 +32,6 @@ ALPHA = (-1.2, -1.3, -1.1)
 XI = (60.0, 70.0)                 # px, measured
 REF = (64.0, 64.0)                # px, reference
 L = 0.15
-
-
-# --- the raw CDR reader and writer (no DDS) --------------------------------------------------
-
-names = st.lists(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=9),
-                 min_size=0, max_size=7, unique=True)
-floats = st.floats(allow_nan=True, allow_infinity=True)
-
-
-@settings(max_examples=200, deadline=None)
-@given(frame=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=9), joint_names=names,
-       data=st.data(), sec=st.integers(0, 2**31 - 1), nanosec=st.integers(0, 10**9 - 1))
-def test_raw_joint_state_reads_what_rclpy_serializes(frame, joint_names, data, sec, nanosec):
-    n = len(joint_names)
-    msg = JointState(name=joint_names)
-    msg.header.frame_id = frame
-    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-    for field in ('position', 'velocity', 'effort'):
-        k = data.draw(st.sampled_from([0, n, n + 1]))
-        setattr(msg, field, data.draw(st.lists(floats, min_size=k, max_size=k)))
-    parsed = RawJointState.parse(serialize_message(msg))
-    assert (parsed.header.stamp.sec, parsed.header.stamp.nanosec) == (sec, nanosec)
-    assert parsed.name == joint_names
-    for field in ('position', 'velocity', 'effort'):
-        np.testing.assert_array_equal(np.array(getattr(parsed, field)), np.array(getattr(msg, field)))
-
-
-def test_raw_joint_state_gives_the_contract_its_rejections():
-    msg = make_joint_state(5, ('theta2', 'theta1', 'x', 'theta3'), position=(2.0, 1.0, 9.0, 3.0))
-    parsed = RawJointState.parse(serialize_message(msg))
-    assert joint_state_to_array(parsed, ACTIVE_JOINTS).tolist() == [1.0, 2.0, 3.0]
-    assert check_stamp(parsed.header.stamp) == 5
-    msg.position = [1.0, 2.0]
-    with pytest.raises(MessageRejected) as info:
-        joint_state_to_array(RawJointState.parse(serialize_message(msg)), ACTIVE_JOINTS)
-    assert info.value.reason == 'wrong_length'
-    with pytest.raises(MessageRejected) as info:
-        RawJointState.parse(serialize_message(msg)[:40])
-    assert info.value.reason == 'wrong_length'
-
-
-def test_raw_joint_state_fast_path_reads_and_rejects_like_the_full_parse():
-    reader = RawJointState(ACTIVE_JOINTS)
-    rng = np.random.default_rng(0)
-    for k in range(50):
-        theta = tuple(rng.normal(0.0, 2.0, 3))
-        raw = serialize_message(make_joint_state(10**18 + k, ACTIVE_JOINTS, position=theta))
-        assert reader.read(raw) == (list(theta), 10**18 + k)
-    assert reader.fast == 49 and reader.slow == 1
-    for position, stamp, reason in (((math.nan, 0.0, 0.0), 7, 'non_finite'),
-                                    ((0.0, math.inf, 0.0), 7, 'non_finite'),
-                                    ((0.0, 0.0, 0.0), 0, 'bad_stamp')):
-        with pytest.raises(MessageRejected) as info:
-            reader.read(serialize_message(make_joint_state(stamp, ACTIVE_JOINTS, position=position)))
-        assert info.value.reason == reason
-    other = make_joint_state(9, ('theta3', 'theta2', 'theta1'), position=(3.0, 2.0, 1.0))
-    assert reader.read(serialize_message(other)) == ([1.0, 2.0, 3.0], 9)
-
-
-@settings(max_examples=100, deadline=None)
-@given(frame=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=17),
-       x=floats, y=floats, z=floats, sec=st.integers(0, 2**31 - 1))
-def test_parse_point_stamped_reads_what_rclpy_serializes(frame, x, y, z, sec):
-    msg = PointStamped()
-    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame, sec, 123
-    msg.point.x, msg.point.y, msg.point.z = x, y, z
-    m = parse_point_stamped(serialize_message(msg))
-    assert m.header.frame_id == frame and (m.header.stamp.sec, m.header.stamp.nanosec) == (sec, 123)
-    np.testing.assert_array_equal([m.point.x, m.point.y, m.point.z], [x, y, z])
-
-
-def test_parse_point_stamped_gives_the_contract_its_rejections():
-    good = pixel_to_point((12.5, 7.0), 42, CAMERA_FRAME)
-    assert point_to_pixel(parse_point_stamped(serialize_message(good)), CAMERA_FRAME).tolist() == [12.5, 7.0]
-    for msg, reason in ((pixel_to_point((math.nan, 7.0), 42, CAMERA_FRAME), 'non_finite'),
-                        (pixel_to_point((1.0, 7.0), 42, 'elsewhere'), 'wrong_frame')):
-        with pytest.raises(MessageRejected) as info:
-            point_to_pixel(parse_point_stamped(serialize_message(msg)), CAMERA_FRAME)
-        assert info.value.reason == reason
-    with pytest.raises(MessageRejected) as info:
-        parse_point_stamped(serialize_message(good)[:30])
-    assert info.value.reason == 'wrong_length'
-
-
-def test_raw_torques_are_the_bytes_rclpy_would_send():
-    raw = RawTorques()
-    for stamp, tau in ((1, (0.0, 0.0, 0.0)), (1_797_000_000_123_456_789, (0.5, -1.25, 2.5e-7))):
-        expected = serialize_message(make_joint_state(stamp, ACTIVE_JOINTS, effort=tau))
-        got = raw.fill(stamp, tau)
-        # bytes 17-19 align the names after the empty frame_id ('\0' at 16): CDR padding, which
-        # rclpy's serializer leaves as whatever the buffer held (seen to differ between calls)
-        assert len(got) == len(expected)
-        assert got[:17] == expected[:17] and got[20:] == expected[20:]
-        msg = deserialize_message(raw.fill(stamp, tau), JointState)
-        assert tuple(msg.effort) == tau and list(msg.name) == list(ACTIVE_JOINTS)
 
 
 # --- the node in its own process ----------------------------------------------------------

@@ -22,7 +22,7 @@ from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from pprobot_control.controller_node import RawJointState, parse_point_stamped
+from pprobot_interfaces.cdr import RawJointState, read_point_stamped
 from pprobot_interfaces import MessageRejected
 from pprobot_interfaces.realtime import PolledCallbackGroup
 
@@ -56,8 +56,8 @@ def stamp_of_cdr(raw: bytes) -> int:
 
 def point_of_cdr(raw: bytes) -> tuple[float, float]:
     """``(point.x, point.y)`` of a serialized ``geometry_msgs/PointStamped`` (the controller's
-    reader, :func:`pprobot_control.controller_node.parse_point_stamped`)."""
-    point = parse_point_stamped(raw).point
+    reader, :func:`pprobot_interfaces.cdr.read_point_stamped`)."""
+    point = read_point_stamped(raw).point
     return point.x, point.y
 
 

@@ -100,7 +100,7 @@ def test_topic_spec_is_immutable():
 
 
 def test_package_exports_exactly_its_modules_public_names():
-    assert pi.__all__ == contract.__all__ + pi.conversions.__all__
+    assert pi.__all__ == contract.__all__ + [n for m in pi.WIRE_MODULES for n in m.__all__]
     assert len(set(pi.__all__)) == len(pi.__all__)
     for name in pi.__all__:
         assert hasattr(pi, name), name

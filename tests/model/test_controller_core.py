@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from pprobot_model.controller_core import (CORE_DEFAULTS, DAMPING, FAULT, MODES, RUNNING,
                                              WAITING, ControllerCore, CoreConfig)
-from pprobot_control.pacing import DeadlineClock
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.params import ParameterError, merge_params_files
 from pprobot_model.plant import Plant
@@ -411,52 +410,9 @@ def test_reset_goes_back_to_waiting():
 
 # --- DeadlineClock ---------------------------------------------------------------------------
 
-class FakeClock:
-    def __init__(self):
-        self.now = 0
-        self.sleeps = []
-
-    def __call__(self):
-        return self.now
-
-    def sleep(self, s):
-        self.sleeps.append(s)
-        self.now += int(round(s * 1e9))
-
-
-def test_deadline_clock_sleeps_to_absolute_deadlines_without_drift():
-    fc = FakeClock()
-    dc = DeadlineClock(T_NS, clock=fc, sleep=fc.sleep)
-    dc.start()
-    assert dc.wait() == 1 and dc.tick == 0 and fc.sleeps == []   # tick 0 is due at start
-    for j in range(1, 6):
-        fc.now += 100_000                  # the tick's work
-        assert dc.wait() == 1
-        assert dc.tick == j and fc.now == j * T_NS and dc.deadline_ns == j * T_NS
-
-
-def test_deadline_clock_skips_missed_ticks_and_resumes_on_the_grid():
-    fc = FakeClock()
-    dc = DeadlineClock(T_NS, clock=fc, sleep=fc.sleep)
-    dc.start()
-    dc.wait()
-    fc.now += 1_700_000                    # a 1.7 ms stall: ticks 1, 2 and 3 have passed
-    assert dc.wait() == 3                  # runs tick 3 now, skipping 1 and 2
-    assert dc.tick == 3 and dc.lateness_ns == 200_000 and dc.skipped == 2 and dc.late_ticks == 1
-    fc.now += 100_000
-    assert dc.wait() == 1 and fc.now == 4 * T_NS
-
-
-def test_deadline_clock_rejects_a_bad_period():
-    with pytest.raises(ValueError):
-        DeadlineClock(0)
-    with pytest.raises(ValueError):
-        DeadlineClock(T_NS, busy_wait_ns=T_NS)
-
-
 # --- ROS-free ----------------------------------------------------------------------------------
 
-def test_the_core_and_the_pacing_import_without_ros():
+def test_the_core_imports_without_ros():
     code = '''
 import sys, importlib.abc
 class Block(importlib.abc.MetaPathFinder):
@@ -465,7 +421,7 @@ class Block(importlib.abc.MetaPathFinder):
                                   'diagnostic_msgs', 'builtin_interfaces', 'pprobot_interfaces'):
             raise ImportError('blocked: ' + name)
 sys.meta_path.insert(0, Block())
-import pprobot_model.controller_core, pprobot_control.pacing
+import pprobot_model.controller_core
 print('ok')
 '''
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)

@@ -7,7 +7,6 @@ so a slow test process does not distort what it measures.  Rates are checked gen
 """
 import math
 import os
-import random
 import statistics
 import time
 from pathlib import Path
@@ -18,18 +17,17 @@ from geometry_msgs.msg import PointStamped
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 
 from pprobot_interfaces import (
     ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, GROUND_TRUTH,
     IMAGE_ENCODING, JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, PLANT_NODE,
-    ROBOT_FRAME, MessageRejected, command_qos, diagnostic_name, diagnostics_qos,
-    joint_state_to_array, make_joint_state, ns_to_stamp, position_to_point, stamp_to_ns,
+    ROBOT_FRAME, command_qos, diagnostic_name, diagnostics_qos, ns_to_stamp,
+    stamp_to_ns,
 )
 from pprobot_model import Rig
-from pprobot_sim.plant_node import RawTemplate, _set_point, _set_position, effort_from_cdr
 
 pytestmark = pytest.mark.node
 
@@ -136,58 +134,6 @@ class Plant:
         """Publish a motor_torques message as given (no validation: bad ones too)."""
         self.torques.publish(JointState(header=Header(stamp=ns_to_stamp(time.time_ns())),
                                         name=list(names), effort=list(effort)))
-
-
-# --- serialization fast paths (no node process) --------------------------------------------------
-
-def test_given_rclpy_serialized_torques_then_the_fast_path_agrees_with_the_conversions():
-    rnd = random.Random(7)
-    fast = 0
-    for _ in range(600):
-        names, effort = list(ACTIVE_JOINTS), [rnd.uniform(-2.0, 2.0) for _ in range(3)]
-        kind = rnd.randrange(7)
-        if kind == 1:
-            names = ['theta2', 'theta1', 'theta3']
-        elif kind == 2:
-            effort = effort[:2]
-        elif kind == 3:
-            names, effort = names + ['alpha1'], effort + [0.5]
-        elif kind == 4:
-            names = ['theta1', 'theta1', 'theta3']
-        elif kind == 5:
-            effort[rnd.randrange(3)] = rnd.choice([math.nan, math.inf])
-        msg = JointState(name=names, effort=effort,
-                         position=[rnd.random() for _ in range(rnd.choice([0, 1, 3, 5]))],
-                         velocity=[rnd.random() for _ in range(rnd.choice([0, 2, 3]))])
-        msg.header.frame_id = 'f' * rnd.randrange(10)
-        msg.header.stamp = ns_to_stamp(rnd.randrange(2**31 * 10**9))
-        try:
-            expected = tuple(joint_state_to_array(msg, ACTIVE_JOINTS, 'effort'))
-        except MessageRejected:
-            expected = None
-        got = effort_from_cdr(serialize_message(msg))
-        if kind in (0, 6):                     # canonical: the fast path reads it
-            assert got == expected
-            fast += 1
-        elif got is not None:                  # otherwise only the same values, or nothing
-            assert expected is None or got == expected
-            if expected is None:               # names and length right, values not finite
-                assert not all(map(math.isfinite, got))
-    assert fast > 100
-    assert effort_from_cdr(b'\x00\x01\x00\x00\x01') is None          # truncated
-
-
-def test_given_raw_templates_then_they_deserialize_to_the_filled_messages():
-    joints = RawTemplate(make_joint_state(0, ALL_JOINTS, position=(0.0,) * 6), _set_position, 6)
-    values = (0.1, -0.2, 3.0, -3.1, 1e-9, 2.5)
-    msg = deserialize_message(joints.fill(1_797_000_123_456_789_012, values), JointState)
-    assert stamp_to_ns(msg.header.stamp) == 1_797_000_123_456_789_012
-    assert tuple(msg.name) == ALL_JOINTS and tuple(msg.position) == values
-    assert len(msg.velocity) == len(msg.effort) == 0
-    truth = RawTemplate(position_to_point((0.0, 0.0), 0), _set_point, 3)
-    point = deserialize_message(truth.fill(5_000_000_001, (0.01, -0.02, 0.0)), PointStamped)
-    assert (point.point.x, point.point.y, point.point.z) == (0.01, -0.02, 0.0)
-    assert point.header.frame_id == ROBOT_FRAME and stamp_to_ns(point.header.stamp) == 5_000_000_001
 
 
 # --- streams ---------------------------------------------------------------------------------------

@@ -155,9 +155,9 @@ def test_given_a_bag_of_cut_messages_when_played_then_subscribers_read_them_as_b
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from pprobot_control.controller_node import RawJointState
+    from pprobot_interfaces.cdr import RawJointState
     from pprobot_interfaces.contract import ACTIVE_JOINTS, JOINT_STATES, sensor_qos
-    from pprobot_interfaces.conversions import make_joint_state
+    from pprobot_interfaces import make_joint_state
 
     spec = TOPICS[JOINT_STATES]
     msgtype = msgtype_of(spec.msg_type)

@@ -15,7 +15,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from pprobot_interfaces.contract import ACTIVE_JOINTS, ALL_JOINTS, CAMERA_IMAGE, DIAGNOSTICS, \
     GROUND_TRUTH, JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, TOPICS
-from pprobot_interfaces.conversions import array_to_image, diagnostic_name, \
+from pprobot_interfaces import array_to_image, diagnostic_name, \
     make_diagnostic_array, make_diagnostic_status, make_joint_state, position_to_point
 from pprobot_model.camera import MarkerRenderer
 from pprobot_model.params import merge_params_files

@@ -11,7 +11,7 @@ from sensor_msgs.msg import JointState
 
 from pprobot_interfaces.contract import ACTIVE_JOINTS, GROUND_TRUTH, JOINT_STATES, TOPICS, \
     sensor_qos
-from pprobot_interfaces.conversions import make_joint_state, position_to_point
+from pprobot_interfaces import make_joint_state, position_to_point
 from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
 
 pytestmark = pytest.mark.node

@@ -12,7 +12,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from pprobot_interfaces.contract import CAMERA_IMAGE, END_EFFECTOR_PX, TOPICS, sensor_qos
-from pprobot_interfaces.conversions import array_to_image
+from pprobot_interfaces import array_to_image
 from pprobot_model.camera import MarkerRenderer
 from pprobot_model.params import merge_params_files
 from pprobot_model.rig import Rig

@@ -14,7 +14,7 @@ from rclpy.serialization import serialize_message
 
 from pprobot_interfaces.contract import ACTIVE_JOINTS, CONTROLLER_NODE, DIAGNOSTICS, \
     END_EFFECTOR_PX, GROUND_TRUTH, MOTOR_TORQUES, REFERENCE_PX, TOPICS
-from pprobot_interfaces.conversions import diagnostic_name, make_diagnostic_array, \
+from pprobot_interfaces import diagnostic_name, make_diagnostic_array, \
     make_diagnostic_status, make_joint_state, pixel_to_point, position_to_point
 from pprobot_model.metrics import reference_changes
 from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag

@@ -70,7 +70,7 @@ def test_bag_images_at_picks_the_latest_image_before_each_instant(tmp_path):
     from rclpy.serialization import serialize_message
 
     from pprobot_interfaces.contract import CAMERA_IMAGE, TOPICS
-    from pprobot_interfaces.conversions import array_to_image
+    from pprobot_interfaces import array_to_image
     from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
 
     bag = tmp_path / 'bag'

@@ -8,7 +8,7 @@ import pytest
 from rclpy.serialization import deserialize_message
 
 from pprobot_interfaces.contract import TOPICS
-from pprobot_interfaces.conversions import image_to_array, point_to_pixel, stamp_to_ns
+from pprobot_interfaces import image_to_array, point_to_pixel, stamp_to_ns
 from pprobot_tools.synthetic import _PERIOD_TICKS, TICK_S, template_messages
 
 

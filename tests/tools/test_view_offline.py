@@ -15,7 +15,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import MarkerArray
 
 from pprobot_interfaces.contract import ALL_JOINTS, END_EFFECTOR_PX, JOINT_STATES_ABSOLUTE, TOPICS
-from pprobot_interfaces.conversions import make_joint_state, pixel_to_point
+from pprobot_interfaces import make_joint_state, pixel_to_point
 from pprobot_model import Rig, fk, ik, passive_angles
 from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
 from pprobot_tools.robot_markers import marker_points

@@ -15,7 +15,7 @@ from pprobot_interfaces.contract import (
     CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, END_EFFECTOR_PX, TRACKER_NODE, diagnostics_qos,
     sensor_qos,
 )
-from pprobot_interfaces.conversions import array_to_image, diagnostic_name, stamp_to_ns
+from pprobot_interfaces import array_to_image, diagnostic_name, stamp_to_ns
 from pprobot_model.camera import MarkerRenderer
 from pprobot_model.rig import Rig
 

@@ -40,15 +40,13 @@ import math
 import sys
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from sensor_msgs.msg import JointState
 
+from pprobot_interfaces.node_main import run_spinning_node
 from pprobot_interfaces import (
     CAMERA_FRAME, DIAGNOSTICS, MOTOR_TORQUES, NAMESPACE, REFERENCE_NODE, REFERENCE_PX,
     command_qos, diagnostic_name, diagnostics_qos, fill_point,
@@ -283,30 +281,10 @@ def main(args=None) -> int:
     """Entry point of ``reference_node``; returns the exit code.
 
     Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM); 2 when the arguments or a
-    parameter are bad, with ``reference: <why>`` on stderr.
+    parameter are bad, with ``reference: <why>`` on stderr
+    (:func:`~pprobot_interfaces.node_main.run_spinning_node`).
     """
-    try:
-        rclpy.init(args=args)
-    except _rclpy.RCLError as exc:     # e.g. a parameter file that does not parse
-        print(f'{REFERENCE_NODE}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    try:
-        node = ReferenceNode()
-    except ParameterError as exc:
-        print(f'{REFERENCE_NODE}: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    try:
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_spinning_node(REFERENCE_NODE, ReferenceNode, args)
 
 
 if __name__ == '__main__':

@@ -3,7 +3,7 @@
 One piece of code for the three drivers of the plant: the offline experiment
 (:func:`pprobot_model.experiment.run_experiment` steps it in a loop), the lockstep plant node
 (it steps when the controller's torque for the tick has arrived) and the real-time plant node
-(it steps on wall-clock deadlines, :class:`pprobot_sim.rig_clock.Pacer`).
+(it steps on wall-clock deadlines, :class:`pprobot_interfaces.realtime.pacers.Pacer`).
 
 The rig runs on one master clock of period ``T = timing.control_period_s`` (0.5 ms).  Tick ``k``
 covers ``[k T, (k + 1) T)``; at its start
@@ -29,6 +29,8 @@ after the exposure (or at the exposure tick for a latency under one tick) so tha
 ~0.25 ms render never shares a tick with the absolute encoders, whose ticks are exposure ticks.
 """
 from __future__ import annotations
+
+import math
 
 import time
 from collections import deque
@@ -173,6 +175,11 @@ class PlantConfig:
         """Check every field against its spec; raises :class:`ParameterError`."""
         for spec in PLANT_PARAMS:
             spec.validate(getattr(self, spec.name))
+
+    def last_tick(self, period_s: float) -> float:
+        """The tick count after which ``stop_after_s`` ends a run of period ``period_s`` [s]
+        (inf: never)."""
+        return _ticks(self.stop_after_s, period_s) if self.stop_after_s > 0.0 else math.inf
 
 
 def _ticks(duration_s: float, period_s: float) -> int:

@@ -88,6 +88,23 @@ class GainCheck:
     def cond48_holds(self) -> bool:
         return self.cond48_lhs > self.cond48_rhs
 
+    def report(self, config: ControllerConfig) -> str:
+        """One line with both conditions, their numbers and verdicts, for the gains of ``config``
+        (what the controller node logs at start and says in /diagnostics)."""
+        b = self.bounds
+        verdict = lambda ok: 'holds' if ok else 'FAILS'   # noqa: E731
+        text = (f'Proposition 2 for K_P = {config.kp}, K_I = {config.ki}, K_D = {config.kd} over '
+                f'{b.points} points of the field of view (|sin alpha| >= {b.min_abs_sin_alpha:g}): '
+                f'eq. 47 lambda_min(K_D) = {self.cond47_lhs:.4g} > lambda_max(M) + k_C2 = '
+                f'{b.lambda_max_M:.4g} + {self.k_C2:.4g} = {self.cond47_rhs:.4g} kg: '
+                f'{verdict(self.cond47_holds)}; eq. 48 lambda_min(K_P) = {self.cond48_lhs:.4g} > '
+                f'lambda_max(K_I) + 2 lambda_max(M)/(eta h) = {max(config.ki):.4g} + '
+                f'{self.cond48_rhs - max(config.ki):.4g} = {self.cond48_rhs:.4g}: '
+                f'{verdict(self.cond48_holds)}')
+        if self.notes:
+            text += ' (' + ' '.join(self.notes) + ')'
+        return text
+
     def as_dict(self) -> dict:
         return {
             'lambda_max_M_kg': self.bounds.lambda_max_M, 'lambda_min_M_kg': self.bounds.lambda_min_M,

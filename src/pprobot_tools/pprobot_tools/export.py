@@ -159,7 +159,7 @@ class TopicTable:
         return row
 
     def _image_row(self, msg) -> dict:
-        from pprobot_interfaces.conversions import MessageRejected, image_to_array
+        from pprobot_interfaces import MessageRejected, image_to_array
 
         try:
             pixels = image_to_array(msg, width=int(msg.width), height=int(msg.height))

@@ -125,12 +125,14 @@ class Player:
         """Play (all passes); returns what was published.  Closes the bag and the node."""
         import numpy as np
 
+        from pprobot_interfaces.realtime.scheduling import set_timer_slack_ns
+
         published = {t: 0 for t in self.publishers}
         late_ns = []
         passes = 0
-        self._tight_timer_slack()
+        set_timer_slack_ns(1000)       # sleeps end closer to the deadlines (Linux default 50 µs)
         try:
-            self._sleep_until(time.monotonic() + self.delay_s)
+            self._sleep_until(time.monotonic_ns() + int(self.delay_s * 1e9))
             deadline = time.monotonic() + self.wait_s
             while not self._stop and time.monotonic() < deadline and not any(
                     p.get_subscription_count() for p in self.publishers.values()):
@@ -140,7 +142,7 @@ class Player:
                 wall0 = time.monotonic_ns()
                 for conn, t_ns, data in self.reader.messages(self.connections, start=self.start_ns):
                     deadline = wall0 + int((t_ns - self.start_ns) / self.rate)
-                    self._sleep_until(deadline / 1e9)
+                    self._sleep_until(deadline)
                     if self._stop:
                         break
                     late_ns.append(time.monotonic_ns() - deadline)
@@ -155,21 +157,10 @@ class Player:
                          float(np.percentile(late, 50)) if late.size else float('nan'),
                          float(np.percentile(late, 99)) if late.size else float('nan'), passes)
 
-    @staticmethod
-    def _tight_timer_slack() -> None:
-        """Timer slack 1 µs (Linux default 50 µs): sleeps end closer to the deadlines."""
-        try:
-            import ctypes
-            ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
-        except (OSError, AttributeError):
-            pass
-
-    def _sleep_until(self, t_s: float) -> None:
-        while not self._stop:
-            remaining = t_s - time.monotonic()
-            if remaining <= 0:
-                return
-            time.sleep(min(remaining, 0.1))
+    def _sleep_until(self, deadline_ns: int) -> None:
+        """Wait for monotonic ``deadline_ns`` [ns], or until :meth:`stop`."""
+        from pprobot_interfaces.realtime.scheduling import sleep_until
+        sleep_until(deadline_ns, stopped=lambda: self._stop, max_sleep_s=0.1)
 
     def close(self) -> None:
         """Close the bag, destroy the node, shut the context down (idempotent)."""

@@ -282,6 +282,8 @@ class Recorder:
         """
         import gc
 
+        from pprobot_interfaces.realtime.scheduling import sleep_until
+
         gc.collect()
         gc.freeze()                            # start-up objects never scanned again
         t_start = time.monotonic()
@@ -310,9 +312,8 @@ class Recorder:
                     self._print_progress(now - t_start)
                     next_progress += self.progress_s
                 next_tick += POLL_PERIOD_S
-                delay = next_tick - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                if next_tick > time.monotonic():
+                    sleep_until(int(next_tick * 1e9))
                 else:
                     next_tick = time.monotonic()   # behind: drain again at once, no catch-up burst
             self._drain()

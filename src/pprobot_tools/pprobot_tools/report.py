@@ -146,7 +146,7 @@ def loop_start_ns(diagnostics) -> int | None:
     stamp [ns]), or None.  Exact where the bag's own first torque is not: a recorder that
     discovered the controller late misses the first torques, never the later diagnostics."""
     from pprobot_interfaces.contract import CONTROLLER_NODE
-    from pprobot_interfaces.conversions import diagnostic_name
+    from pprobot_interfaces import diagnostic_name
 
     name = diagnostic_name(CONTROLLER_NODE, 'loop')
     found = []

@@ -29,7 +29,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from pprobot_interfaces.contract import ROBOT_FRAME
-from pprobot_interfaces.conversions import ns_to_stamp
+from pprobot_interfaces import ns_to_stamp
 
 __all__ = ['COLOURS', 'LINK_WIDTH_M', 'JOINT_DIAMETER_M', 'make_marker_array', 'marker_geometry',
            'MarkerArrayWriter', 'marker_points', 'plot_marker_array']

@@ -24,23 +24,18 @@ warnings); the node keeps running.  A bad parameter at start prints
 """
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from pprobot_interfaces.node_main import run_spinning_node
 from pprobot_interfaces import (
     ACTIVE_JOINTS, DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES, JOINT_STATES_ABSOLUTE, NAMESPACE,
     PASSIVE_JOINTS, REFERENCE_PX, MessageRejected, RejectCounter, diagnostic_name,
@@ -51,7 +46,7 @@ from pprobot_interfaces.parameters import declare_and_read
 from pprobot_interfaces.realtime import PolledCallbackGroup
 from pprobot_model.kinematics import fk
 from pprobot_model.mechanism import DEFAULT_CAMERA_HEIGHT_M, mechanism_drawing
-from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.params import ParamSpec
 from pprobot_model.rig import RIG_PARAMS, Rig
 
 from .robot_markers import MarkerArrayWriter
@@ -203,37 +198,9 @@ class RobotMarkersNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``robot_markers_node``; 0 after a normal shutdown, 2 on bad parameters.
-
-    SIGINT and SIGTERM end the spin between two callbacks (rclpy's own handler would raise
-    KeyboardInterrupt inside one, possibly in the middle of a message conversion).
-    """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except _rclpy.RCLError as exc:
-        print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    try:
-        node = RobotMarkersNode()
-    except ParameterError as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    executor = SingleThreadedExecutor()
-    try:
-        executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Entry point of ``robot_markers_node``; 0 after a normal shutdown, 2 on bad parameters
+    (:func:`~pprobot_interfaces.node_main.run_spinning_node`)."""
+    return run_spinning_node(NODE_NAME, RobotMarkersNode, args)
 
 
 if __name__ == '__main__':

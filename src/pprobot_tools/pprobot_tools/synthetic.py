@@ -29,7 +29,7 @@ def template_messages() -> dict:
     from pprobot_interfaces.contract import ACTIVE_JOINTS, ALL_JOINTS, CAMERA_IMAGE, \
         DIAGNOSTICS, END_EFFECTOR_PX, GROUND_TRUTH, JOINT_STATES, JOINT_STATES_ABSOLUTE, \
         MOTOR_TORQUES, REFERENCE_PX
-    from pprobot_interfaces.conversions import array_to_image, diagnostic_name, \
+    from pprobot_interfaces import array_to_image, diagnostic_name, \
         make_diagnostic_array, make_diagnostic_status, make_joint_state, pixel_to_point, \
         position_to_point
 

@@ -30,26 +30,24 @@ import math
 import sys
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from pprobot_interfaces.node_main import run_spinning_node
 from pprobot_interfaces.contract import (
     CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, END_EFFECTOR_PX, NAMESPACE, TRACKER_NODE,
     diagnostics_qos, stream_qos,
 )
-from pprobot_interfaces.conversions import (
+from pprobot_interfaces import (
     MessageRejected, RejectCounter, check_stamp, diagnostic_name, fill_point, image_to_array,
     make_diagnostic_array, make_diagnostic_status,
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
-from pprobot_model.params import ParameterError, ParamSpec
-from pprobot_model.timing import LoopStats
+from pprobot_model.params import ParamSpec
+from pprobot_interfaces.realtime import LoopStats
 
 from .tracker import LOST_REASONS, TRACKER_PARAMS, MarkerTracker, TrackerConfig
 
@@ -237,36 +235,13 @@ def main(args=None) -> int:
 
     Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM or an external
     ``rclpy.shutdown``); 2 when the arguments or a parameter are bad (unreadable parameter
-    file, value of the wrong kind or out of range), with ``tracker: <why>`` on stderr.
+    file, value of the wrong kind or out of range), with ``tracker: <why>`` on stderr
+    (:func:`~pprobot_interfaces.node_main.run_spinning_node`, with the executor of the node's
+    ``executor`` parameter).
     """
-    try:
-        rclpy.init(args=args)
-    except _rclpy.RCLError as exc:  # e.g. a parameter file that does not parse
-        print(f'{TRACKER_NODE}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = executor = None
-    code = 0
-    try:
-        node = TrackerNode()
-        executor = _make_executor(node.executor_kind)
-        executor.add_node(node)
-        # not executor.spin(): with the rclpy 7.1.6 wheels EventsExecutor.spin() busy-loops
-        # at 100 % CPU without running any callback, while spin_once(timeout) works; the same
-        # loop serves both executors (SingleThreadedExecutor.spin() is this loop)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
-    except (ParameterError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        print(f'{TRACKER_NODE}: {exc}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_spinning_node(TRACKER_NODE, TrackerNode, args,
+                             make_executor=lambda node: _make_executor(node.executor_kind),
+                             spin_timeout_s=_SPIN_TIMEOUT_S)
 
 
 if __name__ == '__main__':

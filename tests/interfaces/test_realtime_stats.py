@@ -1,10 +1,10 @@
-"""Loop statistics of the real-time nodes: percentiles and the ring buffer."""
+"""Loop statistics of the real-time nodes (pprobot_interfaces.realtime.stats): percentiles and the ring buffer."""
 
 import math
 
 import pytest
 
-from pprobot_model.timing import LoopStats, percentile
+from pprobot_interfaces.realtime.stats import LoopStats, percentile
 
 
 @pytest.mark.parametrize('values, q, expected', [

@@ -35,12 +35,13 @@ import sys
 import time
 
 from benchproc import Machine, StealWindow  # bench/ is on sys.path
-from pprobot_model.timing import percentile, set_timer_slack_ns, sleep_until
+from pprobot_interfaces.realtime import percentile, set_timer_slack_ns, sleep_until
 
 PERIOD_NS = 500_000
 
 
 _PEER = r'''
+from pprobot_interfaces.realtime import sleep_until
 import sys, time, rclpy
 from rclpy.node import Node
 from geometry_msgs.msg import PointStamped
@@ -59,9 +60,7 @@ deadline = time.monotonic_ns()
 end = deadline + int(float(sys.argv[1]) * 1e9)
 while deadline < end:
     deadline += 500_000
-    remaining = deadline - time.monotonic_ns()
-    if remaining > 0:
-        time.sleep(remaining * 1e-9)
+    sleep_until(deadline)
     pub.publish(raw)
     for sub in subs:
         while sub.handle.take_message(JointState, True) is not None:
@@ -87,7 +86,7 @@ class PlantIO:
                                         JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES,
                                         NAMESPACE, command_qos, make_image_buffer,
                                         make_joint_state, position_to_point, sensor_qos)
-        from pprobot_interfaces.realtime import RawTemplate
+        from pprobot_interfaces.cdr import RawTemplate
 
         domain = 141 + os.getpid() % 9             # free of the tests (1-100) and other benches
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')

@@ -1,0 +1,89 @@
+"""The OS calls of the real-time loops: timer slack, SCHED_FIFO, and the absolute-deadline wait.
+
+Every loop of the project that keeps a deadline (the plant's and the controller's pacers, the
+recorder, the player, the benches) waits with :func:`sleep_until`; the nodes' loop threads set
+their timer slack with :func:`set_timer_slack_ns` and ask for SCHED_FIFO with
+:func:`set_realtime_priority` (:func:`apply_realtime_priority` logs a refusal).
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import time
+from typing import Callable
+
+__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'apply_realtime_priority', 'sleep_until']
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack_ns(slack_ns: int) -> bool:
+    """Set the calling thread's Linux timer slack [ns] (``prctl(PR_SET_TIMERSLACK)``).
+
+    The default slack of 50 µs lets the kernel wake a sleeping thread up to 50 µs after its
+    deadline; a 2 kHz loop wants ~1 µs or less (on the project's machine 1 ns halves the median
+    oversleep of a 0.5 ms deadline and cuts its p99 from ~400 µs to ~90 µs).  Returns False
+    where the call is unavailable (non-Linux) or refused; the loop then still works, with the
+    default slack.
+    """
+    if slack_ns < 1:
+        raise ValueError(f'slack_ns must be >= 1, got {slack_ns}')
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(slack_ns)), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for the calling thread (0: back to normal scheduling).
+
+    Returns None on success, else why not (e.g. no CAP_SYS_NICE).  Only the calling thread
+    changes, and the threads it starts later inherit it: call it from the loop thread once the
+    others (the parameter services) exist, so they keep normal scheduling.
+    """
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+    return None
+
+
+def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
+                clock: Callable[[], int] = time.monotonic_ns,
+                sleep: Callable[[float], None] = time.sleep,
+                stopped: Callable[[], bool] | None = None, max_sleep_s: float = math.inf) -> int:
+    """Wait for ``deadline_ns`` on ``clock`` [ns]; returns the clock's reading at wake-up.
+
+    Sleeps until ``busy_wait_ns`` before the deadline (in sleeps of at most ``max_sleep_s``
+    [s], checking ``stopped()`` between two, for long waits that a stop must cut short), then
+    spins on the clock, so the result is >= ``deadline_ns`` unless ``stopped()`` became true.
+    A deadline already passed returns at once (one clock reading): what to do about the
+    lateness is the caller's policy.
+    """
+    now = clock()
+    while now < deadline_ns - busy_wait_ns:
+        if stopped is not None and stopped():
+            return now
+        sleep(min(deadline_ns - busy_wait_ns - now, max_sleep_s * 1e9) * 1e-9)
+        now = clock()
+    while now < deadline_ns:
+        now = clock()
+    return now
+
+
+def apply_realtime_priority(logger, priority: int) -> str | None:
+    """:func:`set_realtime_priority`, a refusal logged as a warning.
+
+    ``logger`` is a node's ``get_logger()``.  Returns None on success, else the reason of the
+    refusal (the loop then keeps its scheduling).
+    """
+    error = set_realtime_priority(priority)
+    if error is not None:
+        logger.warning(f'realtime_priority {priority} refused ({error}): '
+                       'the loop keeps its scheduling')
+    return error

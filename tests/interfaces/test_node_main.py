@@ -1,0 +1,147 @@
+"""The two shapes of a node's main() (pprobot_interfaces.node_main): exit codes, the parameter
+thread, signals."""
+
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from wirelib import ros_env
+
+
+# --- run_polled_node -------------------------------------------------------------------------------
+
+_CHILD = r'''
+import os, signal, sys, threading, time
+from rclpy.node import Node
+from pprobot_interfaces.node_main import run_polled_node
+from pprobot_model.params import ParameterError
+
+mode = sys.argv[1]
+
+class Fake(Node):
+    def __init__(self):
+        if mode == 'bad':
+            raise ParameterError('gains.kp', 'must be > 0')
+        super().__init__('fake')
+        self._stop = threading.Event()
+
+    def stop(self):
+        self._stop.set()
+
+    def run(self):
+        spinner = [t for t in threading.enumerate() if t.name == 'fake-parameters']
+        print('run', bool(spinner and spinner[0].daemon and spinner[0].is_alive()), flush=True)
+        print('stopped' if self._stop.wait(30) else 'timeout', flush=True)
+
+def before_run(node):
+    print('before', flush=True)
+    if mode == 'signal-early':
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.1)
+
+args = ['fake', '--ros-args', '--params-file', '/nonexistent/x.yaml'] if mode == 'badargs' else None
+code = run_polled_node('fake', Fake, args, before_run=before_run)
+print('exit', code, flush=True)
+sys.exit(code)
+'''
+
+
+def readline(proc, timeout_s=60.0) -> str:
+    """``proc.stdout.readline()`` that fails the test (and kills the child) after ``timeout_s``."""
+    out = []
+    reader = threading.Thread(target=lambda: out.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if reader.is_alive():
+        proc.kill()
+        pytest.fail(f'no line from the child within {timeout_s} s')
+    return out[0]
+
+
+def _child(mode):
+    return subprocess.Popen([sys.executable, '-c', _CHILD, mode], env=ros_env(), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_run_polled_node_exits_2_with_the_node_name_on_a_bad_parameter():
+    proc = _child('bad')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert 'fake: gains.kp: must be > 0' in err and 'before' not in out
+
+
+def test_run_polled_node_exits_2_when_rclpy_cannot_start():
+    proc = _child('badargs')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert 'fake: cannot start:' in err
+
+
+def test_run_polled_node_serves_parameters_in_a_thread_and_sigterm_stops_the_loop():
+    proc = _child('run')
+    try:
+        assert readline(proc).strip() == 'before'
+        assert readline(proc).strip() == 'run True'
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert out.split() == ['stopped', 'exit', '0']
+
+
+def test_run_polled_node_does_not_start_the_loop_after_a_signal_during_before_run():
+    proc = _child('signal-early')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert out.split() == ['before', 'exit', '0']
+
+
+# --- run_spinning_node -----------------------------------------------------------------------------
+
+_SPINNING = r'''
+import sys
+from rclpy.node import Node
+from pprobot_interfaces.node_main import run_spinning_node
+from pprobot_model.params import ParameterError
+
+mode = sys.argv[1]
+
+class Spinning(Node):
+    def __init__(self):
+        if mode == 'bad':
+            raise ParameterError('segments', 'must not be empty')
+        super().__init__('spinning')
+        self.create_timer(0.01, self.tick)
+        self.ticks = 0
+
+    def tick(self):
+        self.ticks += 1
+        if self.ticks == 5:
+            print('spinning', flush=True)
+
+print('exit', run_spinning_node('spinning', Spinning), flush=True)
+'''
+
+
+def test_run_spinning_node_runs_callbacks_until_sigterm_and_exits_0():
+    proc = subprocess.Popen([sys.executable, '-c', _SPINNING, 'run'], env=ros_env(), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert readline(proc).strip() == 'spinning'
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert out.split() == ['exit', '0'] and 'Traceback' not in err
+
+
+def test_run_spinning_node_exits_2_with_the_node_name_on_a_bad_parameter():
+    proc = subprocess.run([sys.executable, '-c', _SPINNING, 'bad'], env=ros_env(), text=True,
+                          capture_output=True, timeout=60)
+    assert proc.stdout.split() == ['exit', '2'], proc.stderr
+    assert 'spinning: segments: must not be empty' in proc.stderr
