@@ -9,7 +9,8 @@ import pytest
 
 from pprobot_model import RIG_PARAMS, ControllerConfig, ParameterError, ParamSpec, Rig
 from pprobot_model.control_law import CONTROLLER_PARAMS
-from pprobot_model.params import flatten, load_params_file, merge_params_files, validate_params
+from pprobot_model.params import (flatten, iter_sections, load_params_file, merge_params_files,
+                                  node_key_matches, read_params_tree, validate_params)
 from pprobot_model.reference import ReferenceConfig
 from pprobot_model.rig import default_rig_file
 
@@ -203,7 +204,8 @@ def test_given_nested_parameters_then_flatten_gives_dotted_names():
 
 
 # --- parameter files -----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize('pattern', ['/**', '/**/plant', '/pprobot/plant'])
+@pytest.mark.parametrize('pattern', ['/**', '/**/plant', '/pprobot/plant', 'pprobot/plant', '/pprobot/*',
+                                     '/*/plant', '/pprobot/**', '/**/pprobot/plant', '/**/*'])
 def test_given_a_section_matching_the_plant_then_it_is_read(tmp_path, pattern):
     path = write(tmp_path, 'p.yaml', f'''
         {pattern}:
@@ -214,7 +216,7 @@ def test_given_a_section_matching_the_plant_then_it_is_read(tmp_path, pattern):
 
 
 @pytest.mark.parametrize('pattern', ['/**/controller', 'controller', '/other/plant', '/pprobot/plant/x',
-                                     '/pprobot/plantx'])
+                                     '/pprobot/plantx', '/*', '/*/*/plant', '/other/*', '/**/other/*'])
 def test_given_a_section_for_another_node_then_it_is_ignored(tmp_path, pattern):
     path = write(tmp_path, 'p.yaml', f'''
         {pattern}:
@@ -231,6 +233,31 @@ def test_given_a_bare_node_name_then_it_matches_the_node_in_the_root_namespace(t
             x: 1
         ''')
     assert load_params_file(path, 'plant', namespace='/') == {'x': 1}
+
+
+def test_given_nested_namespace_keys_then_like_rcl_they_form_the_section_key(tmp_path):
+    """rcl reads ``pprobot: {plant: {ros__parameters: ...}}`` as the section ``pprobot/plant``."""
+    path = write(tmp_path, 'p.yaml', '''
+        pprobot:
+          plant:
+            ros__parameters:
+              x: 1
+          controller:
+            ros__parameters:
+              x: 2
+        ''')
+    assert load_params_file(path, 'plant') == {'x': 1}
+    assert list(iter_sections(read_params_tree(path))) == [('pprobot/plant', {'x': 1}),
+                                                            ('pprobot/controller', {'x': 2})]
+
+
+@pytest.mark.parametrize('key, fqn, matches', [
+    ('/**', '/a/b/c', True), ('**', '/a', True), ('/a/**/c', '/a/c', True), ('/a/**/c', '/a/b/x/c', True),
+    ('/a/*/c', '/a/c', False), ('/a/*', '/a/b/c', False), ('/a/**', '/a/b/c', True), ('b/c', '/b/c', True),
+    ('c', '/b/c', False), ('/**/c', '/b/cc', False),
+])
+def test_given_rcl_wildcards_then_star_is_one_segment_and_double_star_any_number(key, fqn, matches):
+    assert node_key_matches(key, fqn) is matches
 
 
 def test_given_a_bare_node_name_then_like_rcl_it_does_not_match_a_namespaced_node(tmp_path):
@@ -294,6 +321,8 @@ def test_given_an_override_file_then_the_rig_reads_it_over_the_default(tmp_path)
     ('/**:\n  x: 1\n', 'ros__parameters'),
     ('- a\n- b\n', 'maps node names'),
     ('/**: {ros__parameters: [1, 2\n', 'cannot read'),
+    ('/**:\n  ros__parameters: [1, 2]\n', 'map names to values'),
+    ('pprobot:\n  plant: 3\n', 'ros__parameters'),
 ])
 def test_given_a_malformed_file_then_parameter_error_names_the_file(tmp_path, text, words):
     path = tmp_path / 'bad.yaml'

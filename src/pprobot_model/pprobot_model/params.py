@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 __all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
-           'merge_params_files', 'flatten', 'check_owned_groups']
+           'merge_params_files', 'flatten', 'check_owned_groups', 'node_key_matches',
+           'read_params_tree', 'iter_sections']
 
 
 class ParameterError(ValueError):
@@ -153,29 +154,34 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
+def node_key_matches(key: str, fqn: str) -> bool:
+    """rcl's rule for the node keys of a parameter file: does ``key`` reach the node ``fqn``?
+
+    ``fqn`` is a fully qualified node name (``/pprobot/plant``).  The key's segments match the
+    name's one by one; ``*`` matches one segment, ``**`` any number of them (none too), so
+    ``/**`` reaches every node, ``/**/plant`` every node named ``plant`` and ``/pprobot/*``
+    every node of ``/pprobot``.  A key without a leading slash is taken as absolute (``plant``
+    means ``/plant``), as rcl does, so it does not reach ``/pprobot/plant``.
+    """
+    pattern = [p for p in str(key).strip('/').split('/') if p]
+    name = [p for p in fqn.strip('/').split('/') if p]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pattern):
+            return j == len(name)
+        if pattern[i] == '**':
+            return any(match(i + 1, k) for k in range(j, len(name) + 1))
+        return j < len(name) and pattern[i] in ('*', name[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
 def _node_matches(pattern: str, node: str, namespace: str) -> bool:
-    """rcl's rule for the node keys of a parameter file (wildcards ``/**`` and ``/**/name``).
-
-    A key without a leading slash is taken as absolute (``plant`` means ``/plant``), as rcl does,
-    so it does not reach ``/pprobot/plant``.
-    """
-    full = f'{namespace.rstrip("/")}/{node}'
-    if pattern in ('/**', '**'):
-        return True
-    pattern = pattern.rstrip('/')
-    if not pattern.startswith('/'):
-        pattern = '/' + pattern
-    if pattern.startswith('/**/'):
-        return pattern[4:] == node
-    return pattern == full
+    return node_key_matches(pattern, f'{namespace.rstrip("/")}/{node}')
 
 
-def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
-    """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
-
-    Sections whose key matches the node (``/**``, ``/**/node``, ``node`` or the fully qualified
-    name) are merged in file order, later sections winning, as rcl does.
-    """
+def read_params_tree(path: str | Path) -> Mapping[str, Any]:
+    """The YAML tree of a ROS 2 parameter file, or ParameterError naming the file."""
     import yaml  # local import: only the offline tools need it
 
     path = Path(path)
@@ -185,12 +191,42 @@ def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -
         raise ParameterError(str(path), f'cannot read parameter file: {exc}') from exc
     if not isinstance(tree, Mapping):
         raise ParameterError(str(path), 'a parameter file maps node names to ros__parameters')
+    return tree
+
+
+def iter_sections(tree: Mapping[str, Any], path: str | Path = '',
+                  prefix: str = '') -> Iterator[tuple[str, dict[str, Any]]]:
+    """``(node key, flat parameters)`` of every section of a parameter file's tree, in file order.
+
+    A section is a node key mapping to ``ros__parameters``; as rcl does, keys may nest
+    (``pprobot: {controller: {ros__parameters: ...}}`` is the section ``pprobot/controller``).
+    Raises ParameterError naming the file for a key that holds neither.
+    """
+    for key, section in tree.items():
+        key = f'{prefix}/{key}' if prefix else str(key)
+        if not isinstance(section, Mapping) or not section:
+            raise ParameterError(f'{path}:{key}', 'section without ros__parameters')
+        if 'ros__parameters' in section:
+            params = section['ros__parameters'] or {}
+            if not isinstance(params, Mapping):
+                raise ParameterError(f'{path}:{key}', 'ros__parameters must map names to values')
+            yield key, flatten(params)
+        nested = {k: v for k, v in section.items() if k != 'ros__parameters'}
+        if nested and not all(isinstance(v, Mapping) for v in nested.values()):
+            raise ParameterError(f'{path}:{key}', 'section without ros__parameters')
+        yield from iter_sections(nested, path, key)
+
+
+def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
+    """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
+
+    Sections whose key reaches the node (:func:`node_key_matches`: ``/**``, ``/**/node``, the
+    fully qualified name ...) are merged in file order, later sections winning, as rcl does.
+    """
     out: dict[str, Any] = {}
-    for pattern, section in tree.items():
-        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
-            raise ParameterError(f'{path}:{pattern}', 'section without ros__parameters')
-        if _node_matches(str(pattern), node, namespace):
-            out.update(flatten(section['ros__parameters'] or {}))
+    for key, params in iter_sections(read_params_tree(path), path):
+        if _node_matches(key, node, namespace):
+            out.update(params)
     return out
 
 
