@@ -388,7 +388,6 @@ def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_nu
     ('gains:\n      kd: [0.0, 0.004]', 'gains.kd'),
     ('vision_timeout_frames: 0', 'vision_timeout_frames'),
     ('saturation:\n      function: cubic', 'saturation.function'),
-    ('gains:\n      kpp: [0.22, 0.22]', 'gains.kpp'),
 ])
 def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs, tmp_path,
                                                                       content, name):
@@ -397,6 +396,18 @@ def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs,
     proc = node_procs(controller_argv(bad), name='controller')
     assert proc.wait(timeout=10) == 2
     assert node_procs.log(proc).startswith(f'controller: {name}:'), node_procs.log(proc)
+
+
+def test_given_a_misspelt_name_in_its_section_then_exit_2_naming_file_section_and_nearest_name(
+        node_procs, tmp_path):
+    """The graph-wide registry: ROS would ignore ``gains.kpp`` and run with the file's K_P."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**/controller:\n  ros__parameters:\n    gains:\n      kpp: [0.22, 0.22]\n')
+    proc = node_procs(controller_argv(bad), name='controller')
+    assert proc.wait(timeout=10) == 2
+    assert node_procs.log(proc).splitlines() == [
+        f"controller: {bad}: section /**/controller: unknown parameter 'gains.kpp' (not declared "
+        'by the controller); nearest: gains.kp'], node_procs.log(proc)
 
 
 def test_given_an_unreadable_parameter_file_then_exit_2(node_procs, tmp_path):

@@ -101,3 +101,92 @@ def test_given_a_guard_then_valid_changes_rebuild_and_invalid_ones_are_refused_w
     # values is a copy
     guard.values['limit'] = -1.0
     assert guard.values['limit'] == 3.0
+
+
+# --- the graph-wide registry at a node's start ---------------------------------------------------------
+from pathlib import Path  # noqa: E402
+
+from pprobot_interfaces.contract import NODE_NAMES  # noqa: E402
+from pprobot_interfaces.parameters import check_node_arguments  # noqa: E402
+from pprobot_model import registry  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parents[2] / 'config'
+CONFIG_FILES = [CONFIG / f for f in ('rig.yaml', 'plant.yaml', 'controller.yaml', 'reference.yaml',
+                                     'vision.yaml')]
+
+
+def _node_classes():
+    from pprobot_control.controller_node import ControllerNode
+    from pprobot_control.reference_node import ReferenceNode
+    from pprobot_sim.plant_node import PlantNode
+    from pprobot_tools.robot_markers_node import NODE_NAME, RobotMarkersNode
+    from pprobot_vision.tracker_node import TrackerNode
+    return {'plant': PlantNode, 'tracker': TrackerNode, 'controller': ControllerNode,
+            'reference': ReferenceNode, NODE_NAME: RobotMarkersNode}
+
+
+def _mains():
+    from pprobot_control import controller_node, reference_node
+    from pprobot_sim import plant_node
+    from pprobot_tools import robot_markers_node
+    from pprobot_vision import tracker_node
+    return {'plant': plant_node.main, 'tracker': tracker_node.main, 'controller': controller_node.main,
+            'reference': reference_node.main, 'robot_markers': robot_markers_node.main}
+
+
+def test_given_the_contract_then_every_node_of_the_graph_is_in_the_registry():
+    assert set(NODE_NAMES) | {'robot_markers'} <= set(registry.graph_nodes())
+    assert set(_node_classes()) == set(registry.graph_nodes()) - {'recorder', 'player', 'experiment'}
+
+
+@pytest.mark.parametrize('node_name', ['plant', 'tracker', 'controller', 'reference', 'robot_markers'])
+def test_given_a_node_then_it_declares_exactly_the_registrys_list(ros_env, node_name):
+    """One source of truth: what a node declares is what the files may set for it."""
+    context = rclpy.Context()
+    args = ['--ros-args'] + [a for f in CONFIG_FILES for a in ('--params-file', str(f))]
+    rclpy.init(args=args, context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    node = None
+    try:
+        node = _node_classes()[node_name](context=context)
+        declared = {n for n in node.list_parameters([], 0).names if not registry.is_builtin(n)}
+        assert declared == registry.declared_names(node_name)
+        for spec in registry.node_params(node_name):
+            assert node.describe_parameter(spec.name).description == spec.description
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+
+
+def test_given_node_arguments_then_check_node_arguments_prints_one_line_per_problem(tmp_path, capsys):
+    good = ['x', '--ros-args', '--params-file', str(CONFIG / 'rig.yaml'), '-p', 'lockstep:=true']
+    assert check_node_arguments('plant', good) == 0
+    assert capsys.readouterr().err == ''
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    geometry: {lnk_length_m: 0.15}\n'
+                   '/**/controller:\n  ros__parameters:\n    gains: {kpp: [1.0, 1.0]}\n')
+    assert check_node_arguments('plant', good + ['--params-file', str(bad)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"plant: {bad}: section /**: unknown parameter 'geometry.lnk_length_m' (no node of the "
+        'graph declares it); nearest: geometry.link_length_m',
+        f"plant: {bad}: section /**/controller: unknown parameter 'gains.kpp' (not declared by "
+        'the controller); nearest: gains.kp']
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('node_name', ['plant', 'tracker', 'controller', 'reference', 'robot_markers'])
+@pytest.mark.parametrize('section, body, name, nearest', [
+    ('/**', 'geometry:\n      lnk_length_m: 0.15', 'geometry.lnk_length_m', 'geometry.link_length_m'),
+    ('/**/controller', 'gains:\n      kpp: [0.22, 0.22]', 'gains.kpp', 'gains.kp'),
+], ids=['shared-section', 'controller-section'])
+def test_given_a_misspelt_name_then_every_nodes_main_exits_2_before_starting(
+        tmp_path, capsys, node_name, section, body, name, nearest):
+    """Every node refuses the misspelling, whichever section it is in and whoever reads it."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(f'{section}:\n  ros__parameters:\n    {body}\n')
+    argv = [f'{node_name}_node', '--ros-args'] + [
+        a for f in CONFIG_FILES + [bad] for a in ('--params-file', str(f))]
+    assert _mains()[node_name](argv) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"{node_name}: {bad}: section {section}: unknown parameter '{name}' ("), line
+    assert line.endswith(f'; nearest: {nearest}'), line

@@ -394,6 +394,17 @@ def test_given_a_bad_parameter_file_then_the_node_exits_2_naming_the_parameter(
     assert f'{PLANT_NODE}: {name}' in stderr, stderr
 
 
+def test_given_a_misspelt_rig_name_in_the_shared_section_then_exit_2_with_the_nearest_name(
+        node_procs, tmp_path):
+    """The graph-wide registry: ROS would ignore the name and simulate the documented L."""
+    bad = _yaml(tmp_path, 'bad.yaml', '/**:\n  ros__parameters:\n    geometry:\n      lnk_length_m: 0.2\n')
+    proc = node_procs(['plant_node', '--ros-args', '--params-file', RIG_YAML, '--params-file', bad])
+    assert proc.wait(timeout=15) == 2
+    assert node_procs.log(proc, 'stderr').splitlines() == [
+        f"{PLANT_NODE}: {bad}: section /**: unknown parameter 'geometry.lnk_length_m' (no node of "
+        'the graph declares it); nearest: geometry.link_length_m']
+
+
 def test_given_runtime_changes_then_rig_parameters_are_refused_and_node_ones_validated(
         node_procs, ros_probe, tmp_path):
     plant = Plant(node_procs, ros_probe, tmp_path, 'diagnostics_period_s:=0.2')

@@ -64,41 +64,25 @@ from pprobot_interfaces import (
     joint_state_to_array, latched_qos, make_diagnostic_array,
     make_diagnostic_status, make_joint_state, point_to_pixel, sensor_qos,
 )
-from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.parameters import ParameterGuard, check_node_arguments, declare_and_read
 from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos, stream_qos, torque_qos
 from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, Waiter,
                                          apply_realtime_priority, run_polled_node)
 from pprobot_model.lockstep import LockstepInputs
-from pprobot_model.control_law import CONTROLLER_PARAMS
-from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
+from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.registry import node_params
 from pprobot_model.timing import LoopStats, set_realtime_priority
 
-from pprobot_model.controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
+from pprobot_model.controller_core import (CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
                                            WAITING, ControllerCore, CoreConfig)
 from .pacing import DeadlineClock, set_timer_slack_ns
 
 __all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'PolledCallbackGroup', 'RawJointState',
            'RawTorques', 'gain_check_report', 'parse_point_stamped', 'set_realtime_priority', 'main']
 
-NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True),
-    ParamSpec('reject_warn_throttle_s', 'float',
-              'smallest interval between two warnings about rejected messages of one reason [s]',
-              0.0, 3600.0),
-    ParamSpec('busy_wait_s', 'float',
-              'last part of the wait for each tick deadline spent spinning instead of sleeping [s]',
-              0.0, 0.0004),
-    ParamSpec('realtime_priority', 'int',
-              'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
-              0, 99),
-    ParamSpec('check_gains_at_start', 'bool',
-              'evaluate and log Proposition 2 (eq. 47-48) before the loop starts, ~3 s [-]'),
-    ParamSpec('lockstep', 'bool',
-              'lockstep simulated time: compute each tick when its inputs have arrived, paced by '
-              'the plant, instead of on wall-clock deadlines [-]'),
-)
-"""Every parameter of the node: the law's, the mode machine's, the rig's timing, the node's own."""
+NODE_PARAMS: tuple[ParamSpec, ...] = node_params(CONTROLLER_NODE)
+"""Every parameter of the node, as the graph-wide registry lists it: the law's, the mode machine's,
+the rig's timing, the node's own (:data:`pprobot_model.registry.CONTROLLER_NODE_OWN`)."""
 
 NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
                                  'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
@@ -319,9 +303,6 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(CONTROLLER_NODE, namespace=NAMESPACE, **kwargs)
-        # a misspelt gains.* / saturation.* / velocity.* name in a file would be ignored silently
-        check_owned_groups(self._parameter_overrides, CONTROLLER_PARAMS,
-                           ('gains', 'saturation', 'velocity'))
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS, read_only=_READ_ONLY)
         built = self._build(values)
         self.core = ControllerCore(built[0])
@@ -785,7 +766,11 @@ def main(args=None) -> int:
     parameter are bad, with ``controller: <why>`` on stderr.  SIGINT and SIGTERM stop the loop
     at a tick boundary (rclpy's own handlers would shut the context down in mid-tick); the
     Proposition 2 check runs before the loop (:func:`~pprobot_interfaces.realtime.run_polled_node`).
+    A name in a parameter file that no node of the graph declares is refused first
+    (:func:`~pprobot_interfaces.parameters.check_node_arguments`).
     """
+    if check_node_arguments(CONTROLLER_NODE, args):
+        return 2
     return run_polled_node(CONTROLLER_NODE, ControllerNode, args, before_run=_check_gains)
 
 

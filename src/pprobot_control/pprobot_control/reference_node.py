@@ -56,24 +56,17 @@ from pprobot_interfaces import (
 )
 from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos
 from rclpy.clock import Clock, ClockType
-from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.parameters import ParameterGuard, check_node_arguments, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.registry import node_params
 from pprobot_model.reference import (REFERENCE_PARAMS, Reference, ReferenceConfig, segment_value,
                                      set_points)
 
 __all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segment_value', 'main']
 
-NODE_PARAMS: tuple[ParamSpec, ...] = REFERENCE_PARAMS + (
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True),
-    ParamSpec('lockstep', 'bool',
-              'lockstep simulated time: publish each set-point one segment ahead, stamped with '
-              'the simulated instant it takes effect (needs use_sim_time) [-]'),
-    ParamSpec('start_on_first_command', 'bool',
-              'true: the time origin is the first motor_torques received (the closed loop\'s '
-              'start); false: the node\'s start [-]'),
-)
-"""Every parameter of the node: the reference's, then the node's own."""
+NODE_PARAMS: tuple[ParamSpec, ...] = node_params(REFERENCE_NODE)
+"""Every parameter of the node, as the graph-wide registry lists it: the reference's, then the
+node's own (:data:`pprobot_model.registry.REFERENCE_NODE_OWN`)."""
 
 NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0, 'start_on_first_command': True,
                                  'lockstep': False}
@@ -283,8 +276,11 @@ def main(args=None) -> int:
     """Entry point of ``reference_node``; returns the exit code.
 
     Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM); 2 when the arguments or a
-    parameter are bad, with ``reference: <why>`` on stderr.
+    parameter are bad, with ``reference: <why>`` on stderr (a name no node of the graph declares:
+    :func:`~pprobot_interfaces.parameters.check_node_arguments`).
     """
+    if check_node_arguments(REFERENCE_NODE, args):
+        return 2
     try:
         rclpy.init(args=args)
     except _rclpy.RCLError as exc:     # e.g. a parameter file that does not parse

@@ -6,18 +6,22 @@ One mechanism for every node: the specs (name, kind, unit, range) come from the 
 raising :class:`~pprobot_model.params.ParameterError` (whose message starts with the parameter's
 name) so the node's ``main`` can print it and exit non-zero.  :class:`ParameterGuard` validates
 runtime changes the same way and hands the node a freshly built configuration, or refuses the
-change with the reason.
+change with the reason.  :func:`check_node_arguments`, the first call of every node's ``main``,
+refuses a parameter file holding a name no node of the graph declares (the graph-wide registry,
+:mod:`pprobot_model.registry`): ROS would silently ignore it.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Mapping
+import sys
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 
 from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.registry import check_ros_args
 
-__all__ = ['declare_and_read', 'ParameterGuard', 'descriptor_of']
+__all__ = ['declare_and_read', 'ParameterGuard', 'descriptor_of', 'check_node_arguments']
 
 _TYPES = {
     'float': ParameterType.PARAMETER_DOUBLE,
@@ -43,6 +47,22 @@ def descriptor_of(spec: ParamSpec, read_only: bool = False) -> ParameterDescript
     return ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind], description=spec.description,
                                additional_constraints='; '.join(constraints), read_only=read_only,
                                dynamic_typing=True)
+
+
+def check_node_arguments(node_name: str, args: Sequence[str] | None = None) -> int:
+    """Check a node's ``--params-file`` and ``-p`` arguments against the graph-wide registry.
+
+    ``args`` is what the node's ``main`` gives ``rclpy.init`` (``sys.argv`` when None).  Returns
+    0 when every name is declared by a node the section reaches
+    (:func:`pprobot_model.registry.check_ros_args`); otherwise prints one line per problem,
+    ``<node_name>: <file>: section <key>: unknown parameter '<name>' (...); nearest: <names>``,
+    on stderr and returns 2, the exit code of a bad parameter.  Call it first in ``main``,
+    before ``rclpy.init`` (a file that does not parse is left to rcl's own message).
+    """
+    problems = check_ros_args(sys.argv if args is None else args)
+    for problem in problems:
+        print(f'{node_name}: {problem}', file=sys.stderr)
+    return 2 if problems else 0
 
 
 def _value(param) -> Any:

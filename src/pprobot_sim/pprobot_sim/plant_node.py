@@ -71,7 +71,7 @@ from pprobot_interfaces import (
     joint_state_to_array, make_diagnostic_array, make_diagnostic_status, make_image_buffer,
     make_joint_state, position_to_point, sensor_qos,
 )
-from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.parameters import ParameterGuard, check_node_arguments, declare_and_read
 from pprobot_interfaces.contract import (CLOCK, END_EFFECTOR_PX, SIM_EPOCH_NS, clock_qos,
                                          stream_qos, torque_qos)
 from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, Waiter,
@@ -708,8 +708,12 @@ def main(args=None):
 
     SIGINT and SIGTERM stop the loop at a tick boundary (rclpy's own signal handlers would shut
     the context down in the middle of a tick), then the node is destroyed and rclpy shut down
-    (:func:`~pprobot_interfaces.realtime.run_polled_node`).
+    (:func:`~pprobot_interfaces.realtime.run_polled_node`).  A name in a parameter file that no
+    node of the graph declares is refused first
+    (:func:`~pprobot_interfaces.parameters.check_node_arguments`).
     """
+    if check_node_arguments(PLANT_NODE, args):
+        return 2
     return run_polled_node(PLANT_NODE, PlantNode, args)
 
 

@@ -47,11 +47,12 @@ from pprobot_interfaces import (
     diagnostics_qos, joint_state_to_array, latched_qos, make_diagnostic_array,
     make_diagnostic_status, point_to_pixel, sensor_qos,
 )
-from pprobot_interfaces.parameters import declare_and_read
+from pprobot_interfaces.parameters import check_node_arguments, declare_and_read
 from pprobot_interfaces.realtime import PolledCallbackGroup
 from pprobot_model.kinematics import fk
 from pprobot_model.mechanism import DEFAULT_CAMERA_HEIGHT_M, mechanism_drawing
 from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.registry import MARKERS_NODE, MARKERS_NODE_OWN
 from pprobot_model.rig import RIG_PARAMS, Rig
 
 from .robot_markers import MarkerArrayWriter
@@ -59,20 +60,12 @@ from .robot_markers import MarkerArrayWriter
 __all__ = ['RobotMarkersNode', 'NODE_NAME', 'ROBOT_MARKERS', 'NODE_PARAMS', 'NODE_DEFAULTS',
            'markers_qos', 'main']
 
-NODE_NAME = 'robot_markers'
+NODE_NAME = MARKERS_NODE
 ROBOT_MARKERS = 'robot_markers'
 """Topic of the MarkerArray, relative to ``/pprobot``."""
 
-NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec('publish_rate_hz', 'float', 'MarkerArray publication rate [Hz]', 0.0, 200.0, True),
-    ParamSpec('camera_height_m', 'float',
-              'height of the drawn camera above the robot plane (drawing only) [m]', 0.0, 10.0, True),
-    ParamSpec('joint_source', 'str', 'joint states drawn: absolute (theta, alpha at 66.7 Hz) or '
-              'incremental (theta at 2 kHz, alpha from eq. 10) [-]',
-              choices=('absolute', 'incremental')),
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True),
-)
+NODE_PARAMS: tuple[ParamSpec, ...] = MARKERS_NODE_OWN
+"""The node's own parameters (it declares the rig's first), as the graph-wide registry lists them."""
 NODE_DEFAULTS = {'publish_rate_hz': 30.0, 'camera_height_m': DEFAULT_CAMERA_HEIGHT_M,
                  'joint_source': 'absolute', 'diagnostics_period_s': 1.0}
 
@@ -206,8 +199,12 @@ def main(args=None) -> int:
     """Entry point of ``robot_markers_node``; 0 after a normal shutdown, 2 on bad parameters.
 
     SIGINT and SIGTERM end the spin between two callbacks (rclpy's own handler would raise
-    KeyboardInterrupt inside one, possibly in the middle of a message conversion).
+    KeyboardInterrupt inside one, possibly in the middle of a message conversion).  A name in a
+    parameter file that no node of the graph declares is refused first
+    (:func:`~pprobot_interfaces.parameters.check_node_arguments`).
     """
+    if check_node_arguments(NODE_NAME, args):
+        return 2
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:

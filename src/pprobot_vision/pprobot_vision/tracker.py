@@ -41,7 +41,9 @@ from typing import Any, Mapping
 import cv2
 import numpy as np
 
-from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.params import ParameterError
+
+from .tracker_params import TRACKER_PARAMS
 
 __all__ = [
     'TrackerConfig', 'TRACKER_PARAMS', 'TrackResult', 'MarkerTracker',
@@ -61,33 +63,6 @@ AT_BORDER = 'at_border'
 LOST_REASONS = (NO_MARKER, SATURATED, SEVERAL_BLOBS, IMPLAUSIBLE_AREA, AT_BORDER)
 """Every ``TrackResult.reason`` of a lost frame."""
 
-_P = ParamSpec
-TRACKER_PARAMS: tuple[ParamSpec, ...] = (
-    _P('threshold_fraction', 'float',
-       'blob threshold above the background, as a fraction of the peak contrast [-]',
-       0.0, 1.0, True, True),
-    _P('weight_floor_fraction', 'float',
-       'grey level below which a pixel has no weight in the moments, as a fraction of the '
-       'peak contrast above the local background; must be below threshold_fraction [-]',
-       0.0, 1.0, False, True),
-    _P('min_contrast', 'float',
-       'smallest peak minus background of a marker; below it the frame is blank [grey levels]',
-       0.0, 255.0, True, False),
-    _P('saturation_level', 'int', 'grey level counted as saturated [grey levels]', 1, 255),
-    _P('min_area_px', 'int',
-       'smallest plausible marker area, pixels above the blob threshold; smaller regions are '
-       'ignored as specks [pixels]', 1, 1_000_000),
-    _P('max_area_px', 'int',
-       'largest plausible marker area; more saturated pixels than this make the frame '
-       'saturated [pixels]', 1, 1_000_000),
-    _P('roi_half_size_px', 'int',
-       'half side of the search window around the predicted position while tracking; '
-       '0 searches the whole frame every time [px]', 0, 4096),
-    _P('margin_px', 'int',
-       'margin added around the blob bounding box for the moments; at least the blur extent '
-       'beyond the half-maximum edge [px]', 1, 64),
-)
-"""Parameters of :class:`TrackerConfig`, by field name (the node declares them as they are)."""
 _SPECS = {spec.name: spec for spec in TRACKER_PARAMS}
 
 

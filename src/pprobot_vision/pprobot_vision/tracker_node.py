@@ -47,29 +47,21 @@ from pprobot_interfaces.conversions import (
     MessageRejected, RejectCounter, check_stamp, diagnostic_name, fill_point, image_to_array,
     make_diagnostic_array, make_diagnostic_status,
 )
-from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
+from pprobot_interfaces.parameters import ParameterGuard, check_node_arguments, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
+from pprobot_model.registry import TRACKER_EXECUTORS, node_params
 from pprobot_model.timing import LoopStats
 
 from .tracker import LOST_REASONS, TRACKER_PARAMS, MarkerTracker, TrackerConfig
 
 __all__ = ['TrackerNode', 'NODE_PARAMS', 'EXECUTORS', 'main']
 
-EXECUTORS = ('events', 'single_threaded')
+EXECUTORS = TRACKER_EXECUTORS
 """Values of the ``executor`` parameter."""
 
-NODE_PARAMS: tuple[ParamSpec, ...] = TRACKER_PARAMS + (
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True, False),
-    ParamSpec('warn_throttle_s', 'float',
-              'smallest interval between two warnings of the same kind [s]', 0.0, 3600.0),
-    ParamSpec('executor', 'str',
-              'executor spinning the node: events (rclpy.experimental.EventsExecutor) or '
-              'single_threaded (SingleThreadedExecutor) [-]', choices=EXECUTORS),
-    ParamSpec('lockstep', 'bool',
-              'lockstep simulated time: answer every frame, a lost one with NaN [-]'),
-)
-"""Every parameter of the node: the tracker's, then the node's own."""
+NODE_PARAMS: tuple[ParamSpec, ...] = node_params(TRACKER_NODE)
+"""Every parameter of the node, as the graph-wide registry lists it: the tracker's, then the
+node's own (:data:`pprobot_model.registry.TRACKER_NODE_OWN`)."""
 
 _READ_ONLY = ('diagnostics_period_s', 'executor', 'lockstep')
 _DEFAULTS = {**TrackerConfig().as_params(), 'diagnostics_period_s': 1.0,
@@ -237,8 +229,11 @@ def main(args=None) -> int:
 
     Exit codes: 0 after a normal shutdown (Ctrl-C, SIGINT, SIGTERM or an external
     ``rclpy.shutdown``); 2 when the arguments or a parameter are bad (unreadable parameter
-    file, value of the wrong kind or out of range), with ``tracker: <why>`` on stderr.
+    file, value of the wrong kind or out of range, a name no node of the graph declares), with
+    ``tracker: <why>`` on stderr.
     """
+    if check_node_arguments(TRACKER_NODE, args):
+        return 2
     try:
         rclpy.init(args=args)
     except _rclpy.RCLError as exc:  # e.g. a parameter file that does not parse
