@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from pprobot_model.controller_core import CONFIG_PARAMS
-from pprobot_model.experiment import EXPERIMENT_PARAMS
+from pprobot_model.experiment import EXPERIMENT_PARAMS, load_experiment
 from pprobot_model.params import ParameterError
 from pprobot_model.reference import REFERENCE_PARAMS
 from pprobot_model.registry import (CONTROLLER_NODE_OWN, MARKERS_NODE_OWN, REFERENCE_NODE_OWN,
@@ -15,12 +15,13 @@ from pprobot_model.registry import (CONTROLLER_NODE_OWN, MARKERS_NODE_OWN, REFER
                                     check_params_files, check_ros_args, declared_names,
                                     graph_nodes, is_builtin, node_params, refuse_unknown,
                                     ros_arguments, section_nodes)
-from pprobot_model.rig import RIG_PARAMS
+from pprobot_model.rig import RIG_PARAMS, Rig, default_rig_file
 from pprobot_model.rig_clock import PLANT_PARAMS
 from pprobot_vision.tracker_params import TRACKER_PARAMS
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'
+BASE = ('rig.yaml', 'controller.yaml', 'reference.yaml', 'plant.yaml', 'vision.yaml')
 
 
 def write(tmp_path, name, text):
@@ -190,3 +191,40 @@ def test_given_a_nodes_arguments_then_files_and_p_names_are_checked(tmp_path):
     assert check_ros_args(['plant_node', '--ros-args', '--params-file', str(ns)]) == []
     (moved,) = check_ros_args(['plant_node', '--ros-args', '-r', '__ns:=/other', '--params-file', str(ns)])
     assert moved.text.startswith('reaches no node of the graph (nodes in /other: ')
+
+
+# --- offline: the same names refused --------------------------------------------------------------------
+def experiment_dir(tmp_path, text):
+    for f in BASE:
+        (tmp_path / f).write_text((CONFIG / f).read_text())
+    (tmp_path / 'experiments').mkdir()
+    exp = tmp_path / 'experiments' / 'x.yaml'
+    exp.write_text(textwrap.dedent(text))
+    return exp
+
+
+@pytest.mark.parametrize('text, line', [
+    ('/**:\n  ros__parameters:\n    geometry:\n      lnk_length_m: 0.15\n',
+     "section /**: unknown parameter 'geometry.lnk_length_m' (no node of the graph declares it); "
+     'nearest: geometry.link_length_m'),
+    ('/**/controller:\n  ros__parameters:\n    gains:\n      kpp: [0.22, 0.22]\n',
+     "section /**/controller: unknown parameter 'gains.kpp' (not declared by the controller); "
+     'nearest: gains.kp'),
+    ('/**/tracker:\n  ros__parameters:\n    min_area: 4\n',
+     "section /**/tracker: unknown parameter 'min_area' (not declared by the tracker); "
+     'nearest: min_area_px'),
+], ids=['shared-section', 'controller-section', 'tracker-section'])
+def test_given_a_misspelt_name_then_load_experiment_refuses_it_as_the_nodes_do(tmp_path, text, line):
+    exp = experiment_dir(tmp_path, text)
+    with pytest.raises(UnknownParameterError) as info:
+        load_experiment(exp)
+    assert str(info.value) == f'{exp}: {line}'
+    assert [str(p) for p in info.value.problems] == [
+        str(p) for p in check_ros_args(['x', '--ros-args', '--params-file', str(exp)])]
+
+
+def test_given_a_file_with_another_nodes_misspelling_then_rig_from_file_refuses_it_too(tmp_path):
+    bad = write(tmp_path, 'c.yaml', '/**/controller:\n  ros__parameters:\n    gains: {kpp: [1, 1]}\n')
+    with pytest.raises(UnknownParameterError, match='gains.kpp'):
+        Rig.from_file(default_rig_file(), bad)
+    assert Rig.from_file(default_rig_file(), CONFIG / 'controller.yaml').params == Rig.default().params

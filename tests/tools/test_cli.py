@@ -72,3 +72,25 @@ def test_bad_parameter_exits_2_naming_it(tmp_path):
     assert proc.returncode == 2
     assert 'gains.kd' in proc.stderr and 'expected 2 values' in proc.stderr
     assert not (tmp_path / 'o').exists()
+
+
+@pytest.mark.parametrize('command', ['experiment', 'sweep'])
+def test_misspelt_names_exit_2_one_line_each_with_the_nearest_names(tmp_path, command):
+    """The graph-wide registry offline: the names the nodes refuse, with the same message."""
+    exp = tmp_path / 'experiments'
+    exp.mkdir()
+    for name in ('rig.yaml', 'controller.yaml', 'reference.yaml'):
+        (tmp_path / name).write_text((ROOT / 'config' / name).read_text())
+    bad = exp / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    geometry:\n      lnk_length_m: 0.15\n'
+                   '/**/controller:\n  ros__parameters:\n    gains:\n      kpp: [0.22, 0.22]\n')
+    args = ['--set', 'controller:gains.kp=0.2', '--out', str(tmp_path / 'o')] if command == 'sweep' \
+        else ['--out', str(tmp_path / 'o')]
+    proc = run(command, '--config', str(bad), *args)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"pprobot {command}: {bad}: section /**: unknown parameter 'geometry.lnk_length_m' (no node "
+        'of the graph declares it); nearest: geometry.link_length_m',
+        f"pprobot {command}: {bad}: section /**/controller: unknown parameter 'gains.kpp' (not "
+        'declared by the controller); nearest: gains.kp'], proc.stderr
+    assert not (tmp_path / 'o').exists()

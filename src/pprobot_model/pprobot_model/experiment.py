@@ -40,6 +40,7 @@ from .lockstep import SIM_EPOCH_NS, LockstepInputs
 from .metrics import metrics_from_stamps
 from .params import ParamSpec, merge_params_files, validate_params
 from .reference import REFERENCE_NODE, Reference, ReferenceConfig, set_points
+from .registry import refuse_unknown
 from .rig import RIG_PARAMS, Rig
 from .rig_clock import ABSOLUTE, PlantConfig, RigClock
 
@@ -117,8 +118,13 @@ def experiment_files(path: str | Path, config_dir: str | Path | None = None) -> 
 
 
 def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> ExperimentSetup:
-    """Read an experiment file and its base files; raises ParameterError naming a bad parameter."""
+    """Read an experiment file and its base files; raises ParameterError naming a bad parameter.
+
+    A name in any of the files that no node of the graph declares is refused first, as the nodes
+    refuse it (:class:`~pprobot_model.registry.UnknownParameterError`, one line per name).
+    """
     files = experiment_files(path, config_dir)
+    refuse_unknown(files)
     rig = Rig.from_file(*files)
     controller_params = merge_params_files(files, CONTROLLER_NODE)
     controller = ControllerConfig.from_params(controller_params)

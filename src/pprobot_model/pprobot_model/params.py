@@ -132,14 +132,23 @@ def validate_params(specs: Iterable[ParamSpec], values: Mapping[str, Any],
 def check_owned_groups(values: Mapping[str, Any], specs: Iterable[ParamSpec],
                        groups: Iterable[str]) -> None:
     """Refuse misspelt names: every name under one of ``groups`` (``'camera'`` owns
-    ``camera.*``) must be one of ``specs``; a ROS node would silently ignore it otherwise."""
+    ``camera.*``) must be one of ``specs``.
+
+    For flat mappings given to a library call (``ControllerConfig.from_params``); parameter files
+    are checked whole, section by section, by the graph-wide registry
+    (:func:`pprobot_model.registry.refuse_unknown`).
+    """
+    import difflib
+
     known = {s.name for s in specs}
     prefixes = tuple(g + '.' for g in groups)
     for name in values:
         if name.startswith(prefixes) and name not in known:
             group = name.split('.', 1)[0]
             close = sorted(k for k in known if k.startswith(group + '.'))
-            raise ParameterError(name, f'unknown parameter (the {group}.* parameters are {close})')
+            nearest = difflib.get_close_matches(name, close, n=1) or close
+            raise ParameterError(name, f'unknown parameter; nearest: {", ".join(nearest)} '
+                                       f'(the {group}.* parameters are {close})')
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:

@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .params import ParameterError, ParamSpec, check_owned_groups, merge_params_files, validate_params
+from .params import ParameterError, ParamSpec, merge_params_files, validate_params
 
 __all__ = ['Rig', 'RIG_PARAMS', 'RIG_NODE', 'default_rig_file']
 
@@ -118,9 +118,14 @@ class Rig:
 
     @classmethod
     def from_file(cls, *paths: str | Path, **overrides) -> 'Rig':
-        """From one or more ROS parameter files (section ``/**/plant`` or ``/**``)."""
+        """From one or more ROS parameter files (section ``/**/plant`` or ``/**``).
+
+        A name no node of the graph would read (:func:`pprobot_model.registry.refuse_unknown`)
+        is refused, as the nodes refuse it.
+        """
+        from .registry import refuse_unknown
+        refuse_unknown(paths)
         params = merge_params_files(paths, RIG_NODE)
-        check_owned_groups(params, RIG_PARAMS, RIG_GROUPS)
         return cls.from_params({k: v for k, v in params.items() if k in _RIG_NAMES}, **overrides)
 
     @classmethod
@@ -149,5 +154,3 @@ class Rig:
 
 
 _RIG_NAMES = {s.name for s in RIG_PARAMS}
-RIG_GROUPS = tuple(sorted({s.name.split('.', 1)[0] for s in RIG_PARAMS}))
-"""Parameter groups owned by the rig: an unknown ``camera.*`` name is a misspelling, refused."""

@@ -225,7 +225,8 @@ def main(argv=None) -> int:
     try:
         return a.func(a)
     except (ParameterError, FileNotFoundError, FileExistsError, ValueError) as exc:
-        print(f'pprobot {a.command}: {exc}', file=sys.stderr)
+        for line in str(exc).splitlines() or ['']:   # one line per problem (unknown names)
+            print(f'pprobot {a.command}: {line}', file=sys.stderr)
         return 2
 
 
