@@ -59,8 +59,7 @@ from rclpy.clock import Clock, ClockType
 from pprobot_interfaces.parameters import ParameterGuard, check_node_arguments, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
 from pprobot_model.registry import node_params
-from pprobot_model.reference import (REFERENCE_PARAMS, Reference, ReferenceConfig, segment_value,
-                                     set_points)
+from pprobot_model.reference import Reference, ReferenceConfig, segment_value, set_points
 
 __all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segment_value', 'main']
 

@@ -52,7 +52,7 @@ from pprobot_model.params import ParameterError, ParamSpec
 from pprobot_model.registry import TRACKER_EXECUTORS, node_params
 from pprobot_model.timing import LoopStats
 
-from .tracker import LOST_REASONS, TRACKER_PARAMS, MarkerTracker, TrackerConfig
+from .tracker import LOST_REASONS, MarkerTracker, TrackerConfig
 
 __all__ = ['TrackerNode', 'NODE_PARAMS', 'EXECUTORS', 'main']
 
