@@ -20,7 +20,9 @@ __all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
 class ParameterError(ValueError):
     """A parameter value is missing, of the wrong kind or out of its range.
 
-    The message always starts with the parameter's full name.
+    The message starts with the parameter's full name, or with the file's path for a parameter
+    file that cannot be read or holds names no node declares
+    (:class:`pprobot_model.registry.UnknownParameterError`, one line per name).
     """
 
     def __init__(self, name: str, message: str):
