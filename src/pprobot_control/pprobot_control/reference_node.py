@@ -56,22 +56,14 @@ from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos
 from rclpy.clock import Clock, ClockType
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParameterError, ParamSpec
-from pprobot_model.reference import (REFERENCE_PARAMS, Reference, ReferenceConfig, segment_value,
-                                     set_points)
+from pprobot_model.registry import node_params
+from pprobot_model.reference import Reference, ReferenceConfig, segment_value, set_points
 
 __all__ = ['ReferenceNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'RESTARTING', 'segment_value', 'main']
 
-NODE_PARAMS: tuple[ParamSpec, ...] = REFERENCE_PARAMS + (
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True),
-    ParamSpec('lockstep', 'bool',
-              'lockstep simulated time: publish each set-point one segment ahead, stamped with '
-              'the simulated instant it takes effect (needs use_sim_time) [-]'),
-    ParamSpec('start_on_first_command', 'bool',
-              'true: the time origin is the first motor_torques received (the closed loop\'s '
-              'start); false: the node\'s start [-]'),
-)
-"""Every parameter of the node: the reference's, then the node's own."""
+NODE_PARAMS: tuple[ParamSpec, ...] = node_params(REFERENCE_NODE)
+"""Every parameter of the node, as the graph-wide registry lists it: the reference's, then the
+node's own (:data:`pprobot_model.registry.REFERENCE_NODE_OWN`)."""
 
 NODE_DEFAULTS: dict[str, Any] = {'diagnostics_period_s': 1.0, 'start_on_first_command': True,
                                  'lockstep': False}

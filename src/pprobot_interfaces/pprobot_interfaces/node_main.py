@@ -6,7 +6,10 @@
 - :func:`run_spinning_node`: the tracker, the reference and the markers, whose work is callbacks
   run by an executor in the main thread.
 
-Both start rclpy without its signal handlers: SIGINT and SIGTERM ask the node to stop at a tick
+Both first check the node's parameter files against the graph-wide registry
+(:func:`~pprobot_interfaces.parameters.check_node_arguments`: a name no node of the graph
+declares exits 2 with the file, the section and the nearest names), then start rclpy without its
+signal handlers: SIGINT and SIGTERM ask the node to stop at a tick
 or callback boundary (rclpy's own handlers would shut the context down in the middle of one, and
 a callback would then fail on an invalid context).  A bad parameter (``ParameterError``, or
 rclpy's refusal of a parameter value) prints ``<node>: <message>`` on stderr and returns 2, as
@@ -27,12 +30,16 @@ from rclpy.signals import SignalHandlerOptions
 
 from pprobot_model.params import ParameterError
 
+from .parameters import check_node_arguments
+
 __all__ = ['run_polled_node', 'run_spinning_node']
 
 _BAD_PARAMETER = (ParameterError, InvalidParameterTypeException, InvalidParameterValueException)
 
 
 def _init(node_name: str, args) -> bool:
+    if check_node_arguments(node_name, args):
+        return False
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:

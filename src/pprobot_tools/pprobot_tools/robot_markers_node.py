@@ -47,6 +47,7 @@ from pprobot_interfaces.realtime import PolledCallbackGroup
 from pprobot_model.kinematics import fk
 from pprobot_model.mechanism import DEFAULT_CAMERA_HEIGHT_M, mechanism_drawing
 from pprobot_model.params import ParamSpec
+from pprobot_model.registry import MARKERS_NODE, MARKERS_NODE_OWN
 from pprobot_model.rig import RIG_PARAMS, Rig
 
 from .robot_markers import MarkerArrayWriter
@@ -54,20 +55,12 @@ from .robot_markers import MarkerArrayWriter
 __all__ = ['RobotMarkersNode', 'NODE_NAME', 'ROBOT_MARKERS', 'NODE_PARAMS', 'NODE_DEFAULTS',
            'markers_qos', 'main']
 
-NODE_NAME = 'robot_markers'
+NODE_NAME = MARKERS_NODE
 ROBOT_MARKERS = 'robot_markers'
 """Topic of the MarkerArray, relative to ``/pprobot``."""
 
-NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec('publish_rate_hz', 'float', 'MarkerArray publication rate [Hz]', 0.0, 200.0, True),
-    ParamSpec('camera_height_m', 'float',
-              'height of the drawn camera above the robot plane (drawing only) [m]', 0.0, 10.0, True),
-    ParamSpec('joint_source', 'str', 'joint states drawn: absolute (theta, alpha at 66.7 Hz) or '
-              'incremental (theta at 2 kHz, alpha from eq. 10) [-]',
-              choices=('absolute', 'incremental')),
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True),
-)
+NODE_PARAMS: tuple[ParamSpec, ...] = MARKERS_NODE_OWN
+"""The node's own parameters (it declares the rig's first), as the graph-wide registry lists them."""
 NODE_DEFAULTS = {'publish_rate_hz': 30.0, 'camera_height_m': DEFAULT_CAMERA_HEIGHT_M,
                  'joint_source': 'absolute', 'diagnostics_period_s': 1.0}
 

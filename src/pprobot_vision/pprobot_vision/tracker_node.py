@@ -47,27 +47,19 @@ from pprobot_interfaces import (
 )
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParamSpec
+from pprobot_model.registry import TRACKER_EXECUTORS, node_params
 from pprobot_interfaces.realtime import LoopStats
 
-from .tracker import LOST_REASONS, TRACKER_PARAMS, MarkerTracker, TrackerConfig
+from .tracker import LOST_REASONS, MarkerTracker, TrackerConfig
 
 __all__ = ['TrackerNode', 'NODE_PARAMS', 'EXECUTORS', 'main']
 
-EXECUTORS = ('events', 'single_threaded')
+EXECUTORS = TRACKER_EXECUTORS
 """Values of the ``executor`` parameter."""
 
-NODE_PARAMS: tuple[ParamSpec, ...] = TRACKER_PARAMS + (
-    ParamSpec('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
-              0.0, 3600.0, True, False),
-    ParamSpec('warn_throttle_s', 'float',
-              'smallest interval between two warnings of the same kind [s]', 0.0, 3600.0),
-    ParamSpec('executor', 'str',
-              'executor spinning the node: events (rclpy.experimental.EventsExecutor) or '
-              'single_threaded (SingleThreadedExecutor) [-]', choices=EXECUTORS),
-    ParamSpec('lockstep', 'bool',
-              'lockstep simulated time: answer every frame, a lost one with NaN [-]'),
-)
-"""Every parameter of the node: the tracker's, then the node's own."""
+NODE_PARAMS: tuple[ParamSpec, ...] = node_params(TRACKER_NODE)
+"""Every parameter of the node, as the graph-wide registry lists it: the tracker's, then the
+node's own (:data:`pprobot_model.registry.TRACKER_NODE_OWN`)."""
 
 _READ_ONLY = ('diagnostics_period_s', 'executor', 'lockstep')
 _DEFAULTS = {**TrackerConfig().as_params(), 'diagnostics_period_s': 1.0,
