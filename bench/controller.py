@@ -27,7 +27,7 @@ A set-up whose domain carries a second publisher of ``joint_states`` or ``end_ef
 - graph only, ``closed_loop``: from ``ground_truth`` (polled as raw CDR, cheap) projected by
   the camera model and the received ``reference_px``, over the experiment's ``duration_s``
   from the reference's first message (the run lasts long enough): ``steady_state_error_px``
-  and the other DESIGN.md §6 metrics, and ``rms_vs_offline_px``, the RMS distance after the
+  and the other docs/ARCHITECTURE.md §6 metrics, and ``rms_vs_offline_px``, the RMS distance after the
   warm-up between the true image trajectory and the offline experiment's for the same
   configuration, both on the reference's time base (its start, from its diagnostics: the
   controller's first torque with the default ``start_on_first_command``).
@@ -306,7 +306,7 @@ def _experiment_duration(args) -> float:
 
 
 def closed_loop_figures(truth, refs, ref_t0, args) -> dict:
-    """DESIGN.md §6 metrics from ground truth, and the RMS distance to the offline experiment."""
+    """docs/ARCHITECTURE.md §6 metrics from ground truth, and the RMS distance to the offline experiment."""
     import numpy as np
 
     from pprobot_model.experiment import load_experiment, run_experiment

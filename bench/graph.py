@@ -396,7 +396,7 @@ def recorder_summary(text: str) -> dict:
 
 
 def closed_loop(bag: Path, out_dir: Path, warmup_s: float) -> dict:
-    """``pprobot report`` of the bag: the DESIGN.md §6 metrics."""
+    """``pprobot report`` of the bag: the docs/ARCHITECTURE.md §6 metrics."""
     proc = subprocess.run([str(VENV_BIN / 'pprobot'), 'report', str(bag), '--out', str(out_dir),
                            '--warmup', str(warmup_s)], capture_output=True, text=True,
                           timeout=600)

@@ -4,7 +4,7 @@
 # so other nodes read the few rig values they need (the controller: L and beta) from here too.
 # Each value: [unit] and provenance: "paper" (the chapter in shared/seed), "datasheet",
 # or "assumed" (the paper gives no masses, inertias or friction; this set reproduces Fig. 12-13
-# with the paper's gains, see shared/DESIGN.md section 5).
+# with the paper's gains, see shared/docs/ARCHITECTURE.md §5).
 /**:
   ros__parameters:
     geometry:
@@ -29,7 +29,7 @@
       active_coulomb_nm: 0.01    # [N m] assumed
       coulomb_smoothing_rad_s: 0.01    # [rad/s] assumed: tanh smoothing of the Coulomb term
     load:
-      # [N m] assumed: the constant N_bar that makes K_I matter. Not DESIGN.md's (0.06, -0.04, 0.03):
+      # [N m] assumed: the constant N_bar that makes K_I matter. Not docs/ARCHITECTURE.md's assumed (0.06, -0.04, 0.03):
       # with that vector N = S^T N_bar changes by 0.25 N between the corners (80,48) and (48,80) px,
       # more than the integral (decay rate K_I/K_P = 0.8 1/s) removes in a 1.25 s segment (1.2 px
       # left); this one changes by 0.11 N and still gives 3.2 px of error without K_I.

@@ -1,4 +1,4 @@
-"""The topic contract: every topic is fully described and the QoS match DESIGN.md §3."""
+"""The topic contract: every topic is fully described and the QoS match docs/ARCHITECTURE.md §3."""
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray

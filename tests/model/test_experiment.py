@@ -56,7 +56,7 @@ def test_given_the_papers_gains_then_the_error_settles_below_06_px(paper_run):
     assert m['steady_state_error_measured_px'] <= 0.65
     assert m['segments'] == 12
     assert m['settling_time_s'] is not None and m['settling_time_s'] < 1.0
-    # DESIGN.md §5 expectations, loosely: a clear overshoot, about 1 N m peak, legs far from singular
+    # docs/ARCHITECTURE.md §5 expectations, loosely: a clear overshoot, about 1 N m peak, legs far from singular
     assert 1.0 < m['overshoot_px'] < 5.0
     assert 0.5 < m['peak_torque_nm'] < 2.0
     assert paper_run.min_abs_sin_alpha > 0.5
@@ -153,7 +153,7 @@ def four_second_run(paper_setup):
 
 
 def test_given_a_result_then_as_dict_carries_the_metrics_computed_here_from_its_arrays(four_second_run):
-    """DESIGN.md §6 on the run's own arrays, warm-up 1 s: changes at 1.25, 2.5 and 3.75 s, so two
+    """docs/ARCHITECTURE.md §6 on the run's own arrays, warm-up 1 s: changes at 1.25, 2.5 and 3.75 s, so two
     complete segments scored (the open 0.25 s one is shorter than both); e = ||Xi* - Xi||."""
     r = four_second_run
     d = r.as_dict()

@@ -1,4 +1,4 @@
-"""Response metrics (DESIGN.md §6) on hand-built series with known answers."""
+"""Response metrics (docs/ARCHITECTURE.md §6) on hand-built series with known answers."""
 
 import math
 

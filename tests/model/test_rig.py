@@ -1,4 +1,4 @@
-"""pprobot_model.rig: the documented geometry (DESIGN.md §5 conventions), every value of
+"""pprobot_model.rig: the documented geometry (docs/ARCHITECTURE.md §5 conventions), every value of
 config/rig.yaml and nothing else, the leg inertia of uniform rods by hand, and the refusals."""
 import dataclasses
 import itertools

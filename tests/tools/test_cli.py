@@ -29,7 +29,7 @@ def test_experiment_writes_metrics_of_its_trajectory_and_plots_of_it(tmp_path):
     metrics = json.loads((out / 'metrics.json').read_text())
     assert abs(metrics['duration_s'] - 8.75) < 1e-2
     assert metrics['segments'] == 3          # changes at 5.0, 6.25, 7.5 s after the 5 s warm-up
-    # the metrics are those of the trajectory written beside them (DESIGN.md §6, computed here)
+    # the metrics are those of the trajectory written beside them (docs/ARCHITECTURE.md §6, computed here)
     traj = np.load(out / 'trajectory.npz')
     t, tau = traj['t_s'], traj['tau_nm']
     ref_at = np.vstack([traj['Xi_ref_px'][1:], traj['Xi_ref_px'][-1:]])     # set-point in force at t_s
@@ -39,7 +39,7 @@ def test_experiment_writes_metrics_of_its_trajectory_and_plots_of_it(tmp_path):
     # the mean error over the last 0.5 s of each scored segment (the last ends with the data)
     sse = max(e[(t >= t1 - 0.5 - 1e-9) & (t < t1 - 1e-9)].mean() for t1 in (6.25, 7.5, 8.75 + 2e-9))
     assert metrics['steady_state_error_px'] == pytest.approx(sse, rel=1e-9)
-    # and behave as DESIGN.md §5 says with the paper's gains: about 0.4 px, at most 0.6 px
+    # and behave as docs/ARCHITECTURE.md §5 says with the paper's gains: about 0.4 px, at most 0.6 px
     assert 0.0 < metrics['steady_state_error_px'] <= 0.6 and metrics['settling_time_s'] < 1.25
     assert 0.5 < metrics['peak_torque_nm'] < 2.0
     # the plots: documented sizes, with the measured (C0) and error (C3) curves drawn

@@ -1,6 +1,6 @@
 """The pprobot graph contract, its wire layer and the nodes' real-time loop layer.
 
-``pprobot_interfaces`` defines the interface between the nodes of the graph (DESIGN.md §3) in
+``pprobot_interfaces`` defines the interface between the nodes of the graph (docs/ARCHITECTURE.md §3) in
 common_interfaces messages only (sensor_msgs, geometry_msgs, std_msgs, diagnostic_msgs):
 
 - :mod:`pprobot_interfaces.contract`: namespace, topic names, the :data:`TOPICS` table

@@ -1,7 +1,7 @@
 """The pprobot graph contract: topic names, message types, QoS, joint names, frame ids.
 
 This module is the one place where the interface between the nodes is written down
-(DESIGN.md §3). Every other package imports its names from here; no topic string, frame id,
+(docs/ARCHITECTURE.md §3). Every other package imports its names from here; no topic string, frame id,
 joint name or QoS setting is spelled anywhere else.
 
 Topic names are relative: a node created with ``namespace=NAMESPACE`` resolves
@@ -62,7 +62,7 @@ ALL_JOINTS = ACTIVE_JOINTS + PASSIVE_JOINTS
 """Names of ``joint_states_absolute``, in the order the plant publishes them."""
 
 ROBOT_FRAME = 'pprobot_base'
-"""Robot plane frame: origin at the base-triangle centroid, metres (DESIGN.md §5)."""
+"""Robot plane frame: origin at the base-triangle centroid, metres (docs/ARCHITECTURE.md §5)."""
 CAMERA_FRAME = 'pprobot_camera'
 """Image frame: pixels, x = column, y = row, pixel centres at integer values (OpenCV)."""
 
@@ -105,7 +105,7 @@ def sensor_qos() -> QoSProfile:
 def command_qos() -> QoSProfile:
     """QoS of ``motor_torques``: best-effort, keep-last 1, volatile.
 
-    A design choice to be re-measured (DESIGN.md §3 "reliable or best-effort by
+    A design choice to be re-measured (docs/ARCHITECTURE.md §3 "reliable or best-effort by
     measurement"): at 2 kHz a retransmitted torque arrives after the next one is due, and the
     plant holds the last torque (zero-order hold), so only the newest sample is kept.
     A reliable subscriber cannot match this best-effort publisher; a best-effort subscriber

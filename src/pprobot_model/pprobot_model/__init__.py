@@ -4,7 +4,7 @@ closed-loop core every driver runs (:class:`RigClock` for the plant side, :class
 for the controller side, :class:`LockstepInputs` between them in lockstep) and the offline
 closed-loop experiment with its response metrics.  numpy only; it never imports ROS.
 
-Public API (stable, see shared/DESIGN.md §5)::
+Public API (stable, see shared/docs/ARCHITECTURE.md §5)::
 
     rig = Rig.default()
     X = fk(rig, theta); theta = ik(rig, X, mode=(1, 1, 1)); alpha = passive_angles(rig, theta, X)

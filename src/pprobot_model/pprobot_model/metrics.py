@@ -1,4 +1,4 @@
-"""Response metrics of a run (shared/DESIGN.md §6), from time series in pixels.
+"""Response metrics of a run (shared/docs/ARCHITECTURE.md §6), from time series in pixels.
 
 Segments are the intervals between consecutive changes of the reference ``Xi*``; the end of the
 data closes the last segment, which is scored only if it is at least as long as the shortest
@@ -69,7 +69,7 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
                     t_meas: Sequence[float] | None = None, meas_px=None,
                     t_tau: Sequence[float] | None = None, tau=None, warmup_s: float = 5.0,
                     window_s: float = 0.5, settle_band_px: float = 2.0) -> dict:
-    """Metrics of DESIGN.md §6 from reference, true and (optionally) measured image positions.
+    """Metrics of docs/ARCHITECTURE.md §6 from reference, true and (optionally) measured image positions.
 
     Parameters
     ----------

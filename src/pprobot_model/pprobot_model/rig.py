@@ -2,7 +2,7 @@
 
 Every value lives in ``config/rig.yaml`` (section ``/**``, read by every node) with its unit and provenance;
 this module only describes and validates them (:data:`RIG_PARAMS`) and holds them in the frozen
-:class:`Rig`.  Conventions (shared/DESIGN.md §5): base joints on an equilateral triangle of side
+:class:`Rig`.  Conventions (shared/docs/ARCHITECTURE.md §5): base joints on an equilateral triangle of side
 ``d`` centred at the origin, ``A_1`` at 90°, ``A_2`` at 210°, ``A_3`` at 330°.
 """
 from __future__ import annotations

@@ -8,7 +8,7 @@ its last field that rosbags' strict reader refuses; 1.5-3 µs a message) and wri
 sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pprobot``
 are recorded too when the rosbags type store knows their type.
 
-How it keeps up (DESIGN.md §7: an executor costs far more than the work): no executor.  The loop
+How it keeps up (docs/ARCHITECTURE.md §7: an executor costs far more than the work): no executor.  The loop
 sleeps to absolute 2 ms deadlines and drains every subscription with ``take_message``, sorts the
 batch by the DDS receive time (the bag's timestamps) and writes it.  Each subscription keeps
 ``0.5 s`` of messages in its history, so a stall of the loop (disk, CPU contention) loses nothing.

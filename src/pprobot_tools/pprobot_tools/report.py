@@ -1,6 +1,6 @@
 """``pprobot report BAG --out DIR``: response metrics, plots and loop statistics of a recorded run.
 
-From the bag (DESIGN.md §6):
+From the bag (docs/ARCHITECTURE.md §6):
 
 - the true image position: ``ground_truth`` (metres, robot frame) projected by the camera model
   of ``--rig`` (:func:`pprobot_model.camera.project`);
