@@ -63,10 +63,10 @@ class MarkerRenderer:
     pixel (grey level proportional to the covered fraction along the radius), optionally blurred
     by a Gaussian of ``camera.blur_sigma_px`` and corrupted by Gaussian noise of
     ``camera.noise_std`` grey levels from a generator seeded with ``camera.seed`` (or ``seed``).
-    Only a patch around the marker is drawn (about 35 us a frame).  The noise of a frame is a
-    window, at a random offset, of a bank of ``NOISE_BANK_SIZE`` standard normal samples drawn
-    once from the seeded generator: drawing 128 x 128 fresh samples per frame costs ~0.2 ms (6 %
-    of a core at 200 Hz); the window costs ~15 us.  Within a frame the noise is white Gaussian;
+    Only a patch around the marker is drawn.  The noise of a frame is a window, at a random
+    offset, of a bank of ``NOISE_BANK_SIZE`` standard normal samples drawn once from the seeded
+    generator (drawing 128 x 128 fresh samples per frame would cost more than the rest of the
+    render; bench/README.md).  Within a frame the noise is white Gaussian;
     two frames share samples only when their windows overlap (probability ~2 w h / bank size,
     about 3 %).  The linear edge ramp sampled at pixel centres leaves an intensity-weighted
     centroid within 0.03 px of the true centre (0.014 px RMS).

@@ -78,7 +78,7 @@ CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
        'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
        0, 99),
     _P('check_gains_at_start', 'bool',
-       'evaluate and log Proposition 2 (eq. 47-48) before the loop starts, ~3 s [-]'),
+       'evaluate and log Proposition 2 (eq. 47-48) before the loop starts (a workspace scan) [-]'),
     _P('lockstep', 'bool',
        'lockstep simulated time: compute each tick when its inputs have arrived, paced by '
        'the plant, instead of on wall-clock deadlines [-]'),

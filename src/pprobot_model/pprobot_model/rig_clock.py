@@ -26,7 +26,7 @@ nodes add only the transport and the pacing).
 
 The image of an exposure is the marker at the exposure's true image position, rendered one tick
 after the exposure (or at the exposure tick for a latency under one tick) so that the
-~0.25 ms render never shares a tick with the absolute encoders, whose ticks are exposure ticks.
+render never shares a tick with the absolute encoders, whose ticks are exposure ticks.
 """
 from __future__ import annotations
 
@@ -94,9 +94,8 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
 
 PLANT_DEFAULTS: dict[str, Any] = {
     'watchdog_timeout_s': 0.02,
-    # 4 ms + the image hop (~0.3-0.6 ms), the tracker (~0.1-1 ms) and the end_effector_px hop
-    # (~0.2-0.3 ms) put the measurement at the controller ~5 ms (timing.vision_delay_s) after
-    # the exposure
+    # 4 ms + the image hop, the tracker and the end_effector_px hop put the measurement at the
+    # controller about timing.vision_delay_s (5 ms) after the exposure (bench/README.md)
     'camera_latency_s': 0.004,
     'diagnostics_period_s': 1.0,
     'max_catchup_s': 0.02,

@@ -3,7 +3,7 @@
 Every ``/pprobot`` topic of the contract and ``/diagnostics`` (or the topics given) are subscribed
 raw (``raw=True``: the CDR bytes as they came off the wire, never deserialised), cut to their
 canonical CDR length (:mod:`pprobot_tools.canonical`: rclpy's JointState carries 8 bytes after
-its last field that rosbags' strict reader refuses; 1.5-3 µs a message) and written through
+its last field that rosbags' strict reader refuses) and written through
 :class:`~pprobot_tools.bagfile.CheckpointWriter` (rosbags' rosbag2 writer, mcap by default,
 sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pprobot``
 are recorded too when the rosbags type store knows their type.

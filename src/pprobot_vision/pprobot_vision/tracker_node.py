@@ -14,12 +14,10 @@ lockstep controller treats as no new sample), an image whose stamp was already m
 plant sent it again) is answered again without measuring it twice (the tracker's region of
 interest would move), and the streams are reliable.
 
-Executor, by measurement (``bench/tracker.py``, 200 Hz images from another process, 2 cores
-shared with other work, medians of 3 runs of 20 s): ``events`` (``EventsExecutor``) gives an
-image -> pixel latency p50 of about 1.1 ms at 12 % of one core, ``single_threaded`` about
-1.3 ms at 21 %; ``events`` is the default.  Most of the time is not the tracker's: after the
-5 ms sleep between images every call runs with cold caches (the tracker's 25 µs become about
-250 µs, see ``roi_paced_us`` in the bench).
+Executor, by measurement (``bench/tracker.py``; the figures are in bench/README.md):
+``events`` (``EventsExecutor``) gives a lower image -> pixel latency at less CPU than
+``single_threaded``, and is the default.  Most of the latency is not the tracker's: after the
+5 ms sleep between images every call runs with cold caches (``roi_paced_us`` in the bench).
 
 Run: ``ros2 run pprobot_vision tracker_node --ros-args --params-file config/vision.yaml``.
 A bad parameter prints ``tracker: <parameter>: <why>`` on stderr and exits with code 2.

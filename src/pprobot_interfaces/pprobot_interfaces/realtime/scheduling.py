@@ -22,8 +22,7 @@ def set_timer_slack_ns(slack_ns: int) -> bool:
     """Set the calling thread's Linux timer slack [ns] (``prctl(PR_SET_TIMERSLACK)``).
 
     The default slack of 50 µs lets the kernel wake a sleeping thread up to 50 µs after its
-    deadline; a 2 kHz loop wants ~1 µs or less (on the project's machine 1 ns halves the median
-    oversleep of a 0.5 ms deadline and cuts its p99 from ~400 µs to ~90 µs).  Returns False
+    deadline; a 2 kHz loop wants 1 µs or less (bench/README.md, ``floor.py``).  Returns False
     where the call is unavailable (non-Linux) or refused; the loop then still works, with the
     default slack.
     """
