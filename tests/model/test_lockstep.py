@@ -18,7 +18,8 @@ from pprobot_model.controller_core import ControllerCore
 from pprobot_model.experiment import core_config, load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS, LockstepInputs
 from pprobot_model.reference import Reference, set_points
-from pprobot_model.rig_clock import ABSOLUTE, RigClock
+from pprobot_model.rig_clock import RigClock
+from pprobot_model.schedule import ABSOLUTE
 
 ROOT = Path(__file__).resolve().parents[2]
 T_NS = 500_000

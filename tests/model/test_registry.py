@@ -16,7 +16,7 @@ from pprobot_model.registry import (CONTROLLER_NODE_OWN, MARKERS_NODE_OWN, REFER
                                     graph_nodes, is_builtin, node_params, refuse_unknown,
                                     ros_arguments, section_nodes)
 from pprobot_model.rig import RIG_PARAMS, Rig, default_rig_file
-from pprobot_model.rig_clock import PLANT_PARAMS
+from pprobot_model.plant_config import PLANT_PARAMS
 from pprobot_vision.tracker_params import TRACKER_PARAMS
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -2,7 +2,8 @@
 
 Given / when / then: the RigClock against a bare Plant and against the offline experiment
 (identical trajectories), the sensor schedule, the camera release queue and the torque watchdog.
-The wall-clock pacer of the real-time plant node is tests/sim/test_rig_clock.py's.
+The schedule is tests/model/test_schedule.py's, the plant's parameters test_plant_config.py's, the
+wall-clock pacer tests/interfaces/test_realtime_pacers.py's.
 """
 import math
 import random
@@ -11,11 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pprobot_model import MarkerRenderer, ParameterError, Plant, Rig
+from pprobot_model import MarkerRenderer, Plant, Rig
 from pprobot_model.experiment import load_experiment, run_experiment
-from pprobot_model.rig_clock import (ABSOLUTE, ACTIVE, DIAGNOSTICS, EXPOSURE, PLANT_DEFAULTS,
-                                     PLANT_PARAMS, RELEASE, RENDER, TRIPPED, WAITING, FrameSlot,
-                                     PlantConfig, RigClock, Schedule, Watchdog)
+from pprobot_model.plant_config import PlantConfig
+from pprobot_model.rig_clock import ACTIVE, TRIPPED, WAITING, FrameSlot, RigClock, Watchdog
 
 ROOT = Path(__file__).resolve().parents[2]
 ZERO_LOAD = {'load__active_torque_nm': [0.0, 0.0, 0.0]}
@@ -122,40 +122,6 @@ def test_given_skipped_ticks_then_physics_follows_wall_time_and_exposures_are_co
     assert clock.frames_exposed == 2          # ticks 0 and 20
 
 
-# --- schedule ------------------------------------------------------------------------------------
-
-def test_given_the_rig_timing_then_each_event_fires_on_its_ticks(rig):
-    s = Schedule.from_rig(rig, PlantConfig())
-    assert (s.period_ns, s.vision_every, s.absolute_every, s.latency_ticks) == (500_000, 10, 30, 8)
-    ticks = {flag: [k for k in range(61) if s.events(k) & flag]
-             for flag in (ABSOLUTE, EXPOSURE, RENDER, RELEASE)}
-    assert ticks[ABSOLUTE] == [0, 30, 60]
-    assert ticks[EXPOSURE] == [0, 10, 20, 30, 40, 50, 60]
-    assert ticks[RENDER] == [1, 11, 21, 31, 41, 51]
-    assert ticks[RELEASE] == [8, 18, 28, 38, 48, 58]
-    assert [k for k in range(4001) if s.events(k) & DIAGNOSTICS] == [0, 2000, 4000]
-    quiet = [k for k in range(30) if s.is_quiet(k)]
-    assert 0 not in quiet and 1 not in quiet and 8 not in quiet and 2 in quiet
-    assert s.has_quiet_ticks()
-    every_tick = Schedule.from_rig(rig.replace(timing__vision_period_s=0.0005), PlantConfig())
-    assert not every_tick.has_quiet_ticks()
-
-
-def test_given_one_second_of_ticks_then_the_streams_have_their_nominal_counts(rig):
-    s = Schedule.from_rig(rig, PlantConfig())
-    flags = [s.events(k) for k in range(2000)]
-    assert sum(1 for f in flags if f & EXPOSURE) == 200
-    assert sum(1 for f in flags if f & ABSOLUTE) == 67     # 66.7 Hz: ticks 0, 30, ..., 1980
-
-
-@pytest.mark.parametrize('latency_s, ticks, render_delay', [(0.0, 0, 0), (0.0002, 0, 0),
-                                                            (0.0005, 1, 1), (0.012, 24, 1)])
-def test_given_a_camera_latency_then_it_is_rounded_to_ticks(rig, latency_s, ticks, render_delay):
-    s = Schedule.from_rig(rig, PlantConfig(camera_latency_s=latency_s))
-    assert (s.latency_ticks, s.render_delay_ticks) == (ticks, render_delay)
-    assert s.slots_needed() >= ticks // s.vision_every + 1
-
-
 # --- camera --------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize('latency_s', [0.0, 0.004, 0.012])
@@ -247,27 +213,3 @@ def test_given_a_watchdog_then_it_trips_once_per_silence():
     assert wd.update(8) and wd.age_ticks(10) == 2
 
 
-# --- configuration -------------------------------------------------------------------------------
-
-def test_given_the_defaults_then_every_node_parameter_has_one_and_a_unit():
-    assert set(PLANT_DEFAULTS) == {s.name for s in PLANT_PARAMS}
-    assert all(s.description.endswith(']') for s in PLANT_PARAMS)
-    assert PlantConfig.from_params({}).to_params() == PLANT_DEFAULTS
-
-
-@pytest.mark.parametrize('name, value', [('watchdog_timeout_s', 0.0), ('camera_latency_s', -0.001),
-                                         ('diagnostics_period_s', 0.0), ('busy_wait_s', 0.01),
-                                         ('max_catchup_s', 'soon')])
-def test_given_a_bad_node_parameter_then_the_error_names_it(name, value):
-    with pytest.raises(ParameterError) as info:
-        PlantConfig.from_params({name: value})
-    assert str(info.value).startswith(name)
-
-
-def test_given_config_plant_yaml_then_it_holds_exactly_the_node_defaults_and_no_rig_value():
-    from pprobot_model.params import load_params_file
-    from pprobot_model.rig import RIG_PARAMS
-
-    values = load_params_file(ROOT / 'config' / 'plant.yaml', 'plant')
-    assert values == PLANT_DEFAULTS
-    assert not {s.name for s in RIG_PARAMS} & set(values)

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 from rclpy.serialization import serialize_message
 
 from pprobot_interfaces import CAMERA_FRAME, pixel_to_point
-from pprobot_model.rig_clock import PlantConfig
+from pprobot_model.plant_config import PlantConfig
 from pprobot_sim.lockstep_gate import LATE, OK, STOP, TIMEOUT, LockstepGate
 
 

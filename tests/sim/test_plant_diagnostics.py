@@ -7,7 +7,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from pprobot_interfaces import RejectCounter
 from pprobot_interfaces.realtime import LoopStats, Pacer
 from pprobot_model import Rig
-from pprobot_model.rig_clock import PlantConfig, RigClock
+from pprobot_model.plant_config import PlantConfig
+from pprobot_model.rig_clock import RigClock
 from pprobot_sim.plant_diagnostics import plant_diagnostics, plant_diagnostics_job
 
 NOMINAL = {'joint_states': 2000.0, 'ground_truth': 2000.0, 'joint_states_absolute': 2000.0 / 30,

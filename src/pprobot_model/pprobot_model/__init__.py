@@ -25,7 +25,9 @@ from .plant import Plant, StepInfo
 from .reference import REFERENCE_PARAMS, Reference, ReferenceConfig
 from .lockstep import SIM_EPOCH_NS, LockstepInputs
 from .rig import RIG_PARAMS, Rig
-from .rig_clock import PlantConfig, RigClock, Schedule
+from .plant_config import PlantConfig
+from .rig_clock import RigClock
+from .schedule import Schedule
 from .stability import GainCheck, check_gains, workspace_bounds
 
 __all__ = [

@@ -141,9 +141,9 @@ class CoreConfig:
                    v['timing.absolute_period_s'], v['timing.vision_delay_s'])
 
     def schedule(self):
-        """The rig's :class:`~pprobot_model.rig_clock.Schedule` as the controller knows it (its
+        """The rig's :class:`~pprobot_model.schedule.Schedule` as the controller knows it (its
         absolute, exposure and delivery ticks)."""
-        from .rig_clock import Schedule
+        from .schedule import Schedule
         return Schedule.from_timing(self.control_period_s, self.vision_period_s,
                                     self.absolute_period_s, self.vision_delay_s)
 

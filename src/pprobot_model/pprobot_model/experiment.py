@@ -42,7 +42,9 @@ from .params import ParamSpec, merge_params_files, validate_params
 from .reference import REFERENCE_NODE, Reference, ReferenceConfig, set_points
 from .registry import refuse_unknown
 from .rig import RIG_PARAMS, Rig
-from .rig_clock import ABSOLUTE, PlantConfig, RigClock
+from .plant_config import PlantConfig
+from .rig_clock import RigClock
+from .schedule import ABSOLUTE
 
 __all__ = ['EXPERIMENT_PARAMS', 'EXPERIMENT_NODE', 'VISION_MODES', 'ExperimentSetup',
            'ExperimentResult', 'core_config', 'load_experiment', 'run_experiment',

@@ -17,9 +17,9 @@ vision measurement, the set-points now in force), then the core ticks once with
 (:meth:`LockstepInputs.missing` names what is not):
 
 - the incremental encoder sample stamped ``k``;
-- at an absolute tick (:data:`~pprobot_model.rig_clock.ABSOLUTE`), the absolute sample stamped
+- at an absolute tick (:data:`~pprobot_model.schedule.ABSOLUTE`), the absolute sample stamped
   ``k``;
-- at a delivery tick (:data:`~pprobot_model.rig_clock.DELIVERY`), the tracker's answer for the
+- at a delivery tick (:data:`~pprobot_model.schedule.DELIVERY`), the tracker's answer for the
   exposure ``delivery_ticks`` earlier: a pixel, or "lost" (no measurement: the core then sees
   no new vision sample, as when the tracker publishes nothing in real time);
 - a set-point in force (stamp <= the tick's time).  Set-points are published ahead of time with
@@ -38,7 +38,7 @@ import bisect
 from typing import Sequence
 
 from .controller_core import ControllerCore
-from .rig_clock import ABSOLUTE, DELIVERY, Schedule
+from .schedule import ABSOLUTE, DELIVERY, Schedule
 
 __all__ = ['SIM_EPOCH_NS', 'LockstepInputs']
 

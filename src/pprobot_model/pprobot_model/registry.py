@@ -131,7 +131,7 @@ def _registry() -> dict[str, tuple[ParamSpec, ...]]:
     from .experiment import EXPERIMENT_NODE, EXPERIMENT_PARAMS, TRACKER_NODE
     from .reference import REFERENCE_NODE, REFERENCE_PARAMS
     from .rig import RIG_NODE, RIG_PARAMS
-    from .rig_clock import PLANT_PARAMS
+    from .plant_config import PLANT_PARAMS
 
     nodes = {
         RIG_NODE: RIG_PARAMS + PLANT_PARAMS,

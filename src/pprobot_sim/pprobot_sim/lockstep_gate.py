@@ -28,7 +28,7 @@ from rclpy.duration import Duration
 from pprobot_interfaces.cdr import header_stamp_ns
 from pprobot_interfaces.contract import CAMERA_IMAGE, END_EFFECTOR_PX, JOINT_STATES, MOTOR_TORQUES, \
     SIM_EPOCH_NS
-from pprobot_model.rig_clock import DELIVERY, DIAGNOSTICS
+from pprobot_model.schedule import DELIVERY, DIAGNOSTICS
 
 __all__ = ['LockstepGate', 'OK', 'TIMEOUT', 'LATE', 'STOP']
 

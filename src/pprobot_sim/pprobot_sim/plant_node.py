@@ -22,7 +22,7 @@ this module moves torques in and samples out, in one of two modes of time (``loc
 The loop skeleton (frozen heap, timer slack, SCHED_FIFO, configuration swap between ticks,
 chunked diagnostics) is :class:`~pprobot_interfaces.realtime.polled.PolledNode`'s.  Parameters:
 every rig value of :data:`pprobot_model.rig.RIG_PARAMS` (read-only; missing ones default to the
-packaged ``rig.yaml``) and :data:`pprobot_model.rig_clock.PLANT_PARAMS` (changeable at runtime,
+packaged ``rig.yaml``) and :data:`pprobot_model.plant_config.PLANT_PARAMS` (changeable at runtime,
 but ``lockstep``).  A bad value at start prints ``plant: <parameter>: <reason>`` and exits 2.
 """
 from __future__ import annotations
@@ -50,8 +50,9 @@ from pprobot_interfaces.realtime import LoopStats, Pacer, PolledCallbackGroup, P
 from pprobot_model.kinematics import WorkspaceError
 from pprobot_model.params import ParameterError
 from pprobot_model.rig import RIG_PARAMS, Rig
-from pprobot_model.rig_clock import (ABSOLUTE, DIAGNOSTICS as DIAGNOSTICS_DUE,
-                                     PLANT_DEFAULTS, PLANT_PARAMS, FrameSlot, PlantConfig, RigClock)
+from pprobot_model.plant_config import PLANT_DEFAULTS, PLANT_PARAMS, PlantConfig
+from pprobot_model.rig_clock import FrameSlot, RigClock
+from pprobot_model.schedule import ABSOLUTE, DIAGNOSTICS as DIAGNOSTICS_DUE
 
 from .lockstep_gate import LockstepGate
 from .plant_diagnostics import plant_diagnostics_job

@@ -43,7 +43,7 @@ class Pacer:
         Master clock period [ns].
     max_catchup_s, busy_wait_s : float
         Catch-up limit and busy-wait tail [s] (the plant's parameters of the same names,
-        :data:`pprobot_model.rig_clock.PLANT_PARAMS`).
+        :data:`pprobot_model.plant_config.PLANT_PARAMS`).
     clock : callable() -> int, optional
         Monotonic clock [ns] (default ``time.monotonic_ns``); injectable for tests.
     sleep : callable(float), optional

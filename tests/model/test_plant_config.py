@@ -1,0 +1,35 @@
+"""The plant node's own parameters (pprobot_model.plant_config): defaults with units, refusals
+naming the parameter, config/plant.yaml."""
+from pathlib import Path
+
+import pytest
+
+from pprobot_model import ParameterError
+from pprobot_model.plant_config import PLANT_DEFAULTS, PLANT_PARAMS, PlantConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# --- configuration -------------------------------------------------------------------------------
+
+def test_given_the_defaults_then_every_node_parameter_has_one_and_a_unit():
+    assert set(PLANT_DEFAULTS) == {s.name for s in PLANT_PARAMS}
+    assert all(s.description.endswith(']') for s in PLANT_PARAMS)
+    assert PlantConfig.from_params({}).to_params() == PLANT_DEFAULTS
+
+
+@pytest.mark.parametrize('name, value', [('watchdog_timeout_s', 0.0), ('camera_latency_s', -0.001),
+                                         ('diagnostics_period_s', 0.0), ('busy_wait_s', 0.01),
+                                         ('max_catchup_s', 'soon')])
+def test_given_a_bad_node_parameter_then_the_error_names_it(name, value):
+    with pytest.raises(ParameterError) as info:
+        PlantConfig.from_params({name: value})
+    assert str(info.value).startswith(name)
+
+
+def test_given_config_plant_yaml_then_it_holds_exactly_the_node_defaults_and_no_rig_value():
+    from pprobot_model.params import load_params_file
+    from pprobot_model.rig import RIG_PARAMS
+
+    values = load_params_file(ROOT / 'config' / 'plant.yaml', 'plant')
+    assert values == PLANT_DEFAULTS
+    assert not {s.name for s in RIG_PARAMS} & set(values)
