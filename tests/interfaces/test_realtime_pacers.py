@@ -7,30 +7,15 @@ from hypothesis import strategies as st
 
 from pprobot_interfaces.realtime.pacers import DeadlineClock, Pacer
 
+from wirelib import FakeClock
+
 T_NS = 500_000
 
 
 # --- Pacer (the plant) -----------------------------------------------------------------------------
 
-class FakeTime:
-    """Monotonic clock [ns] advanced by the pacer's sleeps and by the 'work' of a tick."""
-
-    def __init__(self, oversleep_ns=0):
-        self.now = 1_000_000
-        self.oversleep_ns = oversleep_ns
-        self.sleeps = []
-
-    def clock(self):
-        self.now += 10    # every reading costs 10 ns, so a busy-wait terminates
-        return self.now
-
-    def sleep(self, s):
-        self.sleeps.append(s)
-        self.now += int(round(s * 1e9)) + self.oversleep_ns
-
-
 def test_given_an_idle_loop_then_the_pacer_sleeps_to_absolute_deadlines():
-    ft = FakeTime(oversleep_ns=30_000)
+    ft = FakeClock(1_000_000, step_ns=10, oversleep_ns=30_000)
     pacer = Pacer(500_000, max_catchup_s=0.02, busy_wait_s=0.0, clock=ft.clock, sleep=ft.sleep)
     start = pacer.start()
     starts = []
@@ -45,7 +30,7 @@ def test_given_an_idle_loop_then_the_pacer_sleeps_to_absolute_deadlines():
 
 
 def test_given_a_busy_wait_tail_then_the_pacer_sleeps_short_and_spins_to_the_deadline():
-    ft = FakeTime()
+    ft = FakeClock(1_000_000, step_ns=10)
     pacer = Pacer(500_000, busy_wait_s=0.0001, clock=ft.clock, sleep=ft.sleep)
     start = pacer.start()
     pacer.done()
@@ -55,7 +40,7 @@ def test_given_a_busy_wait_tail_then_the_pacer_sleeps_short_and_spins_to_the_dea
 
 
 def test_given_an_overrun_then_the_missed_ticks_run_back_to_back_and_are_counted():
-    ft = FakeTime()
+    ft = FakeClock(1_000_000, step_ns=10)
     pacer = Pacer(500_000, max_catchup_s=0.02, clock=ft.clock, sleep=ft.sleep)
     start = pacer.start()
     pacer.wait()
@@ -73,7 +58,7 @@ def test_given_an_overrun_then_the_missed_ticks_run_back_to_back_and_are_counted
 
 
 def test_given_a_stall_beyond_max_catchup_then_wait_returns_the_ticks_to_skip():
-    ft = FakeTime()
+    ft = FakeClock(1_000_000, step_ns=10)
     pacer = Pacer(500_000, max_catchup_s=0.005, clock=ft.clock, sleep=ft.sleep)
     start = pacer.start()
     pacer.wait()
@@ -89,23 +74,6 @@ def test_given_a_stall_beyond_max_catchup_then_wait_returns_the_ticks_to_skip():
 # --- DeadlineClock (the controller) ----------------------------------------------------------------
 
 T = 500_000
-
-
-class FakeClock:
-    """A monotonic clock [ns] that moves only when slept on, when work is done, or by ``spin_ns``
-    per reading (a busy wait)."""
-
-    def __init__(self, now=0, spin_ns=0):
-        self.now, self.spin_ns, self.sleeps, self.readings = now, spin_ns, [], 0
-
-    def __call__(self):
-        self.readings += 1
-        self.now += self.spin_ns
-        return self.now
-
-    def sleep(self, s):
-        self.sleeps.append(s)
-        self.now += int(round(s * 1e9))
 
 
 @settings(max_examples=200, deadline=None)
@@ -146,7 +114,7 @@ def test_given_an_explicit_start_then_tick_0_is_due_then_and_restart_resets_the_
 
 
 def test_given_a_busy_wait_then_it_sleeps_until_that_much_before_the_deadline_and_spins_to_it():
-    fc = FakeClock(0, spin_ns=1_000)
+    fc = FakeClock(0, step_ns=1_000)
     dc = DeadlineClock(T, busy_wait_ns=100_000, clock=fc, sleep=fc.sleep)
     dc.start()
     dc.wait()
@@ -166,21 +134,8 @@ def test_given_a_bad_period_or_busy_wait_then_value_error(period, busy):
         DeadlineClock(period, busy_wait_ns=busy)
 
 
-class StepClock:
-    def __init__(self):
-        self.now = 0
-        self.sleeps = []
-
-    def __call__(self):
-        return self.now
-
-    def sleep(self, s):
-        self.sleeps.append(s)
-        self.now += int(round(s * 1e9))
-
-
 def test_deadline_clock_sleeps_to_absolute_deadlines_without_drift():
-    fc = StepClock()
+    fc = FakeClock()
     dc = DeadlineClock(T_NS, clock=fc, sleep=fc.sleep)
     dc.start()
     assert dc.wait() == 1 and dc.tick == 0 and fc.sleeps == []   # tick 0 is due at start
@@ -191,7 +146,7 @@ def test_deadline_clock_sleeps_to_absolute_deadlines_without_drift():
 
 
 def test_deadline_clock_skips_missed_ticks_and_resumes_on_the_grid():
-    fc = StepClock()
+    fc = FakeClock()
     dc = DeadlineClock(T_NS, clock=fc, sleep=fc.sleep)
     dc.start()
     dc.wait()

@@ -9,7 +9,7 @@ import pytest
 from pprobot_interfaces.realtime import (apply_realtime_priority, set_realtime_priority, set_timer_slack_ns,
                                          sleep_until)
 
-from wirelib import in_thread
+from wirelib import FakeClock, in_thread
 
 
 # --- timer slack, SCHED_FIFO -----------------------------------------------------------------------
@@ -83,29 +83,15 @@ def test_a_refused_realtime_priority_is_a_warning_and_the_loop_keeps_its_schedul
 
 # --- sleep_until ---------------------------------------------------------------------------------
 
-class FakeTime:
-    def __init__(self):
-        self.now = 1_000_000
-        self.sleeps = []
-
-    def clock(self):
-        self.now += 10           # every reading costs 10 ns, so a busy-wait terminates
-        return self.now
-
-    def sleep(self, s):
-        self.sleeps.append(s)
-        self.now += int(round(s * 1e9))
-
-
 def test_sleep_until_sleeps_short_of_the_deadline_by_the_busy_wait_then_spins_to_it():
-    ft = FakeTime()
+    ft = FakeClock(1_000_000, step_ns=10)
     woke = sleep_until(ft.now + 500_000, 100_000, ft.clock, ft.sleep)
     assert ft.sleeps and abs(ft.sleeps[0] - 0.0004) < 1e-7
     assert 1_500_000 <= woke <= 1_500_030 and woke == ft.now
 
 
 def test_sleep_until_a_passed_deadline_returns_at_once():
-    ft = FakeTime()
+    ft = FakeClock(1_000_000, step_ns=10)
     assert sleep_until(ft.now - 1_000, 0, ft.clock, ft.sleep) == ft.now
     assert ft.sleeps == []
 

@@ -42,3 +42,25 @@ def ros_env() -> dict:
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     return env
+
+
+class FakeClock:
+    """A monotonic clock [ns] for the pacers' and the deadline wait's tests: it moves when slept
+    on (by the time asked plus ``oversleep_ns``), by ``step_ns`` per reading (so a busy wait
+    ends), or when a test adds the work of a tick to :attr:`now`.  Call it, or its
+    :meth:`clock`, to read it; :attr:`sleeps` [s] and :attr:`readings` count what was asked."""
+
+    def __init__(self, now=0, step_ns=0, oversleep_ns=0):
+        self.now, self.step_ns, self.oversleep_ns = now, step_ns, oversleep_ns
+        self.sleeps, self.readings = [], 0
+
+    def __call__(self):
+        self.readings += 1
+        self.now += self.step_ns
+        return self.now
+
+    clock = __call__
+
+    def sleep(self, s):
+        self.sleeps.append(s)
+        self.now += int(round(s * 1e9)) + self.oversleep_ns

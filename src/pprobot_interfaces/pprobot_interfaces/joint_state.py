@@ -123,16 +123,8 @@ def make_joint_state(stamp, names: Sequence[str], position=None, velocity=None,
     """
     msg = JointState()
     msg.header.frame_id = frame_id
-    write_stamp(msg.header.stamp, stamp)
     msg.name = list(names)
-    n = len(msg.name)
-    if position is not None:
-        msg.position = _as_float_array(position, n, 'position')
-    if velocity is not None:
-        msg.velocity = _as_float_array(velocity, n, 'velocity')
-    if effort is not None:
-        msg.effort = _as_float_array(effort, n, 'effort')
-    return msg
+    return fill_joint_state(msg, stamp, position, velocity, effort)
 
 
 def fill_joint_state(msg: JointState, stamp, position=None, velocity=None,
