@@ -10,7 +10,7 @@ friction at the active joints, viscous friction at the passive joints, the end-e
 and the constant load torque ``Nbar`` at the active joints (``N = S^T Nbar``).
 
 Note on the paper's eq. 24: the printed ``Cbar_i21 = beta_i alphadot_i sin alpha_i`` is a typo;
-the Christoffel symbols give ``beta_i thetadot_i sin alpha_i`` (with it ``Mdot - 2C`` is skew, as
+the Christoffel symbols give ``beta_i theta_dot_i sin alpha_i`` (with it ``Mdot - 2C`` is skew, as
 the tests check).
 
 The hot path (:func:`xddot`) is scalar Python on the trigonometry-free leg geometry of
@@ -68,7 +68,7 @@ class Dynamics:
     def terms(self, x: float, y: float, vx: float, vy: float):
         """M (as m11, m12, m22), the velocity-dependent force ``C Xdot`` and the leg data.
 
-        Returns ``(m11, m12, m22, cx, cy, g, S, thetadot, alphadot)`` with ``S`` the rows of eq. 11
+        Returns ``(m11, m12, m22, cx, cy, g, S, theta_dot, alpha_dot)`` with ``S`` the rows of eq. 11
         as tuples and ``g`` the :class:`~pprobot_model.kinematics.LegGeometry`.
         """
         g = leg_geometry(self.rig, x, y, self.mode)
@@ -77,7 +77,7 @@ class Dynamics:
         m11 = m22 = self.m_ee
         m12 = 0.0
         cx = cy = 0.0
-        S, td_all, ad_all = [], [], []
+        S, theta_dot_all, alpha_dot_all = [], [], []
         for i in range(3):
             utx, uty = g.ut[i]
             upx, upy = g.up[i]
@@ -85,25 +85,25 @@ class Dynamics:
             k = 1.0 / (L * sa)
             s1, s2 = upx * k, upy * k                       # S row (eq. 11)
             h1, h2 = -(utx + upx) * k, -(uty + upy) * k     # H row (eq. 12)
-            td = s1 * vx + s2 * vy
-            ad = h1 * vx + h2 * vy
-            pd = td + ad
+            theta_dot = s1 * vx + s2 * vy
+            alpha_dot = h1 * vx + h2 * vy
+            psi_dot = theta_dot + alpha_dot
             # Wdot Xdot = (Sdot . Xdot, Hdot . Xdot)
-            q = ca * ad * k / sa
-            sdx = pd * (-upy) * k - upx * q
-            sdy = pd * upx * k - upy * q
-            hdx = -(td * (-uty) + pd * (-upy)) * k + (utx + upx) * q
-            hdy = -(td * utx + pd * upx) * k + (uty + upy) * q
-            tdd_v = sdx * vx + sdy * vy
-            add_v = hdx * vx + hdy * vy
+            q = ca * alpha_dot * k / sa
+            sdx = psi_dot * (-upy) * k - upx * q
+            sdy = psi_dot * upx * k - upy * q
+            hdx = -(theta_dot * (-uty) + psi_dot * (-upy)) * k + (utx + upx) * q
+            hdy = -(theta_dot * utx + psi_dot * upx) * k + (uty + upy) * q
+            theta_ddot_v = sdx * vx + sdy * vy
+            alpha_ddot_v = hdx * vx + hdy * vy
             # leg inertia and Coriolis (eq. 24)
             a11 = lam + 2.0 * beta * ca
             a12 = gam + beta * ca
             a22 = gam
             bs = beta * sa
             # generalized velocity force of the leg: Mbar Wdot Xdot + Cbar qdot
-            f1 = a11 * tdd_v + a12 * add_v - bs * ad * td - bs * (ad + td) * ad
-            f2 = a12 * tdd_v + a22 * add_v + bs * td * td
+            f1 = a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * theta_dot - bs * (alpha_dot + theta_dot) * alpha_dot
+            f2 = a12 * theta_ddot_v + a22 * alpha_ddot_v + bs * theta_dot * theta_dot
             # W_i^T (...)
             cx += s1 * f1 + h1 * f2
             cy += s2 * f1 + h2 * f2
@@ -112,9 +112,9 @@ class Dynamics:
             m12 += s1 * (a11 * s2 + a12 * h2) + h1 * (a12 * s2 + a22 * h2)
             m22 += s2 * (a11 * s2 + a12 * h2) + h2 * (a12 * s2 + a22 * h2)
             S.append((s1, s2, h1, h2))
-            td_all.append(td)
-            ad_all.append(ad)
-        return m11, m12, m22, cx, cy, g, S, td_all, ad_all
+            theta_dot_all.append(theta_dot)
+            alpha_dot_all.append(alpha_dot)
+        return m11, m12, m22, cx, cy, g, S, theta_dot_all, alpha_dot_all
 
     def xddot(self, x: float, y: float, vx: float, vy: float, tau: Sequence[float]):
         """End-effector acceleration (ax, ay) [m/s^2] under active torques ``tau`` (3,) [N m].
@@ -147,22 +147,22 @@ class Dynamics:
             s1, s2 = upx * k, upy * k
             wx, wy = utx + upx, uty + upy
             h1, h2_ = -wx * k, -wy * k
-            td = s1 * vx + s2 * vy
-            ad = h1 * vx + h2_ * vy
-            pd = td + ad
-            q = ca * ad * k / sa
-            pk = pd * k
-            tdd_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
-            tk = td * k
-            add_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
+            theta_dot = s1 * vx + s2 * vy
+            alpha_dot = h1 * vx + h2_ * vy
+            psi_dot = theta_dot + alpha_dot
+            q = ca * alpha_dot * k / sa
+            pk = psi_dot * k
+            theta_ddot_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
+            tk = theta_dot * k
+            alpha_ddot_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
             a11 = lam + 2.0 * beta * ca
             a12 = gam + beta * ca
             bs = beta * sa
             # applied minus velocity-dependent forces in the leg's joint space (tau - Mbar Wdot Xdot - Cbar qdot)
-            ta = tau[i] - b_a * td - nb - (a11 * tdd_v + a12 * add_v - bs * ad * (td + pd))
+            ta = tau[i] - b_a * theta_dot - nb - (a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * (theta_dot + psi_dot))
             if c_a:
-                ta -= c_a * tanh(td / v_c)
-            tp = -b_p * ad - (a12 * tdd_v + gam * add_v + bs * td * td)
+                ta -= c_a * tanh(theta_dot / v_c)
+            tp = -b_p * alpha_dot - (a12 * theta_ddot_v + gam * alpha_ddot_v + bs * theta_dot * theta_dot)
             fx += s1 * ta + h1 * tp
             fy += s2 * ta + h2_ * tp
             u1, u2 = a11 * s1 + a12 * h1, a12 * s1 + gam * h1

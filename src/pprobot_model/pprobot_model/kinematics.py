@@ -129,7 +129,7 @@ def passive_angles(rig: Rig, theta, X) -> np.ndarray:
 
 
 def jacobians(rig: Rig, theta, alpha) -> tuple[np.ndarray, np.ndarray]:
-    """S and H of eq. 11-13: ``qdot_a = S Xdot``, ``qdot_p = H Xdot``, each (3, 2) [1/m].
+    """S and H of eq. 11-13: ``theta_dot = S Xdot``, ``alpha_dot = H Xdot``, each (3, 2) [1/m].
 
     Raises SingularityError when some ``sin alpha_i`` is zero.
     """
@@ -153,14 +153,14 @@ def jacobian_rates(rig: Rig, theta, alpha, Xdot) -> tuple[np.ndarray, np.ndarray
     theta = np.asarray(theta, dtype=float)
     alpha = np.asarray(alpha, dtype=float)
     psi = theta + alpha
-    td, ad = S @ Xdot, H @ Xdot
-    pd = td + ad
+    theta_dot, alpha_dot = S @ Xdot, H @ Xdot
+    psi_dot = theta_dot + alpha_dot
     L, s, c = rig.L, np.sin(alpha), np.cos(alpha)
     up, ut = np.stack([np.cos(psi), np.sin(psi)], 1), np.stack([np.cos(theta), np.sin(theta)], 1)
     perp_up, perp_ut = np.stack([-up[:, 1], up[:, 0]], 1), np.stack([-ut[:, 1], ut[:, 0]], 1)
-    Sd = (pd[:, None] * perp_up) / (L * s)[:, None] - up * (c * ad / (L * s * s))[:, None]
-    Hd = -(td[:, None] * perp_ut + pd[:, None] * perp_up) / (L * s)[:, None] \
-        + (ut + up) * (c * ad / (L * s * s))[:, None]
+    Sd = (psi_dot[:, None] * perp_up) / (L * s)[:, None] - up * (c * alpha_dot / (L * s * s))[:, None]
+    Hd = -(theta_dot[:, None] * perp_ut + psi_dot[:, None] * perp_up) / (L * s)[:, None] \
+        + (ut + up) * (c * alpha_dot / (L * s * s))[:, None]
     return Sd, Hd
 
 
