@@ -170,12 +170,8 @@ def _node_matches(pattern: str, node: str, namespace: str) -> bool:
     return pattern == full
 
 
-def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
-    """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
-
-    Sections whose key matches the node (``/**``, ``/**/node``, ``node`` or the fully qualified
-    name) are merged in file order, later sections winning, as rcl does.
-    """
+def _read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
+    """``[(node key, flat parameters)]`` of one parameter file, in file order."""
     import yaml  # local import: only the offline tools need it
 
     path = Path(path)
@@ -185,19 +181,51 @@ def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -
         raise ParameterError(str(path), f'cannot read parameter file: {exc}') from exc
     if not isinstance(tree, Mapping):
         raise ParameterError(str(path), 'a parameter file maps node names to ros__parameters')
-    out: dict[str, Any] = {}
+    out = []
     for pattern, section in tree.items():
         if not isinstance(section, Mapping) or 'ros__parameters' not in section:
             raise ParameterError(f'{path}:{pattern}', 'section without ros__parameters')
-        if _node_matches(str(pattern), node, namespace):
-            out.update(flatten(section['ros__parameters'] or {}))
+        out.append((str(pattern), flatten(section['ros__parameters'] or {})))
     return out
+
+
+def _merge_sections(files: Iterable[list[tuple[str, dict[str, Any]]]], node: str,
+                    namespace: str) -> dict[str, Any]:
+    # rcl's rule: the sections of every file are gathered per node key, the keys in the order
+    # of their first appearance (a key seen again in a later file keeps its place, its values
+    # updated), then the keys matching the node are applied in that order.  With config/rig.yaml
+    # (whose key is /**) given first, a node's own section therefore ranks above any /** section,
+    # whatever the file order; within one key later values win.
+    keys: dict[str, dict[str, Any]] = {}
+    for sections in files:
+        for pattern, values in sections:
+            keys.setdefault(pattern, {}).update(values)
+    out: dict[str, Any] = {}
+    for pattern, values in keys.items():
+        if _node_matches(pattern, node, namespace):
+            out.update(values)
+    return out
+
+
+def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
+    """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
+
+    Sections whose key matches the node (``/**``, ``/**/node``, ``node`` or the fully qualified
+    name) are merged as rcl merges them: per key in the order of first appearance, later values
+    of one key winning.
+    """
+    return _merge_sections([_read_sections(path)], node, namespace)
 
 
 def merge_params_files(paths: Iterable[str | Path], node: str,
                        namespace: str = '/pprobot') -> dict[str, Any]:
-    """Merge several parameter files for one node, later files winning (like repeated --params-file)."""
-    out: dict[str, Any] = {}
-    for path in paths:
-        out.update(load_params_file(path, node, namespace))
-    return out
+    """Merge several parameter files for one node as repeated ``--params-file`` arguments do.
+
+    rcl gathers the sections of all the files per node key (``/**``, ``/**/controller``, ...), in
+    the order each key first appears, a later file updating the values of a key already seen;
+    the matching keys then apply in that order.  So a later file wins for the names of one key,
+    and a node's own section wins over a ``/**`` section that appeared first (config/rig.yaml's
+    is first in every experiment) whatever file the ``/**`` values come from: the controller's
+    ``/**/controller`` values (its belief) survive a ``/**`` overlay given last.
+    """
+    return _merge_sections([_read_sections(p) for p in paths], node, namespace)
