@@ -20,11 +20,13 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from .belief import BELIEF_DEFAULTS, BELIEF_OWN_PARAMS, BELIEF_RIG_PARAMS, Belief
+from .joint_law import JOINT_DEFAULTS, JOINT_PARAMS
 from .kinematics import SingularityError
 from .params import ParameterError, ParamSpec, check_owned_groups, validate_params
 
 __all__ = ['SATURATIONS', 'saturation', 'class_f_margin', 'ControllerConfig', 'CONTROLLER_PARAMS',
-           'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
+           'CONTROLLER_DEFAULTS', 'CONTROLLER_GROUPS', 'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
            'gram_conditioning', 'PseudoInverses', 'pinv_transpose_apply', 'pinv_apply', 'rotated_error']
 
 CONTROLLER_NODE = 'controller'
@@ -86,18 +88,38 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _P('saturation.function', 'str', 'saturating function f of the integral, class F(m, eps) [-]',
        choices=tuple(SATURATIONS)),
     _P('saturation.epsilon_px', 'float', 'saturation level eps of f [px]', 0.0, None, True),
-    _P('camera.rotation_rad', 'float', 'camera rotation beta about its optical axis [rad]', -math.pi, math.pi),
-    _P('geometry.link_length_m', 'float', 'link length L used to form S from the joint angles [m]', 0.0, None, True),
+    _P('camera.rotation_rad', 'float', 'believed camera rotation beta about its optical axis [rad]', -math.pi, math.pi),
+    _P('geometry.link_length_m', 'float', 'believed link length L, forms S from the joint angles [m]', 0.0, None, True),
     _P('limits.integral_clamp_px_s', 'float', 'bound on each component of the integral of f(Y), 0 = none [px s]', 0.0),
     _P('limits.torque_limit_nm', 'float', 'clip of each commanded torque [N m]', 0.0, None, True),
     _P('limits.min_jacobian_conditioning', 'float', 'smallest sigma_min/sigma_max of S accepted [-]', 0.0, 1.0, True, True),
     _P('velocity.filter_cutoff_hz', 'float', 'first-order low-pass on the joint velocities, 0 = none [Hz]', 0.0),
-)
+) + JOINT_PARAMS + tuple(s for s in BELIEF_RIG_PARAMS
+                         if s.name not in ('camera.rotation_rad', 'geometry.link_length_m')) + BELIEF_OWN_PARAMS
+"""The controller's parameters: the visual PID's gains and limits, the law choice and the joint
+PID's gains (:data:`~pprobot_model.joint_law.JOINT_PARAMS`), and its belief of the rig: the rig
+names it reads from its merged parameters (:data:`~pprobot_model.belief.BELIEF_RIG_NAMES`: the
+``/**`` section unless its own section overrides them) and its per-leg corrections
+(:data:`~pprobot_model.belief.BELIEF_OWN_PARAMS`)."""
+
+CONTROLLER_DEFAULTS: dict[str, object] = {**JOINT_DEFAULTS, **BELIEF_DEFAULTS}
+"""Values of the parameters the files may omit (the law choice, the joint PID's gains, the
+per-leg corrections of the belief); the visual PID's and the believed rig names have none."""
+
+CONTROLLER_GROUPS = ('gains', 'saturation', 'velocity', 'joint_gains', 'belief')
+"""Groups the controller owns: an unknown name in one is a misspelling, refused."""
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Validated gains, saturation and limits of the visual PID (one place, eq. 43-44)."""
+    """Validated law, gains, saturation, limits and belief of the controller (one place).
+
+    The visual PID's gains and limits (eq. 43-44), the law choice and the joint PID's gains and
+    integral clamp (:mod:`pprobot_model.joint_law`), and the controller's belief of the rig:
+    ``rotation_rad`` and ``link_length_m`` (beta and L, all eq. 44 uses), the other believed rig
+    names and the per-leg corrections.  ``belief`` is the :class:`~pprobot_model.belief.Belief`
+    they make, built once at construction.
+    """
 
     kp: tuple[float, float]
     ki: tuple[float, float]
@@ -110,6 +132,19 @@ class ControllerConfig:
     torque_limit_nm: float
     min_jacobian_conditioning: float
     filter_cutoff_hz: float
+    law: str = JOINT_DEFAULTS['law']
+    joint_kp: tuple = JOINT_DEFAULTS['joint_gains.kp']
+    joint_ki: tuple = JOINT_DEFAULTS['joint_gains.ki']
+    joint_kd: tuple = JOINT_DEFAULTS['joint_gains.kd']
+    joint_integral_clamp_rad_s: float = JOINT_DEFAULTS['limits.joint_integral_clamp_rad_s']
+    base_side_m: float = 0.40
+    working_mode: tuple = (1, 1, 1)
+    scale_px_per_m: float = 600.0
+    optical_axis_m: tuple = (0.0, 0.02)
+    image_centre_px: tuple = (64.0, 64.0)
+    proximal_length_offset_m: tuple = BELIEF_DEFAULTS['belief.proximal_length_offset_m']
+    distal_length_offset_m: tuple = BELIEF_DEFAULTS['belief.distal_length_offset_m']
+    base_offset_m: tuple = BELIEF_DEFAULTS['belief.base_offset_m']
 
     _FIELDS = {
         'gains.kp': 'kp', 'gains.ki': 'ki', 'gains.kd': 'kd', 'saturation.function': 'saturation',
@@ -117,18 +152,37 @@ class ControllerConfig:
         'geometry.link_length_m': 'link_length_m', 'limits.integral_clamp_px_s': 'integral_clamp_px_s',
         'limits.torque_limit_nm': 'torque_limit_nm',
         'limits.min_jacobian_conditioning': 'min_jacobian_conditioning',
-        'velocity.filter_cutoff_hz': 'filter_cutoff_hz',
+        'velocity.filter_cutoff_hz': 'filter_cutoff_hz', 'law': 'law',
+        'joint_gains.kp': 'joint_kp', 'joint_gains.ki': 'joint_ki', 'joint_gains.kd': 'joint_kd',
+        'limits.joint_integral_clamp_rad_s': 'joint_integral_clamp_rad_s',
+        'geometry.base_side_m': 'base_side_m', 'geometry.working_mode': 'working_mode',
+        'camera.scale_px_per_m': 'scale_px_per_m', 'camera.optical_axis_m': 'optical_axis_m',
+        'camera.image_centre_px': 'image_centre_px',
+        'belief.proximal_length_offset_m': 'proximal_length_offset_m',
+        'belief.distal_length_offset_m': 'distal_length_offset_m', 'belief.base_offset_m': 'base_offset_m',
     }
+
+    def __post_init__(self):
+        values = {k: getattr(self, f) for k, f in self._FIELDS.items()}
+        object.__setattr__(self, 'belief', Belief.from_values(values))
 
     @classmethod
     def from_params(cls, params: Mapping[str, object]) -> 'ControllerConfig':
         """Build from flat parameters (validated by :data:`CONTROLLER_PARAMS`).
 
-        Unknown names in the controller's own groups (``gains.*``, ``saturation.*``,
-        ``velocity.*``) are refused as misspellings.
+        Unknown names in the controller's own groups (:data:`CONTROLLER_GROUPS`) are refused as
+        misspellings; the names of :data:`CONTROLLER_DEFAULTS` may be omitted.  Other names
+        are ignored.
+
+        Raises
+        ------
+        ParameterError
+            Naming the first missing or bad parameter.
         """
-        check_owned_groups(params, CONTROLLER_PARAMS, ('gains', 'saturation', 'velocity'))
-        values = validate_params(CONTROLLER_PARAMS, {k: v for k, v in params.items() if k in cls._FIELDS})
+        check_owned_groups(params, CONTROLLER_PARAMS, CONTROLLER_GROUPS)
+        merged = dict(CONTROLLER_DEFAULTS)
+        merged.update({k: v for k, v in params.items() if k in cls._FIELDS})
+        values = validate_params(CONTROLLER_PARAMS, merged)
         cfg = cls(**{cls._FIELDS[k]: v for k, v in values.items()})
         cfg.validate()
         return cfg
@@ -149,18 +203,21 @@ class ControllerConfig:
 
 
 # --- the law -----------------------------------------------------------------------------------
-def jacobian_from_angles(L: float, theta: Sequence[float], alpha: Sequence[float]) -> tuple:
+def jacobian_from_angles(L, theta: Sequence[float], alpha: Sequence[float]) -> tuple:
     """Rows of S (eq. 11) from absolute joint angles [rad]: ``((S11, S12), (S21, S22), (S31, S32))``.
 
+    ``L`` is the proximal link length [m], one for every leg or one per leg (3,): row i is
+    ``(cos psi_i, sin psi_i) / (a_i sin alpha_i)``, which involves only the proximal link a_i.
     Raises SingularityError when some ``sin alpha_i`` is zero.
     """
+    lengths = (L, L, L) if isinstance(L, (int, float)) else L
     rows = []
-    for t, a in zip(theta, alpha):
+    for t, a, La in zip(theta, alpha, lengths):
         s = math.sin(a)
         if abs(s) < 1e-12:          # also catches subnormal angles, where L * s underflows
             raise SingularityError(f'sin(alpha) = {s:.3g} (alpha = {a!r}): S is undefined')
         p = t + a
-        k = 1.0 / (L * s)
+        k = 1.0 / (La * s)
         rows.append((math.cos(p) * k, math.sin(p) * k))
     return tuple(rows)
 

@@ -16,7 +16,13 @@ Per tick, with ``now`` the tick's time:
   (``sigma_min/sigma_max < limits.min_jacobian_conditioning``): zero torque, integral frozen;
 - **damping** when no new vision sample arrived for more than ``vision_timeout_frames``
   vision periods: ``tau = -(S^T)^+ K_D Xdot``, integral frozen;
-- **running** otherwise: eq. 44 through :class:`pprobot_model.control_law.VisualPID`.
+- **running** otherwise: the law of ``law``: eq. 44 through
+  :class:`pprobot_model.control_law.VisualPID` (``visual_pid``), or the joint PID of
+  :class:`pprobot_model.joint_law.JointPID` (``joint_pid``) towards the joint set-point the
+  belief gives the reference (:meth:`~pprobot_model.belief.Belief.joint_setpoint`, computed when
+  the reference or the configuration changes; a set-point the believed legs cannot reach is a
+  fault, ``setpoint_reason`` says why).  Both laws share the modes, the velocity estimate and
+  the limits; damping is ``-(S^T)^+ K_D Xdot`` or ``-Kd qdot``.
 
 One core, three drivers: the real-time controller node feeds it the samples as they arrive and
 ticks it on wall-clock deadlines; the lockstep controller node and the offline experiment
@@ -28,7 +34,7 @@ A fault or damping ends as soon as fresh samples arrive.  The active joint veloc
 the incremental encoder samples by backward difference over their stamps (so delivery jitter
 does not distort them), optionally low-passed (``velocity.filter_cutoff_hz``), through
 :class:`~pprobot_model.control_law.VelocityEstimator`.  S and its pseudo-inverses are rebuilt
-only when an absolute sample arrives (or when the configuration changes L or the conditioning
+only when an absolute sample arrives (or when the configuration changes the believed link lengths or the conditioning
 threshold).  The torque returned is always finite.
 """
 from __future__ import annotations
@@ -40,7 +46,8 @@ from typing import Any, Mapping, Sequence
 from .control_law import (CONTROLLER_PARAMS, ControllerConfig, PseudoInverses,
                                        VelocityEstimator, VisualPID, gram_conditioning,
                                        jacobian_from_angles, rotated_error)
-from .kinematics import SingularityError
+from .joint_law import JointPID
+from .kinematics import SingularityError, WorkspaceError
 from .params import ParamSpec, validate_params
 from .rig import RIG_PARAMS
 
@@ -186,12 +193,14 @@ class ControllerCore:
     def __init__(self, config: CoreConfig):
         self.config = config
         self.pid = VisualPID(config.law)
+        self.joint = JointPID(config.law)
         self.velocity = VelocityEstimator(config.law.filter_cutoff_hz)
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample, zero the integral and the counters: back to waiting."""
         self.pid.reset()
+        self.joint.reset()
         self.velocity.reset()
         self.mode = WAITING
         self.transitions = {f'{a}_to_{b}': 0 for a in MODES for b in MODES if a != b}
@@ -206,6 +215,9 @@ class ControllerCore:
         self.Xi_px: tuple[float, float] | None = None
         self.Xi_ref_px: tuple[float, float] | None = None
         self._angles: tuple | None = None
+        self.theta: tuple | None = None          # latest incremental encoder angles [rad]
+        self.theta_ref: tuple | None = None      # joint_pid: the believed joint set-point [rad]
+        self.setpoint_reason = ''
         self._js_stamp_ns: int | None = None
         # arrival [ns] and stamp [ns] of the latest sample of each input (None: never)
         self.arrival_ns: dict[str, int | None] = dict.fromkeys(('joint_states', 'absolute', 'vision', 'reference'))
@@ -221,10 +233,13 @@ class ControllerCore:
         old = self.config.law
         self.config = config
         self.pid.set_config(config.law)
+        self.joint.set_config(config.law)
         self.velocity.cutoff_hz = config.law.filter_cutoff_hz
-        if self._angles is not None and (old.link_length_m != config.law.link_length_m or
+        if self._angles is not None and (old.belief.proximal_m != config.law.belief.proximal_m or
                                          old.min_jacobian_conditioning != config.law.min_jacobian_conditioning):
             self._build_S(*self._angles)
+        if self.Xi_ref_px is not None and (old.belief != config.law.belief or old.law != config.law.law):
+            self._joint_setpoint()
 
     # --- samples ------------------------------------------------------------------------------
     def joint_state(self, theta: Sequence[float], stamp_ns: int, now_ns: int) -> None:
@@ -248,6 +263,7 @@ class ControllerCore:
             self.qdot = self.velocity.update(theta, 1.0)   # first sample: zeros, dt unused
         else:
             self.qdot = self.velocity.update(theta, (stamp_ns - last) / _NS)
+        self.theta = theta
         self._js_stamp_ns = stamp_ns
         self.arrival_ns['joint_states'] = now_ns
         self.stamp_ns['joint_states'] = stamp_ns
@@ -273,11 +289,24 @@ class ControllerCore:
         self.Xi_ref_px = (float(Xi_ref_px[0]), float(Xi_ref_px[1]))
         self.arrival_ns['reference'] = now_ns
         self.stamp_ns['reference'] = stamp_ns
+        if self.config.law.law == 'joint_pid':
+            self._joint_setpoint()
+
+    def _joint_setpoint(self) -> None:
+        """joint_pid: the believed joint angles of the reference (None when unreachable)."""
+        if self.config.law.law != 'joint_pid':
+            self.theta_ref, self.setpoint_reason = None, ''
+            return
+        try:
+            self.theta_ref = self.config.law.belief.joint_setpoint(self.Xi_ref_px)
+            self.setpoint_reason = ''
+        except WorkspaceError as exc:
+            self.theta_ref, self.setpoint_reason = None, str(exc)
 
     def _build_S(self, theta, alpha) -> None:
         law = self.config.law
         try:
-            S = jacobian_from_angles(law.link_length_m, theta, alpha)
+            S = jacobian_from_angles(law.belief.proximal_m, theta, alpha)
         except (SingularityError, ZeroDivisionError) as exc:
             # ZeroDivisionError: a subnormal sin(alpha) makes L sin(alpha) underflow to 0 inside
             # jacobian_from_angles, which only tests sin(alpha) == 0
@@ -309,7 +338,8 @@ class ControllerCore:
             return WAITING
         cfg = self.config
         if self.P is None or self._stale('joint_states', now_ns, cfg.joint_state_timeout_s) or \
-                self._stale('absolute', now_ns, cfg.absolute_timeout_s):
+                self._stale('absolute', now_ns, cfg.absolute_timeout_s) or \
+                (self.theta_ref is None and cfg.law.law == 'joint_pid'):
             return FAULT
         if self._stale('vision', now_ns, cfg.vision_timeout_s):
             return DAMPING
@@ -331,12 +361,16 @@ class ControllerCore:
         mode = self.decide_mode(now_ns)
         tau = self._ZERO
         try:
+            joint = self.config.law.law == 'joint_pid'
             if mode == RUNNING:
-                Y = rotated_error(self.Xi_ref_px, self.Xi_px, self.config.law.rotation_rad)
-                tau = self.pid.step(Y, self.qdot, self.P, dt_s)
+                if joint:
+                    tau = self.joint.step(self.theta_ref, self.theta, self.qdot, dt_s)
+                else:
+                    Y = rotated_error(self.Xi_ref_px, self.Xi_px, self.config.law.rotation_rad)
+                    tau = self.pid.step(Y, self.qdot, self.P, dt_s)
             elif mode == DAMPING:
-                tau = self.pid.damping(self.qdot, self.P)
-        except ValueError:      # VisualPID refuses non-finite inputs without changing its state
+                tau = self.joint.damping(self.qdot) if joint else self.pid.damping(self.qdot, self.P)
+        except ValueError:      # the laws refuse non-finite inputs without changing their state
             tau = (math.nan,) * 3
         if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
             self.counters['nonfinite_outputs'] += 1

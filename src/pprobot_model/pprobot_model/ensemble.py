@@ -7,8 +7,13 @@ encoders and their backward-difference velocity (and optional low-pass), every 1
 absolute encoders and S rebuilt from them (a near-singular S gives zero torque until the next
 sample), every 5 ms an exposure delivered 5 ms later with the run's noise drawn exactly as
 ``run_experiment`` draws it (``np.random.default_rng(seed).normal`` per exposure), zero torque
-until the first vision sample, the law of eq. 44 with its saturation, integral clamp and torque
-clip, then the plant (RK4 substeps, actuator limits, mechanical stops).
+until the first vision sample, the run's law (``law``: eq. 44 with its saturation, integral
+clamp and torque clip, or the joint PID of :mod:`pprobot_model.joint_law` towards the joint
+set-points its belief gives each reference, a set-point its believed legs cannot reach giving
+zero torque as the core's fault does), then the plant (RK4 substeps, actuator limits,
+mechanical stops).  Each run has its own belief (the controller's model of the rig, in its
+``ControllerConfig``) and its own truth (its ``Rig``): runs with different calibration errors
+share a batch.
 
 Run by run the result equals ``run_experiment`` of the same setup (the tests check 1e-9 px on
 the trajectory and 1e-9 on every metric); only ulp-level differences of numpy's ``tanh`` and
@@ -31,6 +36,7 @@ from .control_law import SATURATIONS
 from .ensemble_dynamics import (COMMON_TIMING, LegArrays, PlantArrays, leg_geometry_arrays,
                                 quantise_array, rk4_substeps, unwrap_theta, wrap_array)
 from .experiment import ExperimentSetup
+from .kinematics import WorkspaceError
 from .lockstep import SIM_EPOCH_NS
 from .metrics import metrics_from_stamps
 from .plant import Plant
@@ -60,12 +66,15 @@ class EnsembleOptions:
     record : bool
         Keep every run's time series (the fields of ExperimentResult) in ``EnsembleRun.series``;
         otherwise only what the metrics need.
+    tail_s : float
+        ``EnsembleRun.tail_tau_nm`` is the mean applied torque over the run's last ``tail_s`` [s].
     """
 
     flag_on_stop: bool = True
     flag_on_singular: bool = True
     max_error_px: float = 200.0
     record: bool = False
+    tail_s: float = 0.5
 
     def __post_init__(self):
         if not self.max_error_px > 0.0:
@@ -83,6 +92,8 @@ class EnsembleRun:
     flagged_at_s: float | None  # end time of the tick that flagged it [s]
     simulated_s: float         # simulated time actually stepped [s]
     series: dict = field(default_factory=dict, repr=False)   # with options.record: t_s, X_m, Xi_true_px, ...
+    tail_tau_nm: np.ndarray | None = None   # (3,) mean applied torque over the last options.tail_s [N m] (nan if flagged before)
+    final_X_m: np.ndarray | None = None     # (2,) end-effector position at the end of the last simulated tick [m]
 
     def as_row(self) -> dict:
         """Flat metrics (``per_segment`` left out), ``stable`` and ``reason``."""
@@ -155,7 +166,15 @@ class _Runs:
         self.eps = arr(lambda c: c.epsilon_px)
         self.rc = arr(lambda c: math.cos(c.rotation_rad))
         self.rs = arr(lambda c: math.sin(c.rotation_rad))
-        self.Lc = arr(lambda c: c.link_length_m)
+        self.Lc = arr(lambda c: c.belief.proximal_m).T.copy()         # (3, N) believed proximal links
+        self.joint = np.array([c.law == 'joint_pid' for c in cfgs])
+        self.jkp = arr(lambda c: c.joint_kp).T.copy()               # (3, N)
+        self.jki = arr(lambda c: c.joint_ki).T.copy()
+        self.jkd = arr(lambda c: c.joint_kd).T.copy()
+        self.has_jki = np.array([bool(c.joint_ki[0] or c.joint_ki[1] or c.joint_ki[2]) for c in cfgs])
+        self.jclamp = arr(lambda c: c.joint_integral_clamp_rad_s)
+        self.zj = np.zeros((3, len(setups)))                         # joint PID integral [rad s]
+        self.tau_tail = np.zeros((3, len(setups)))
         self.clamp = arr(lambda c: c.integral_clamp_px_s)
         self.tlim = arr(lambda c: c.torque_limit_nm)
         self.min_cond = arr(lambda c: c.min_jacobian_conditioning)
@@ -185,7 +204,8 @@ class _Runs:
         self.faults = np.zeros(len(setups), dtype=np.int64)
         self.noise_draws = None                                      # (m, 2, N), set by the caller
 
-    _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'clamp', 'tlim', 'min_cond',
+    _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'joint', 'jkp', 'jki', 'jkd',
+                'has_jki', 'jclamp', 'zj', 'tau_tail', 'clamp', 'tlim', 'min_cond',
                 'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'qdot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
 
@@ -195,6 +215,15 @@ class _Runs:
             setattr(self, name, getattr(self, name)[..., mask])
         self.P = self.P.take(mask)
         self.geom = self.geom.take(mask)
+
+
+def _joint_setpoint(config, Xi_ref_px) -> tuple[np.ndarray, bool]:
+    """The joint set-point (3,) [rad] the core's belief gives a set-point [px], and whether the
+    believed legs reach it (ControllerCore: unreachable is a fault, zero torque)."""
+    try:
+        return np.array(config.belief.joint_setpoint((float(Xi_ref_px[0]), float(Xi_ref_px[1])))), True
+    except WorkspaceError:
+        return np.full(3, np.nan), False
 
 
 def _rebuild_S(R: _Runs, th_abs: np.ndarray, al_abs: np.ndarray) -> np.ndarray:
@@ -273,10 +302,16 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     T_ns = int(round(T * 1e9))
     events = [reference_events(s, n, T_ns) for s in setups]
     xr = np.array([ev[1][0] for ev in events]).T.copy()            # (2, N) current set-point
-    by_tick: dict[int, list[tuple[int, np.ndarray]]] = {}
+    # joint_pid: the believed joint set-point of every set-point (nan, not ok: unreachable)
+    setpoints = [[_joint_setpoint(s.controller, v) for v in ev[1]] if s.controller.law == 'joint_pid'
+                 else [(np.full(3, np.nan), True)] * len(ev[1]) for s, ev in zip(setups, events)]
+    thr = np.array([sp[0][0] for sp in setpoints]).T.copy()        # (3, N) current joint set-point
+    sp_ok = np.array([sp[0][1] for sp in setpoints])
+    by_tick: dict[int, list[tuple[int, np.ndarray, np.ndarray, bool]]] = {}
     for i, (ticks, values, _) in enumerate(events):
-        for k, v in zip(ticks[1:], values[1:]):
-            by_tick.setdefault(int(k), []).append((i, v))
+        for k, v, (th, ok) in zip(ticks[1:], values[1:], setpoints[i][1:]):
+            by_tick.setdefault(int(k), []).append((i, v, th, ok))
+    tail_from = n - max(1, int(round(options.tail_s / T)))
     coulomb = R.P.uses_coulomb
 
     ids = np.arange(N)                       # original index of each active run
@@ -286,6 +321,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         tau_log = np.full((n, 3, N), np.nan)
         used_log = np.full((n, 2, N), np.nan)
         integ_log = np.full((n, 2, N), np.nan)
+        jinteg_log = np.full((n, 3, N), np.nan)
     end_tick = np.full(N, n, dtype=np.int64)   # ticks simulated per run
     reason = [None] * N
     final = {}                               # counters of runs that left the active set
@@ -297,7 +333,8 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             i = ids[j]
             end_tick[i] = k + 1
             reason[i] = str(why[j])
-            final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy())
+            final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy(),
+                        R.tau_tail[:, j].copy())
         keep = ~mask_out
         R.keep(keep)
         ids = ids[keep]
@@ -308,8 +345,10 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             if not len(ids):
                 break
             if k in by_tick:
-                for i, v in by_tick[k]:
+                for i, v, th, ok in by_tick[k]:
                     xr[:, i] = v
+                    thr[:, i] = th
+                    sp_ok[i] = ok
             xr_a = xr[:, ids]
             P = R.P
             # incremental encoders and backward-difference velocity
@@ -355,7 +394,10 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
                 jd = (k - vision_delay) // vision_every
                 R.latest = meas_log[jd][:, ids]
-            ctrl = R.S_ok & np.isfinite(R.latest[0])
+            seen = R.S_ok & np.isfinite(R.latest[0])
+            joint = R.joint
+            any_joint = joint.any()
+            ctrl = seen & (~joint | sp_ok[ids]) if any_joint else seen
             # eq. 44
             ex, ey = xr_a[0] - R.latest[0], xr_a[1] - R.latest[1]
             y1, y2 = R.rc * ex + R.rs * ey, -R.rs * ex + R.rc * ey
@@ -363,7 +405,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             Sp = R.Sp
             vx = Sp[0, 0] * qd[0] + Sp[0, 1] * qd[1] + Sp[0, 2] * qd[2]
             vy = Sp[1, 0] * qd[0] + Sp[1, 1] * qd[1] + Sp[1, 2] * qd[2]
-            integrate = ctrl & R.has_ki
+            integrate = ctrl & R.has_ki & ~joint
             if integrate.any():
                 f = _saturate_f(R.sat, np.stack([y1, y2]), R.eps)
                 zn = R.z + f * T
@@ -374,10 +416,25 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             u2 = R.kp[1] * y2 + R.ki[1] * R.z[1] - R.kd[1] * vy
             tau = R.STp[:, 0] * u1 + R.STp[:, 1] * u2                  # (3, N)
             tau = np.maximum(-R.tlim, np.minimum(R.tlim, tau))
+            if any_joint:
+                # the joint PID (JointPID.step): e = theta* - theta from the incremental encoders
+                e = thr[:, ids] - theta_q
+                wrap = (e > math.pi) | (e <= -math.pi)
+                if wrap.any():
+                    e = np.where(wrap, math.pi - np.mod(math.pi - e, two_pi), e)
+                integrate_j = ctrl & joint & R.has_jki
+                if integrate_j.any():
+                    zn = R.zj + e * T
+                    c = R.jclamp
+                    zn = np.where(c > 0.0, np.maximum(-c, np.minimum(c, zn)), zn)
+                    R.zj = np.where(integrate_j, zn, R.zj)
+                tj = R.jkp * e + R.jki * R.zj - R.jkd * qd
+                tj = np.maximum(-R.tlim, np.minimum(R.tlim, tj))
+                tau = np.where(joint, tj, tau)
             tau = np.where(ctrl, tau, 0.0)
             if options.record:
-                used_log[k, 0, ids] = np.where(ctrl, R.latest[0], np.nan)
-                used_log[k, 1, ids] = np.where(ctrl, R.latest[1], np.nan)
+                used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)
+                used_log[k, 1, ids] = np.where(seen, R.latest[1], np.nan)
             # the plant: actuator limits (NaN -> 0), RK4, stops
             m = P.tau_max
             tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
@@ -397,9 +454,12 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             R.tau_peak = np.maximum(R.tau_peak, np.abs(tau_s))
             X_log[k, 0, ids] = x
             X_log[k, 1, ids] = y
+            if k >= tail_from:
+                R.tau_tail += tau_s
             if options.record:
                 tau_log[k][:, ids] = tau_s
                 integ_log[k][:, ids] = R.z
+                jinteg_log[k][:, ids] = R.zj
             if options.flag_on_stop and stop.any():
                 why[stop & ~flag] = 'mechanical_stop'
                 flag |= stop
@@ -413,7 +473,8 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     finally:
         np.seterr(**err_state)
     for j, i in enumerate(ids):
-        final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy())
+        final[i] = (float(R.min_sin[j]), int(R.stops[j]), int(R.faults[j]), R.tau_peak[:, j].copy(),
+                    R.tau_tail[:, j].copy())
     if progress is not None:
         progress(n, n)
 
@@ -432,7 +493,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         dx, dy = Xm[:, 0] - ox, Xm[:, 1] - oy
         Xi_true = np.stack([kc * (c_ * dx - s_ * dy) + cx0, kc * (s_ * dx + c_ * dy) + cy0], axis=1)
         meas = meas_log[:me, :, i]
-        min_sin, stops, faults, peak = final[i]
+        min_sin, stops, faults, peak, tail_sum = final[i]
         # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps
         tick_ns = SIM_EPOCH_NS + np.arange(ne, dtype=np.int64) * T_ns
         end_ns = SIM_EPOCH_NS + ne * T_ns
@@ -447,9 +508,12 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         if options.record:
             series = dict(t_s=(tick_ns + T_ns - SIM_EPOCH_NS) / 1e9, X_m=Xm.copy(), Xi_true_px=Xi_true, Xi_ref_px=ref,
                           Xi_used_px=used_log[:ne, :, i].copy(), tau_nm=tau_log[:ne, :, i].copy(),
-                          integral_px_s=integ_log[:ne, :, i].copy(), t_exposure_s=(exp_ns - SIM_EPOCH_NS) / 1e9,
+                          integral_px_s=integ_log[:ne, :, i].copy(),
+                          joint_integral_rad_s=jinteg_log[:ne, :, i].copy(), t_exposure_s=(exp_ns - SIM_EPOCH_NS) / 1e9,
                           Xi_meas_px=meas.copy())
         flagged = reason[i] is not None
+        tail_ticks = n - tail_from
+        tail = tail_sum / tail_ticks if ne == n else np.full(3, np.nan)
         runs.append(EnsembleRun(i, metrics, not flagged, reason[i], float(ne * T) if flagged else None,
-                                float(ne * T), series))
+                                float(ne * T), series, tail, Xm[-1].copy() if ne else np.full(2, np.nan)))
     return runs

@@ -117,7 +117,14 @@ def experiment_files(path: str | Path, config_dir: str | Path | None = None) -> 
 
 
 def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> ExperimentSetup:
-    """Read an experiment file and its base files; raises ParameterError naming a bad parameter."""
+    """Read an experiment file and its base files; raises ParameterError naming a bad parameter.
+
+    The plant's rig (the truth, ``setup.rig``) comes from the files merged for the plant node
+    (``/**`` and ``/**/plant``); the controller's configuration, its belief of the rig
+    included (``setup.controller.belief``), from the files merged for the controller node
+    (``/**`` and ``/**/controller``, its own section ranking above ``/**`` as in rcl), so a
+    rig value in the controller's section is a calibration error, as on the graph.
+    """
     files = experiment_files(path, config_dir)
     rig = Rig.from_file(*files)
     controller_params = merge_params_files(files, CONTROLLER_NODE)
@@ -151,7 +158,7 @@ class ExperimentResult:
     Xi_ref_px: np.ndarray       # (n, 2) reference in force during each tick [px]
     Xi_used_px: np.ndarray      # (n, 2) measurement the controller used (NaN while waiting) [px]
     tau_nm: np.ndarray          # (n, 3) commanded torque of each tick (as motor_torques) [N m]
-    integral_px_s: np.ndarray   # (n, 2) integral of f(Y) [px s]
+    integral_px_s: np.ndarray   # (n, 2) integral of f(Y) [px s] (zeros with law: joint_pid)
     t_exposure_s: np.ndarray    # (m,) exposure times of the measured frames [s]
     Xi_meas_px: np.ndarray      # (m, 2) measured image positions (NaN: tracker lost it) [px]
     min_abs_sin_alpha: float    # smallest |sin alpha_i| along the run [-]
@@ -159,6 +166,7 @@ class ExperimentResult:
     faults: int                 # absolute-encoder samples giving a near-singular S (zero torque until the next)
     metrics: dict
     modes: dict = None          # ticks per controller mode (waiting, running, damping, fault)
+    joint_integral_rad_s: np.ndarray = None   # (n, 3) law: joint_pid: integral of the joint errors [rad s]
 
     def as_dict(self) -> dict:
         return dict(self.metrics, min_abs_sin_alpha=self.min_abs_sin_alpha, stops=self.stops,
@@ -222,6 +230,8 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     exposures, meas = [], []
     min_sin = math.inf
     horizon = SIM_EPOCH_NS + n * T_ns
+    joint = setup.controller.law == 'joint_pid'
+    law_state = core.joint if joint else core.pid     # whose integral is logged
     for k in range(n):
         now = SIM_EPOCH_NS + k * T_ns
         # set-points are offered ahead of time, as the lockstep reference node publishes them
@@ -243,7 +253,7 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
         Xi_ref.append(core.Xi_ref_px or nan2)
         Xi_used.append(nan2 if core.mode == WAITING or core.Xi_px is None else core.Xi_px)
         tau_log.append(tau)
-        integ.append(core.pid.integral)
+        integ.append(law_state.integral)
         frame = clock.pop_released()
         while frame is not None:
             exposure_ns = SIM_EPOCH_NS + frame.exposure_tick * T_ns
@@ -274,8 +284,11 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     metrics.pop('analysis_end_s', None)
     t_state = (tick_ns + T_ns - SIM_EPOCH_NS) / 1e9
     Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (Xi_ref, Xi_used))
-    integ = np.array(integ, dtype=float).reshape(-1, 2)
+    integ = np.array(integ, dtype=float).reshape(-1, 3 if joint else 2)
+    joint_integ = None
+    if joint:
+        joint_integ, integ = integ, np.zeros((n, 2))
     modes = {m[len('ticks_'):]: v for m, v in core.counters.items() if m.startswith('ticks_')}
     return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ,
                             (exposures - SIM_EPOCH_NS) / 1e9, meas, min_sin, plant.stop_count,
-                            core.counters['singular_samples'], metrics, modes)
+                            core.counters['singular_samples'], metrics, modes, joint_integ)
