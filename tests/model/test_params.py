@@ -279,6 +279,32 @@ def test_given_several_files_then_merge_params_files_lets_later_files_win(tmp_pa
     assert merge_params_files([a, b], 'controller') == {'x': 9, 'y': 1}
 
 
+def test_given_a_node_section_and_a_later_slash_star_star_then_rcl_ranks_the_first_seen_key_first(tmp_path):
+    """rcl gathers the sections per node key in the order each key first appears across the
+    files; checked against rclpy itself (a node given a.yaml b.yaml: x = 2, y = 3; c.yaml b.yaml:
+    x = 3)."""
+    a = write(tmp_path, 'a.yaml', '''
+        /**:
+          ros__parameters: {x: 1, y: 1}
+        /**/controller:
+          ros__parameters: {x: 2}
+        ''')
+    b = write(tmp_path, 'b.yaml', '''
+        /**:
+          ros__parameters: {x: 3, y: 3}
+        ''')
+    c = write(tmp_path, 'c.yaml', '''
+        /**/controller:
+          ros__parameters: {x: 2}
+        ''')
+    assert merge_params_files([a, b], 'controller') == {'x': 2, 'y': 3}
+    assert merge_params_files([c, b], 'controller') == {'x': 3, 'y': 3}
+    assert merge_params_files([b, c], 'controller') == {'x': 2, 'y': 3}
+    assert merge_params_files([a, b], 'plant') == {'x': 3, 'y': 3}
+    from pprobot_model.params import own_section_names
+    assert own_section_names([a, b], 'controller') == {'x'} and own_section_names([a, b], 'plant') == set()
+
+
 def test_given_an_override_file_then_the_rig_reads_it_over_the_default(tmp_path):
     override = write(tmp_path, 'o.yaml', '''
         /**/plant:

@@ -35,6 +35,27 @@ def test_an_element_a_whole_array_and_the_rig_section(base):
     assert base.rig['camera.rotation_rad'] == 0.0          # the original is untouched
 
 
+def test_controller_sets_the_belief_only_and_rig_sets_the_truth(base):
+    """controller:NAME is the controller's own section: a calibration error, the truth unchanged.
+    rig:NAME is a /** overlay: the truth, and the belief too unless the controller's own
+    section names it (in either order: rcl ranks the own section above /**)."""
+    s = apply_overrides(base, overrides_from_text(['controller:camera.rotation_rad=0.05',
+                                                   'controller:belief.base_offset_m[2]=0.002']))
+    assert s.controller.rotation_rad == 0.05 and s.rig['camera.rotation_rad'] == 0.0
+    assert s.controller.belief.base_m[1][0] == pytest.approx(base.rig.base_xy[1][0] + 0.002, abs=1e-15)
+    assert s.rig.base_xy == base.rig.base_xy
+    for order in (['controller:camera.rotation_rad=0.05', 'rig:camera.rotation_rad=0.2'],
+                  ['rig:camera.rotation_rad=0.2', 'controller:camera.rotation_rad=0.05']):
+        s = apply_overrides(base, overrides_from_text(order))
+        assert (s.rig['camera.rotation_rad'], s.controller.rotation_rad) == (0.2, 0.05), order
+    s = apply_overrides(base, overrides_from_text(['rig:camera.scale_px_per_m=650']))
+    assert s.rig['camera.scale_px_per_m'] == 650.0 == s.controller.belief.scale_px_per_m
+    s = apply_overrides(base, overrides_from_text(['controller:law=joint_pid', 'controller:joint_gains.kp[2]=4']))
+    assert s.controller.law == 'joint_pid' and s.controller.joint_kp == (3.0, 3.0, 4.0)
+    with pytest.raises(ParameterError, match='law'):
+        apply_overrides(base, overrides_from_text(['controller:law=pid']))
+
+
 def test_unknown_or_bad_names_are_refused_with_the_nearest_valid_ones(base):
     with pytest.raises(ParameterError, match='controller:gains.kp'):
         parse_name('controller:gains.kpp')

@@ -96,9 +96,13 @@ class EnsembleRun:
     final_X_m: np.ndarray | None = None     # (2,) end-effector position at the end of the last simulated tick [m]
 
     def as_row(self) -> dict:
-        """Flat metrics (``per_segment`` left out), ``stable`` and ``reason``."""
+        """Flat metrics (``per_segment`` left out), ``stable``, ``reason``, and ``tail_tau_nm``
+        and ``final_X_m`` as lists (None when the run was flagged before its end)."""
         row = {k: v for k, v in self.metrics.items() if k != 'per_segment'}
         row.update(stable=self.stable, reason=self.reason or '')
+        whole = self.tail_tau_nm is not None and bool(np.all(np.isfinite(self.tail_tau_nm)))
+        row.update(tail_tau_nm=[float(v) for v in self.tail_tau_nm] if whole else None,
+                   final_X_m=[float(v) for v in self.final_X_m] if whole else None)
         return row
 
 

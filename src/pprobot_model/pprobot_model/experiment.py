@@ -38,7 +38,7 @@ from .control_law import CONTROLLER_NODE, ControllerConfig
 from .controller_core import CORE_DEFAULTS, CORE_PARAMS, ControllerCore, CoreConfig, WAITING
 from .lockstep import SIM_EPOCH_NS, LockstepInputs
 from .metrics import metrics_from_stamps
-from .params import ParamSpec, merge_params_files, validate_params
+from .params import ParamSpec, merge_params_files, own_section_names, validate_params
 from .reference import REFERENCE_NODE, Reference, ReferenceConfig, set_points
 from .rig import RIG_PARAMS, Rig
 from .rig_clock import ABSOLUTE, PlantConfig, RigClock
@@ -72,7 +72,11 @@ _EXPERIMENT_DEFAULTS = {'duration_s': 20.0, 'warmup_s': 5.0, 'seed': 0, 'vision_
 class ExperimentSetup:
     """Everything a run needs, validated.
 
-    ``controller`` is the law (gains, saturation, limits); ``core_params`` the controller's
+    ``rig`` is the truth the plant simulates, ``controller`` the law (gains, saturation, limits)
+    and the controller's belief of the rig (``controller.belief``); ``controller_section_names``
+    the names the controller's own sections set (a ``/**`` override does not reach the
+    controller for those, as in rcl: :func:`pprobot_tools.overrides.apply_overrides`);
+    ``core_params`` the controller's
     mode-machine parameters (:data:`~pprobot_model.controller_core.CORE_PARAMS`), ``plant``
     the plant node's (camera latency, watchdog, brake), ``tracker_params`` the tracker's
     section (``vision: rendered``).
@@ -90,6 +94,7 @@ class ExperimentSetup:
     plant: PlantConfig = PlantConfig()
     core_params: Mapping = None
     tracker_params: Mapping = None
+    controller_section_names: frozenset = frozenset()
 
     def replace(self, **changes) -> 'ExperimentSetup':
         d = dict(self.__dict__)
@@ -142,7 +147,7 @@ def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> E
     v = validate_params(EXPERIMENT_PARAMS, exp)
     return ExperimentSetup(rig, controller, reference, v['duration_s'], v['warmup_s'], v['seed'],
                            v['vision_noise_px'], tuple(str(f) for f in files), v['vision'], plant,
-                           core_params, tracker_params)
+                           core_params, tracker_params, own_section_names(files, CONTROLLER_NODE))
 
 
 _RIG_NAMES = frozenset(s.name for s in RIG_PARAMS)

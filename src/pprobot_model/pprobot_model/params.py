@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 __all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
-           'merge_params_files', 'flatten', 'check_owned_groups']
+           'merge_params_files', 'own_section_names', 'flatten', 'check_owned_groups']
 
 
 class ParameterError(ValueError):
@@ -229,3 +229,14 @@ def merge_params_files(paths: Iterable[str | Path], node: str,
     ``/**/controller`` values (its belief) survive a ``/**`` overlay given last.
     """
     return _merge_sections([_read_sections(p) for p in paths], node, namespace)
+
+
+def own_section_names(paths: Iterable[str | Path], node: str, namespace: str = '/pprobot') -> frozenset[str]:
+    """Names the node's own sections set (keys matching it other than ``/**``): the values a
+    later ``/**`` section does not override for it (see :func:`merge_params_files`)."""
+    names: set[str] = set()
+    for path in paths:
+        for pattern, values in _read_sections(path):
+            if pattern.strip() not in ('/**', '**') and _node_matches(pattern, node, namespace):
+                names.update(values)
+    return frozenset(names)

@@ -21,7 +21,7 @@ from .dynamics import coriolis_matrix, mass_matrix
 from .kinematics import in_workspace
 from .rig import Rig
 
-__all__ = ['WorkspaceBounds', 'workspace_bounds', 'GainCheck', 'check_gains']
+__all__ = ['WorkspaceBounds', 'workspace_bounds', 'GainCheck', 'check_gains', 'gain_check_report']
 
 
 @dataclass(frozen=True)
@@ -125,3 +125,32 @@ def check_gains(rig: Rig, config: ControllerConfig, bounds: WorkspaceBounds | No
                      'that K_D does not.')
     return GainCheck(b, eta_h, m, k_c2, min(config.kd), b.lambda_max_M + k_c2,
                      min(config.kp), max(config.ki) + 2.0 * b.lambda_max_M / eta_h, notes)
+
+
+def gain_check_report(check, config) -> str:
+    """One log line with both conditions of Proposition 2 and their numbers.
+
+    Parameters
+    ----------
+    check : GainCheck
+    config : pprobot_model.control_law.ControllerConfig
+
+    Returns
+    -------
+    str
+        What the controller node logs before its loop starts (and ``gain_check`` in its
+        diagnostics).
+    """
+    b = check.bounds
+    verdict = lambda ok: 'holds' if ok else 'FAILS'   # noqa: E731
+    text = (f'Proposition 2 for K_P = {config.kp}, K_I = {config.ki}, K_D = {config.kd} over '
+            f'{b.points} points of the field of view (|sin alpha| >= {b.min_abs_sin_alpha:g}): '
+            f'eq. 47 lambda_min(K_D) = {check.cond47_lhs:.4g} > lambda_max(M) + k_C2 = '
+            f'{b.lambda_max_M:.4g} + {check.k_C2:.4g} = {check.cond47_rhs:.4g} kg: '
+            f'{verdict(check.cond47_holds)}; eq. 48 lambda_min(K_P) = {check.cond48_lhs:.4g} > '
+            f'lambda_max(K_I) + 2 lambda_max(M)/(eta h) = {max(config.ki):.4g} + '
+            f'{check.cond48_rhs - max(config.ki):.4g} = {check.cond48_rhs:.4g}: '
+            f'{verdict(check.cond48_holds)}')
+    if check.notes:
+        text += ' (' + ' '.join(check.notes) + ')'
+    return text

@@ -2,11 +2,16 @@
 
 ``NODE`` is the node whose section of the parameter files holds ``NAME``:
 
-- ``rig``: the ``/**`` section of ``config/rig.yaml`` (the rig the plant simulates, e.g.
-  ``rig:camera.rotation_rad``).  As a ``/**`` section of an overlay file passed last would, it
-  reaches every node, so the controller's copy of the same name (``camera.rotation_rad``,
-  ``geometry.link_length_m``) follows it;
-- ``controller``: ``/**/controller`` (``controller:gains.kp``);
+- ``rig``: the ``/**`` section of ``config/rig.yaml``: the truth, the rig the plant simulates
+  (``rig:camera.rotation_rad``).  As a ``/**`` section of an overlay file passed last would, it
+  reaches every node, so the controller's belief of the same name (one of
+  :data:`~pprobot_model.belief.BELIEF_RIG_NAMES`) follows it, unless the controller's own
+  section sets that name (in the files or by a ``controller:`` override, in either order):
+  rcl ranks a node's own section above ``/**``;
+- ``controller``: ``/**/controller`` (``controller:gains.kp``); for a rig name the controller's
+  belief only, the truth unchanged: ``controller:camera.rotation_rad=0.05`` is a calibration
+  error of 0.05 rad, and so are the belief's per-leg corrections
+  (``controller:belief.base_offset_m[0]=0.002``);
 - ``reference``: ``/**/reference`` (``reference:amplitude_px``);
 - ``experiment``: ``/**/experiment`` (``experiment:vision_noise_px``, ``experiment:seed``).
 
@@ -116,6 +121,9 @@ def _element_value(p: ParamName, current: Any, value: Any) -> Any:
 def apply_overrides(setup: ExperimentSetup, overrides: Iterable[tuple[ParamName, Any]]) -> ExperimentSetup:
     """The setup with ``overrides`` applied, in order, as an overlay parameter file given last would.
 
+    ``rig:`` sets the truth (and the belief of that name unless the controller's own section
+    sets it), ``controller:`` the controller's configuration and belief only (module docstring).
+
     Every value is validated by its parameter's spec (ParameterError naming it).
     """
     overrides = list(overrides)
@@ -123,6 +131,7 @@ def apply_overrides(setup: ExperimentSetup, overrides: Iterable[tuple[ParamName,
         return setup
     rig = dict(setup.rig.params)
     ctrl = setup.controller.to_params()
+    own = set(setup.controller_section_names)
     ref = dataclasses.asdict(setup.reference)
     exp = {s.name: getattr(setup, s.name) for s in EXPERIMENT_PARAMS}
     ctrl_names = {s.name for s in CONTROLLER_PARAMS}
@@ -131,11 +140,14 @@ def apply_overrides(setup: ExperimentSetup, overrides: Iterable[tuple[ParamName,
         new = _element_value(p, target[p.name], value)
         p.spec.validate(new)
         target[p.name] = new
-        if p.node == 'rig' and p.name in ctrl_names:
-            ctrl[p.name] = new                   # a /** entry reaches the controller too
+        if p.node == 'rig' and p.name in ctrl_names and p.name not in own:
+            ctrl[p.name] = new                   # a /** entry reaches the controller too ...
+        if p.node == 'controller':
+            own.add(p.name)                      # ... unless its own section sets the name
     exp_v = {s.name: s.validate(exp[s.name]) for s in EXPERIMENT_PARAMS}
     return setup.replace(rig=Rig.from_params(rig), controller=ControllerConfig.from_params(ctrl),
-                         reference=ReferenceConfig.from_params(ref), **exp_v)
+                         reference=ReferenceConfig.from_params(ref), controller_section_names=frozenset(own),
+                         **exp_v)
 
 
 def overrides_from_text(assignments: Sequence[str]) -> list[tuple[ParamName, Any]]:
