@@ -69,8 +69,11 @@ from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos, stream_qos,
 from pprobot_interfaces.realtime import (PolledCallbackGroup, RawTemplate, Waiter,
                                          apply_realtime_priority, run_polled_node)
 from pprobot_model.lockstep import LockstepInputs
-from pprobot_model.control_law import CONTROLLER_PARAMS
+from pprobot_model.belief import belief_rig
+from pprobot_model.control_law import CONTROLLER_DEFAULTS, CONTROLLER_GROUPS, CONTROLLER_PARAMS
 from pprobot_model.params import ParameterError, ParamSpec, check_owned_groups
+from pprobot_model.rig import RIG_PARAMS, Rig
+from pprobot_model.stability import gain_check_report
 from pprobot_model.timing import LoopStats, set_realtime_priority
 
 from pprobot_model.controller_core import (CONFIG_PARAMS, CORE_DEFAULTS, DAMPING, FAULT, RUNNING,
@@ -100,7 +103,8 @@ NODE_PARAMS: tuple[ParamSpec, ...] = CONFIG_PARAMS + (
 )
 """Every parameter of the node: the law's, the mode machine's, the rig's timing, the node's own."""
 
-NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
+NODE_DEFAULTS: dict[str, Any] = {**{k: list(v) if isinstance(v, tuple) else v for k, v in CONTROLLER_DEFAULTS.items()},
+                                 **CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
                                  'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
                                  'realtime_priority': 50, 'check_gains_at_start': True,
                                  'lockstep': False}
@@ -269,29 +273,6 @@ class RawTorques(RawTemplate):
         super().__init__(make_joint_state(0, ACTIVE_JOINTS, effort=(0.0,) * 3), _set_effort, 3)
 
 
-def gain_check_report(check, config) -> str:
-    """One log line with both conditions of Proposition 2 and their numbers.
-
-    Parameters
-    ----------
-    check : pprobot_model.stability.GainCheck
-    config : pprobot_model.control_law.ControllerConfig
-    """
-    b = check.bounds
-    verdict = lambda ok: 'holds' if ok else 'FAILS'   # noqa: E731
-    text = (f'Proposition 2 for K_P = {config.kp}, K_I = {config.ki}, K_D = {config.kd} over '
-            f'{b.points} points of the field of view (|sin alpha| >= {b.min_abs_sin_alpha:g}): '
-            f'eq. 47 lambda_min(K_D) = {check.cond47_lhs:.4g} > lambda_max(M) + k_C2 = '
-            f'{b.lambda_max_M:.4g} + {check.k_C2:.4g} = {check.cond47_rhs:.4g} kg: '
-            f'{verdict(check.cond47_holds)}; eq. 48 lambda_min(K_P) = {check.cond48_lhs:.4g} > '
-            f'lambda_max(K_I) + 2 lambda_max(M)/(eta h) = {max(config.ki):.4g} + '
-            f'{check.cond48_rhs - max(config.ki):.4g} = {check.cond48_rhs:.4g}: '
-            f'{verdict(check.cond48_holds)}')
-    if check.notes:
-        text += ' (' + ' '.join(check.notes) + ')'
-    return text
-
-
 class _Stream:
     """One polled subscription: its handle, its message type and its reject counter."""
 
@@ -320,9 +301,14 @@ class ControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(CONTROLLER_NODE, namespace=NAMESPACE, **kwargs)
         # a misspelt gains.* / saturation.* / velocity.* name in a file would be ignored silently
-        check_owned_groups(self._parameter_overrides, CONTROLLER_PARAMS,
-                           ('gains', 'saturation', 'velocity'))
+        check_owned_groups(self._parameter_overrides, CONTROLLER_PARAMS, CONTROLLER_GROUPS)
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS, read_only=_READ_ONLY)
+        # the rest of the rig as this node believes it (read-only; for Proposition 2): /** unless
+        # its own section says otherwise, names absent from the files from the packaged rig.yaml
+        rest = tuple(s for s in RIG_PARAMS if s.name not in values)
+        packaged = {k: list(v) if isinstance(v, tuple) else v for k, v in Rig.default().params.items()}
+        self._rig_values = {**{s.name: values[s.name] for s in RIG_PARAMS if s.name in values},
+                            **declare_and_read(self, rest, packaged, read_only=[s.name for s in rest])}
         built = self._build(values)
         self.core = ControllerCore(built[0])
         self._config_next = built             # replaced by the parameter thread, read per tick
@@ -408,21 +394,12 @@ class ControllerNode(Node):
         return self._guard.refused
 
     def rig_for_gain_check(self):
-        """The rig of this node's parameter files (their ``/**`` section), for Proposition 2.
+        """The rig this node believes (:func:`pprobot_model.belief.belief_rig`), for Proposition 2.
 
-        The controller declares only the rig values it uses (L, beta, timing); the others
-        reach it as undeclared overrides, read here.  Values absent from the files default to
-        the packaged ``rig.yaml``, as the plant does.
+        Every rig name is a declared parameter of the node (read with the public API): the
+        ones the law uses at their current values, the others read-only.
         """
-        from pprobot_model.rig import RIG_PARAMS, Rig
-        names = {s.name for s in RIG_PARAMS}
-        # rclpy has no public accessor for overrides that were not declared
-        overrides = {n: p.value for n, p in self._parameter_overrides.items() if n in names}
-        params = dict(Rig.default().params)
-        params.update(overrides)
-        params['geometry.link_length_m'] = self.core.config.law.link_length_m
-        params['camera.rotation_rad'] = self.core.config.law.rotation_rad
-        return Rig.from_params(params)
+        return belief_rig({**self._rig_values, **self.core.config.law.to_params()})
 
     def log_gain_check(self) -> str:
         """Evaluate eq. 47-48 for the start-up gains and log the verdict (takes ~3 s)."""
