@@ -406,3 +406,46 @@ def test_given_an_unreadable_parameter_file_then_exit_2(node_procs, tmp_path):
     assert proc.wait(timeout=10) == 2
     assert '\ncontroller: cannot start: ' in '\n' + node_procs.log(proc), node_procs.log(proc)
     assert 'broken.yaml' in node_procs.log(proc)
+
+
+BELIEF_OVERLAY = '''/**/controller:
+  ros__parameters:
+    law: LAW
+    geometry: {link_length_m: 0.16}
+    camera: {rotation_rad: 0.2, optical_axis_m: [0.004, 0.02]}
+    joint_gains: {kp: [0.3, 0.3, 0.3], ki: [0.0, 0.0, 0.0], kd: [0.0, 0.0, 0.0]}
+/**:
+  ros__parameters:
+    camera: {rotation_rad: 0.5}
+'''
+
+
+@pytest.mark.parametrize('law', ['visual_pid', 'joint_pid'])
+def test_given_a_belief_in_the_controller_section_then_its_law_uses_it_and_not_a_later_slash_star_star(
+        node_procs, rig, tmp_path, law):
+    """The node declares the rig names it believes: its own section wins over /** (even a /**
+    given later), and the torque is the law's with that belief (constant inputs, no integral)."""
+    from pprobot_model.experiment import load_experiment
+    probe, feeder, torques, diags = rig
+    overlay = tmp_path / 'belief.yaml'
+    # in the file's controller section: a -p override is a /** value, below controller.yaml's own
+    overlay.write_text(BELIEF_OVERLAY.replace('LAW', law))
+    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml', overlay,
+                                      **TOLERANT), name='controller')
+    feeder.start(joint_states=True, absolute=True, vision=True)
+    assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
+    # the same files offline: the belief the node must hold (L 0.16, beta 0.2, O_x 4 mm)
+    setup = load_experiment(overlay, CONFIG)
+    belief = setup.controller.belief
+    assert setup.controller.law == law and setup.rig['camera.rotation_rad'] == 0.5
+    assert (belief.proximal_m[0], belief.rotation_rad, belief.optical_axis_m[0]) == (0.16, 0.2, 0.004)
+    if law == 'visual_pid':
+        P = PseudoInverses(jacobian_from_angles(0.16, THETA, ALPHA))
+        Y = rotated_error(REF, XI, 0.2)
+        expected = P.torques((0.22 * Y[0], 0.22 * Y[1]))
+    else:
+        from pprobot_model.joint_law import JointPID
+        expected = JointPID(setup.controller).step(belief.joint_setpoint(REF), THETA, (0.0,) * 3, 5e-4)
+        assert 0.1 < max(abs(x) for x in expected) < 2.5      # not at the clip
+    assert latest_torque(probe, torques) == pytest.approx(expected, rel=1e-9)
+    assert node_procs.stop(proc) == 0

@@ -13,6 +13,9 @@ Sub-commands, offline (no ROS needed):
 - ``pprobot study gains --out DIR [--quick]``: the simulated stable region over (K_P, K_D) and
   K_I, with and without the joint viscous friction, against Proposition 2
   (:mod:`pprobot_tools.study_gains`).
+- ``pprobot study calibration --out DIR [--quick]``: the image error of visual_pid and
+  joint_pid against the calibration error of the controller's belief (one link, one base
+  joint, the camera's scale, offset and rotation) (:mod:`pprobot_tools.study_calibration`).
 - ``pprobot report BAG --out DIR``: metrics.json, Fig. 12/13-style plots, torques and loop
   statistics of a recorded bag (:mod:`pprobot_tools.report`).
 - ``pprobot export BAG --out FILE.parquet|.csv``: one table per topic (stamps, fields by name,
@@ -183,6 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     sg = st_sub.add_parser('gains', help='simulated stable region over (K_P, K_D) and K_I against Proposition 2')
     study_gains.add_arguments(sg, str(cfg_dir / 'experiments' / 'paper.yaml'))
     sg.set_defaults(func=study_gains.cmd_study_gains)
+    from . import study_calibration
+    sc = st_sub.add_parser('calibration', help='what a wrong belief of the rig (link, base joint, camera) costs '
+                           'visual_pid and joint_pid')
+    study_calibration.add_arguments(sc, cfg_dir)
+    sc.set_defaults(func=study_calibration.cmd_study_calibration)
     g = sub.add_parser('check-gains', help='Proposition 2 (eq. 47-48) for the configured gains')
     g.add_argument('--config', default=str(cfg_dir / 'experiments' / 'paper.yaml'))
     g.add_argument('--config-dir', default=None)
