@@ -36,12 +36,13 @@ RUN_S = 2.5
 T_NS = 500_000
 
 
-def _experiment_file(tmp_path: Path) -> Path:
-    """paper.yaml with a 0.5 s warm-up, so a 2.5 s run scores the segment from 1.25 s."""
+def _experiment_file(tmp_path: Path, extra: str = '') -> Path:
+    """paper.yaml with a 0.5 s warm-up, so a 2.5 s run scores the segment from 1.25 s (and
+    ``extra`` sections appended)."""
     f = tmp_path / 'paper_short.yaml'
     text = PAPER.read_text()
     assert text.count('warmup_s: 5.0') == 1
-    f.write_text(text.replace('warmup_s: 5.0', 'warmup_s: 0.5'))
+    f.write_text(text.replace('warmup_s: 5.0', 'warmup_s: 0.5') + extra)
     return f
 
 
@@ -105,10 +106,10 @@ def _compare(tmp_path, exp_file, bag):
     return report
 
 
-def _record_and_compare(ros_env, tmp_path) -> str:
-    """A recorded lockstep run of the short paper experiment, compared with the offline one;
-    returns run_graph.sh's output."""
-    exp = _experiment_file(tmp_path)
+def _record_and_compare(ros_env, tmp_path, extra: str = '') -> str:
+    """A recorded lockstep run of the short paper experiment (plus ``extra`` sections), compared
+    with the offline one; returns run_graph.sh's output."""
+    exp = _experiment_file(tmp_path, extra)
     rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
                          '--record', str(tmp_path / 'bag'))
     assert rc == 0, out
@@ -131,6 +132,38 @@ def test_given_the_lockstep_graph_then_metrics_and_torques_equal_the_offline_exp
     assert probe.wait_for_messages(points, n, timeout_s=10), len(points)
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in points]
     assert stamps == [SIM_EPOCH_NS + 5_000_000 * j for j in range(n)]
+
+
+BELIEF = """/**/controller:
+  ros__parameters:
+    law: joint_pid
+    camera: {optical_axis_m: [0.003, 0.02], rotation_rad: 0.03}
+    belief: {base_offset_m: [0.002, 0.0, 0.0, 0.0, 0.0, 0.0]}
+"""
+
+
+def test_given_joint_pid_with_a_belief_in_the_controller_section_then_the_graph_equals_the_offline_experiment(
+        ros_env, tmp_path):
+    """law: joint_pid and a calibration error in the controller's own section: on the graph it
+    reaches the controller and not the plant, exactly as offline (every torque, every metric)."""
+    setup = load_experiment(_experiment_file(tmp_path, BELIEF), ROOT / 'config')
+    assert setup.controller.law == 'joint_pid' and setup.controller.rotation_rad == 0.03
+    assert setup.rig['camera.rotation_rad'] == 0.0 and setup.rig['camera.optical_axis_m'] == (0.0, 0.02)
+    report = _compare_belief(ros_env, tmp_path)
+    # the calibration error shows: the same joint PID with the exact belief (the rig) ends the
+    # scored segment much closer to the set-point (measured: 2.31 px against 1.10 px)
+    exact = setup.replace(controller=setup.controller.replace(
+        camera__optical_axis_m=list(setup.rig['camera.optical_axis_m']), camera__rotation_rad=0.0,
+        belief__base_offset_m=[0.0] * 6), vision='rendered')
+    assert report['steady_state_error_px'] > 1.5 * run_experiment(exact, RUN_S).metrics['steady_state_error_px']
+
+
+def _compare_belief(ros_env, tmp_path):
+    exp = _experiment_file(tmp_path, BELIEF)
+    rc, out = _run_graph(ros_env, tmp_path, '--experiment', str(exp), '--duration', str(RUN_S),
+                         '--record', str(tmp_path / 'bag'))
+    assert rc == 0, out
+    return _compare(tmp_path, exp, tmp_path / 'bag')
 
 
 def test_given_both_cores_busy_then_the_lockstep_graph_still_equals_the_offline_experiment(
