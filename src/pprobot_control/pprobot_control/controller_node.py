@@ -34,10 +34,13 @@ torque.  Timeouts then count simulated time.  The streams are reliable
 
 Before the loop starts the node logs the Proposition 2 verdict (eq. 47-48) for its gains on the
 rig of its parameter files (about 3 s: the workspace is scanned; ``check_gains_at_start:=false``
-skips it).  Parameters: :data:`NODE_PARAMS` (the law's from ``config/controller.yaml``, L, beta
-and the timing from ``config/rig.yaml``, the mode machine's and the node's with
-:data:`NODE_DEFAULTS`); the timing, ``diagnostics_period_s`` and ``check_gains_at_start`` are
-read-only, every other one is changeable at runtime.  A bad parameter at start
+skips it).  Parameters: :data:`NODE_PARAMS` (the law's and ``law`` from
+``config/controller.yaml``; the rig names the controller believes, from ``config/rig.yaml``'s
+``/**`` unless its own section overrides them: :mod:`pprobot_model.belief`; the timing; the
+mode machine's and the node's with :data:`NODE_DEFAULTS`); the timing, ``diagnostics_period_s``
+and ``check_gains_at_start`` are read-only, every other one is changeable at runtime.  The other
+rig names (masses, friction, ...) are declared read-only too, for Proposition 2
+(:meth:`ControllerNode.rig_for_gain_check`).  A bad parameter at start
 prints ``controller: <parameter>: <reason>`` on stderr and exits with code 2.
 """
 from __future__ import annotations
