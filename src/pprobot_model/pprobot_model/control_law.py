@@ -275,7 +275,8 @@ class PseudoInverses:
     def torques(self, u) -> tuple[float, float, float]:
         """``tau_a = (S^T)^+ u`` [N m] for a task-space force ``u`` (2,) [N]."""
         u1, u2 = u
-        return tuple(a * u1 + b * u2 for a, b in self.ST_pinv)
+        (a1, b1), (a2, b2), (a3, b3) = self.ST_pinv
+        return a1 * u1 + b1 * u2, a2 * u1 + b2 * u2, a3 * u1 + b3 * u2
 
 
 def pinv_transpose_apply(S, u, min_cond: float = 1e-6) -> tuple[float, float, float]:
@@ -381,11 +382,11 @@ class VisualPID:
                 z2 = max(-c, min(c, z2))
         u = (cfg.kp[0] * y1 + cfg.ki[0] * z1 - cfg.kd[0] * vx,
              cfg.kp[1] * y2 + cfg.ki[1] * z2 - cfg.kd[1] * vy)
-        tau = P.torques(u)
+        t1, t2, t3 = P.torques(u)
         self.integral = (z1, z2)
         self.last_u = u
         m = cfg.torque_limit_nm
-        return tuple(max(-m, min(m, t)) for t in tau)
+        return max(-m, min(m, t1)), max(-m, min(m, t2)), max(-m, min(m, t3))
 
     def damping(self, qdot_a, P: PseudoInverses) -> tuple[float, float, float]:
         """Damping-only torques ``-(S^T)^+ K_D Xdot`` (3,) [N m]; the integral is untouched."""

@@ -194,6 +194,7 @@ class ControllerCore:
         self.config = config
         self.pid = VisualPID(config.law)
         self.joint = JointPID(config.law)
+        self._joint_law = config.law.law == 'joint_pid'
         self.velocity = VelocityEstimator(config.law.filter_cutoff_hz)
         self.reset()
 
@@ -232,6 +233,7 @@ class ControllerCore:
         """
         old = self.config.law
         self.config = config
+        self._joint_law = config.law.law == 'joint_pid'
         self.pid.set_config(config.law)
         self.joint.set_config(config.law)
         self.velocity.cutoff_hz = config.law.filter_cutoff_hz
@@ -361,7 +363,7 @@ class ControllerCore:
         mode = self.decide_mode(now_ns)
         tau = self._ZERO
         try:
-            joint = self.config.law.law == 'joint_pid'
+            joint = self._joint_law
             if mode == RUNNING:
                 if joint:
                     tau = self.joint.step(self.theta_ref, self.theta, self.qdot, dt_s)
