@@ -132,16 +132,16 @@ class ControllerConfig:
     torque_limit_nm: float
     min_jacobian_conditioning: float
     filter_cutoff_hz: float
+    base_side_m: float
+    working_mode: tuple
+    scale_px_per_m: float
+    optical_axis_m: tuple
+    image_centre_px: tuple
     law: str = JOINT_DEFAULTS['law']
     joint_kp: tuple = JOINT_DEFAULTS['joint_gains.kp']
     joint_ki: tuple = JOINT_DEFAULTS['joint_gains.ki']
     joint_kd: tuple = JOINT_DEFAULTS['joint_gains.kd']
     joint_integral_clamp_rad_s: float = JOINT_DEFAULTS['limits.joint_integral_clamp_rad_s']
-    base_side_m: float = 0.40
-    working_mode: tuple = (1, 1, 1)
-    scale_px_per_m: float = 600.0
-    optical_axis_m: tuple = (0.0, 0.02)
-    image_centre_px: tuple = (64.0, 64.0)
     proximal_length_offset_m: tuple = BELIEF_DEFAULTS['belief.proximal_length_offset_m']
     distal_length_offset_m: tuple = BELIEF_DEFAULTS['belief.distal_length_offset_m']
     base_offset_m: tuple = BELIEF_DEFAULTS['belief.base_offset_m']

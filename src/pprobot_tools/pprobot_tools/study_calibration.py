@@ -97,7 +97,7 @@ def believe(setup: ExperimentSetup, law: str, kind: Kind, error: float) -> Exper
     """``setup`` whose controller runs ``law`` with a belief wrong by ``error`` in ``kind``
     (the truth, ``setup.rig``, unchanged)."""
     p = parse_name(kind.parameter)
-    current = getattr(setup.controller, setup.controller._FIELDS[p.name])
+    current = setup.controller.to_params()[p.name]
     truth = current if p.index is None else current[p.index]
     value = truth * (1.0 + error) if kind.relative else truth + error
     s = apply_overrides(setup, overrides_from_text([f'controller:law={law}']))
