@@ -21,11 +21,15 @@ offline experiment's own; this module moves samples and parameters in and torque
   same torque.  Timeouts then count simulated time.
 
 The loop skeleton is :class:`~pprobot_interfaces.realtime.polled.PolledNode`'s.  Before the loop
-the node logs the Proposition 2 verdict (eq. 47-48) for its gains on the rig of its parameter
-files (``check_gains_at_start:=false`` skips the scan).  Parameters: :data:`NODE_PARAMS`; the
-timing, ``diagnostics_period_s``, ``check_gains_at_start`` and ``lockstep`` are read-only, every
-other one is changeable at runtime.  A bad parameter at start prints
-``controller: <parameter>: <reason>`` on stderr and exits with code 2.
+the node logs the Proposition 2 verdict (eq. 47-48) for its gains on the rig it believes
+(``check_gains_at_start:=false`` skips the scan).  Parameters: :data:`NODE_PARAMS`, the
+registry's list (:func:`pprobot_model.registry.node_params`): the law's and ``law`` from
+``config/controller.yaml``; the rig names the controller believes, from ``config/rig.yaml``'s
+``/**`` unless its own section overrides them (:mod:`pprobot_model.belief`: a calibration
+error); the timing; the mode machine's and the node's.  The timing, the other rig names
+(masses, friction ..., for Proposition 2), ``diagnostics_period_s``, ``check_gains_at_start``
+and ``lockstep`` are read-only, every other one is changeable at runtime.  A bad parameter
+at start prints ``controller: <parameter>: <reason>`` on stderr and exits with code 2.
 """
 from __future__ import annotations
 
@@ -46,8 +50,11 @@ from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_interfaces.realtime import DeadlineClock, LoopStats, PolledCallbackGroup, PolledNode
 from pprobot_model.controller_core import CORE_DEFAULTS, ControllerCore, CoreConfig
 from pprobot_model.lockstep import LockstepInputs
+from pprobot_model.belief import belief_rig
+from pprobot_model.control_law import CONTROLLER_DEFAULTS
 from pprobot_model.params import ParameterError, ParamSpec
-from pprobot_model.registry import node_params
+from pprobot_model.registry import controller_rig_rest, node_params
+from pprobot_model.rig import RIG_PARAMS, Rig
 
 from .controller_diagnostics import controller_diagnostics
 from .inputs import INPUTS, ControllerInputs, InputStream
@@ -56,16 +63,23 @@ __all__ = ['ControllerNode', 'NODE_PARAMS', 'NODE_DEFAULTS', 'main']
 
 NODE_PARAMS: tuple[ParamSpec, ...] = node_params(CONTROLLER_NODE)
 """Every parameter of the node, as the graph-wide registry lists it: the law's, the mode machine's,
-the rig's timing, the node's own (:data:`pprobot_model.registry.CONTROLLER_NODE_OWN`)."""
+the rig's as the controller believes it, the node's own (:data:`pprobot_model.registry.CONTROLLER_NODE_OWN`)."""
 
-NODE_DEFAULTS: dict[str, Any] = {**CORE_DEFAULTS, 'diagnostics_period_s': 1.0,
-                                 'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-                                 'realtime_priority': 50, 'check_gains_at_start': True,
-                                 'lockstep': False}
-"""Defaults of the parameters the files may omit (the law's have none: config/controller.yaml)."""
+_RIG_REST = tuple(s.name for s in controller_rig_rest())
+"""The rig names the law does not use (masses, friction ...): read-only, for Proposition 2."""
+
+NODE_DEFAULTS: dict[str, Any] = {
+    **{n: list(v) if isinstance(v, tuple) else v for n, v in Rig.default().params.items()
+       if n in _RIG_REST},
+    **{k: list(v) if isinstance(v, tuple) else v for k, v in CONTROLLER_DEFAULTS.items()},
+    **CORE_DEFAULTS, 'diagnostics_period_s': 1.0, 'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
+    'realtime_priority': 50, 'check_gains_at_start': True, 'lockstep': False}
+"""Defaults of the parameters the files may omit (the law's have none: config/controller.yaml;
+the rest of the rig's are the packaged rig.yaml's)."""
 
 _READ_ONLY = ('timing.control_period_s', 'timing.vision_period_s', 'timing.absolute_period_s',
-              'timing.vision_delay_s', 'diagnostics_period_s', 'check_gains_at_start', 'lockstep')
+              'timing.vision_delay_s', 'diagnostics_period_s', 'check_gains_at_start',
+              'lockstep') + _RIG_REST
 
 
 class ControllerNode(PolledNode):
@@ -80,6 +94,8 @@ class ControllerNode(PolledNode):
     def __init__(self, **kwargs):
         super().__init__(CONTROLLER_NODE, **kwargs)
         values = declare_and_read(self, NODE_PARAMS, NODE_DEFAULTS, read_only=_READ_ONLY)
+        # the rig as this node believes it: /** unless its own section says otherwise
+        self._rig_values = {s.name: values[s.name] for s in RIG_PARAMS}
         self.config = self._build(values)
         self.core = ControllerCore(self.config[0])
         self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._offer)
@@ -146,21 +162,12 @@ class ControllerNode(PolledNode):
         return self._guard.refused
 
     def rig_for_gain_check(self):
-        """The rig of this node's parameter files (their ``/**`` section), for Proposition 2.
+        """The rig this node believes (:func:`pprobot_model.belief.belief_rig`), for Proposition 2.
 
-        The controller declares only the rig values it uses (L, beta, timing); the others
-        reach it as undeclared overrides, read here.  Values absent from the files default to
-        the packaged ``rig.yaml``, as the plant does.
+        Every rig name is a declared parameter of the node (read with the public API): the
+        ones the law uses at their current values, the others read-only.
         """
-        from pprobot_model.rig import RIG_PARAMS, Rig
-        names = {s.name for s in RIG_PARAMS}
-        # rclpy has no public accessor for overrides that were not declared
-        overrides = {n: p.value for n, p in self._parameter_overrides.items() if n in names}
-        params = dict(Rig.default().params)
-        params.update(overrides)
-        params['geometry.link_length_m'] = self.core.config.law.link_length_m
-        params['camera.rotation_rad'] = self.core.config.law.rotation_rad
-        return Rig.from_params(params)
+        return belief_rig({**self._rig_values, **self.core.config.law.to_params()})
 
     def log_gain_check(self) -> str:
         """Evaluate eq. 47-48 for the start-up gains and log the verdict (scans the workspace)."""

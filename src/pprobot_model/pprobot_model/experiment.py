@@ -38,7 +38,7 @@ from .control_law import CONTROLLER_NODE, ControllerConfig
 from .controller_core import CORE_DEFAULTS, CORE_PARAMS, ControllerCore, CoreConfig, WAITING
 from .lockstep import SIM_EPOCH_NS, LockstepInputs
 from .metrics import metrics_from_stamps
-from .params import ParamSpec, merge_params_files, validate_params
+from .params import ParamSpec, merge_params_files, own_section_names, validate_params
 from .reference import REFERENCE_NODE, Reference, ReferenceConfig, set_points
 from .registry import refuse_unknown
 from .rig import RIG_PARAMS, Rig
@@ -75,7 +75,11 @@ _EXPERIMENT_DEFAULTS = {'duration_s': 20.0, 'warmup_s': 5.0, 'seed': 0, 'vision_
 class ExperimentSetup:
     """Everything a run needs, validated.
 
-    ``controller`` is the law (gains, saturation, limits); ``core_params`` the controller's
+    ``rig`` is the truth the plant simulates, ``controller`` the law (gains, saturation, limits)
+    and the controller's belief of the rig (``controller.belief``); ``controller_section_names``
+    the names the controller's own sections set (a ``/**`` override does not reach the
+    controller for those, as in rcl: :func:`pprobot_tools.overrides.apply_overrides`);
+    ``core_params`` the controller's
     mode-machine parameters (:data:`~pprobot_model.controller_core.CORE_PARAMS`), ``plant``
     the plant node's (camera latency, watchdog, brake), ``tracker_params`` the tracker's
     section (``vision: rendered``).
@@ -93,6 +97,7 @@ class ExperimentSetup:
     plant: PlantConfig = PlantConfig()
     core_params: Mapping = None
     tracker_params: Mapping = None
+    controller_section_names: frozenset = frozenset()
 
     def replace(self, **changes) -> 'ExperimentSetup':
         d = dict(self.__dict__)
@@ -124,6 +129,11 @@ def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> E
 
     A name in any of the files that no node of the graph declares is refused first, as the nodes
     refuse it (:class:`~pprobot_model.registry.UnknownParameterError`, one line per name).
+    The plant's rig (the truth, ``setup.rig``) comes from the files merged for the plant node
+    (``/**`` and ``/**/plant``); the controller's configuration, its belief of the rig
+    included (``setup.controller.belief``), from the files merged for the controller node
+    (``/**`` and ``/**/controller``, its own section ranking above ``/**`` as in rcl), so a
+    rig value in the controller's section is a calibration error, as on the graph.
     """
     files = experiment_files(path, config_dir)
     refuse_unknown(files)
@@ -143,7 +153,7 @@ def load_experiment(path: str | Path, config_dir: str | Path | None = None) -> E
     v = validate_params(EXPERIMENT_PARAMS, exp)
     return ExperimentSetup(rig, controller, reference, v['duration_s'], v['warmup_s'], v['seed'],
                            v['vision_noise_px'], tuple(str(f) for f in files), v['vision'], plant,
-                           core_params, tracker_params)
+                           core_params, tracker_params, own_section_names(files, CONTROLLER_NODE))
 
 
 _RIG_NAMES = frozenset(s.name for s in RIG_PARAMS)
@@ -159,7 +169,7 @@ class ExperimentResult:
     Xi_ref_px: np.ndarray       # (n, 2) reference in force during each tick [px]
     Xi_used_px: np.ndarray      # (n, 2) measurement the controller used (NaN while waiting) [px]
     tau_nm: np.ndarray          # (n, 3) commanded torque of each tick (as motor_torques) [N m]
-    integral_px_s: np.ndarray   # (n, 2) integral of f(Y) [px s]
+    integral_px_s: np.ndarray   # (n, 2) integral of f(Y) [px s] (zeros with law: joint_pid)
     t_exposure_s: np.ndarray    # (m,) exposure times of the measured frames [s]
     Xi_meas_px: np.ndarray      # (m, 2) measured image positions (NaN: tracker lost it) [px]
     min_abs_sin_alpha: float    # smallest |sin alpha_i| along the run [-]
@@ -167,6 +177,7 @@ class ExperimentResult:
     faults: int                 # absolute-encoder samples giving a near-singular S (zero torque until the next)
     metrics: dict
     modes: dict = None          # ticks per controller mode (waiting, running, damping, fault)
+    joint_integral_rad_s: np.ndarray = None   # (n, 3) law: joint_pid: integral of the joint errors [rad s]
 
     def as_dict(self) -> dict:
         return dict(self.metrics, min_abs_sin_alpha=self.min_abs_sin_alpha, stops=self.stops,
@@ -230,6 +241,8 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     exposures, meas = [], []
     min_sin = math.inf
     horizon = SIM_EPOCH_NS + n * T_ns
+    joint = setup.controller.law == 'joint_pid'
+    law_state = core.joint if joint else core.pid     # whose integral is logged
     for k in range(n):
         now = SIM_EPOCH_NS + k * T_ns
         # set-points are offered ahead of time, as the lockstep reference node publishes them
@@ -251,7 +264,7 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
         Xi_ref.append(core.Xi_ref_px or nan2)
         Xi_used.append(nan2 if core.mode == WAITING or core.Xi_px is None else core.Xi_px)
         tau_log.append(tau)
-        integ.append(core.pid.integral)
+        integ.append(law_state.integral)
         frame = clock.pop_released()
         while frame is not None:
             exposure_ns = SIM_EPOCH_NS + frame.exposure_tick * T_ns
@@ -282,8 +295,11 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     metrics.pop('analysis_end_s', None)
     t_state = (tick_ns + T_ns - SIM_EPOCH_NS) / 1e9
     Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (Xi_ref, Xi_used))
-    integ = np.array(integ, dtype=float).reshape(-1, 2)
+    integ = np.array(integ, dtype=float).reshape(-1, 3 if joint else 2)
+    joint_integ = None
+    if joint:
+        joint_integ, integ = integ, np.zeros((n, 2))
     modes = {m[len('ticks_'):]: v for m, v in core.counters.items() if m.startswith('ticks_')}
     return ExperimentResult(t_state, X, Xi_true, Xi_ref, Xi_used, tau_log, integ,
                             (exposures - SIM_EPOCH_NS) / 1e9, meas, min_sin, plant.stop_count,
-                            core.counters['singular_samples'], metrics, modes)
+                            core.counters['singular_samples'], metrics, modes, joint_integ)

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 __all__ = ['ParamSpec', 'ParameterError', 'validate_params', 'load_params_file',
-           'merge_params_files', 'flatten', 'check_owned_groups', 'node_key_matches',
-           'read_params_tree', 'iter_sections']
+           'merge_params_files', 'own_section_names', 'flatten', 'check_owned_groups',
+           'node_key_matches', 'read_params_tree', 'iter_sections']
 
 
 class ParameterError(ValueError):
@@ -228,23 +228,60 @@ def iter_sections(tree: Mapping[str, Any], path: str | Path = '',
         yield from iter_sections(nested, path, key)
 
 
+def _read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
+    """``[(node key, flat parameters)]`` of one parameter file, in file order (nested keys
+    joined, as :func:`iter_sections` reads them)."""
+    return list(iter_sections(read_params_tree(path), path))
+
+
+def _merge_sections(files: Iterable[list[tuple[str, dict[str, Any]]]], node: str,
+                    namespace: str) -> dict[str, Any]:
+    # rcl's rule: the sections of every file are gathered per node key, the keys in the order
+    # of their first appearance (a key seen again in a later file keeps its place, its values
+    # updated), then the keys matching the node are applied in that order.  With config/rig.yaml
+    # (whose key is /**) given first, a node's own section therefore ranks above any /** section,
+    # whatever the file order; within one key later values win.
+    keys: dict[str, dict[str, Any]] = {}
+    for sections in files:
+        for pattern, values in sections:
+            keys.setdefault(pattern, {}).update(values)
+    out: dict[str, Any] = {}
+    for pattern, values in keys.items():
+        if _node_matches(pattern, node, namespace):
+            out.update(values)
+    return out
+
+
 def load_params_file(path: str | Path, node: str, namespace: str = '/pprobot') -> dict[str, Any]:
     """Flat parameters a ROS 2 parameter file gives to ``namespace/node``.
 
-    Sections whose key reaches the node (:func:`node_key_matches`: ``/**``, ``/**/node``, the
-    fully qualified name ...) are merged in file order, later sections winning, as rcl does.
+    Sections whose key matches the node (``/**``, ``/**/node``, ``node`` or the fully qualified
+    name) are merged as rcl merges them: per key in the order of first appearance, later values
+    of one key winning.
     """
-    out: dict[str, Any] = {}
-    for key, params in iter_sections(read_params_tree(path), path):
-        if _node_matches(key, node, namespace):
-            out.update(params)
-    return out
+    return _merge_sections([_read_sections(path)], node, namespace)
 
 
 def merge_params_files(paths: Iterable[str | Path], node: str,
                        namespace: str = '/pprobot') -> dict[str, Any]:
-    """Merge several parameter files for one node, later files winning (like repeated --params-file)."""
-    out: dict[str, Any] = {}
+    """Merge several parameter files for one node as repeated ``--params-file`` arguments do.
+
+    rcl gathers the sections of all the files per node key (``/**``, ``/**/controller``, ...), in
+    the order each key first appears, a later file updating the values of a key already seen;
+    the matching keys then apply in that order.  So a later file wins for the names of one key,
+    and a node's own section wins over a ``/**`` section that appeared first (config/rig.yaml's
+    is first in every experiment) whatever file the ``/**`` values come from: the controller's
+    ``/**/controller`` values (its belief) survive a ``/**`` overlay given last.
+    """
+    return _merge_sections([_read_sections(p) for p in paths], node, namespace)
+
+
+def own_section_names(paths: Iterable[str | Path], node: str, namespace: str = '/pprobot') -> frozenset[str]:
+    """Names the node's own sections set (keys matching it other than ``/**``): the values a
+    later ``/**`` section does not override for it (see :func:`merge_params_files`)."""
+    names: set[str] = set()
     for path in paths:
-        out.update(load_params_file(path, node, namespace))
-    return out
+        for pattern, values in _read_sections(path):
+            if pattern.strip() not in ('/**', '**') and _node_matches(pattern, node, namespace):
+                names.update(values)
+    return frozenset(names)

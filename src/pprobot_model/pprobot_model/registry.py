@@ -45,7 +45,7 @@ from .params import ParameterError, ParamSpec, iter_sections, node_key_matches, 
 
 __all__ = ['NAMESPACE', 'MARKERS_NODE', 'RECORDER_NODE', 'PLAYER_NODE', 'TRACKER_EXECUTORS',
            'ROS_BUILTIN_NAMES', 'CONTROLLER_NODE_OWN', 'REFERENCE_NODE_OWN', 'TRACKER_NODE_OWN',
-           'MARKERS_NODE_OWN', 'graph_nodes', 'node_params', 'declared_names', 'is_builtin',
+           'MARKERS_NODE_OWN', 'graph_nodes', 'controller_rig_rest', 'node_params', 'declared_names', 'is_builtin',
            'section_nodes', 'Problem', 'UnknownParameterError', 'check_section',
            'check_params_files', 'refuse_unknown', 'RosArguments', 'ros_arguments',
            'check_ros_args']
@@ -136,7 +136,7 @@ def _registry() -> dict[str, tuple[ParamSpec, ...]]:
     nodes = {
         RIG_NODE: RIG_PARAMS + PLANT_PARAMS,
         TRACKER_NODE: TRACKER_PARAMS + TRACKER_NODE_OWN,
-        CONTROLLER_NODE: CONFIG_PARAMS + CONTROLLER_NODE_OWN,
+        CONTROLLER_NODE: CONFIG_PARAMS + CONTROLLER_NODE_OWN + controller_rig_rest(),
         REFERENCE_NODE: REFERENCE_PARAMS + REFERENCE_NODE_OWN,
         MARKERS_NODE: RIG_PARAMS + MARKERS_NODE_OWN,
         RECORDER_NODE: (),
@@ -153,6 +153,15 @@ def _registry() -> dict[str, tuple[ParamSpec, ...]]:
 def graph_nodes() -> tuple[str, ...]:
     """Names of the nodes of the registry (in ``/pprobot``), the offline ``experiment`` last."""
     return tuple(_registry())
+
+
+def controller_rig_rest() -> tuple[ParamSpec, ...]:
+    """The rig's specs the controller declares but its law does not use (masses, friction ...):
+    read-only on the node, its belief of the rest of the rig for Proposition 2."""
+    from .controller_core import CONFIG_PARAMS
+    from .rig import RIG_PARAMS
+    used = {s.name for s in CONFIG_PARAMS}
+    return tuple(s for s in RIG_PARAMS if s.name not in used)
 
 
 def node_params(node: str) -> tuple[ParamSpec, ...]:

@@ -142,3 +142,4 @@ def check_gains(rig: Rig, config: ControllerConfig, bounds: WorkspaceBounds | No
                      'that K_D does not.')
     return GainCheck(b, eta_h, m, k_c2, min(config.kd), b.lambda_max_M + k_c2,
                      min(config.kp), max(config.ki) + 2.0 * b.lambda_max_M / eta_h, notes)
+
