@@ -10,7 +10,7 @@ from pprobot_model.controller_core import CONFIG_PARAMS
 from pprobot_model.experiment import EXPERIMENT_PARAMS, load_experiment
 from pprobot_model.params import ParameterError
 from pprobot_model.reference import REFERENCE_PARAMS
-from pprobot_model.registry import (CONTROLLER_NODE_OWN, MARKERS_NODE_OWN, REFERENCE_NODE_OWN,
+from pprobot_model.registry import (controller_rig_rest, CONTROLLER_NODE_OWN, MARKERS_NODE_OWN, REFERENCE_NODE_OWN,
                                     TRACKER_NODE_OWN, Problem, UnknownParameterError,
                                     check_params_files, check_ros_args, declared_names,
                                     graph_nodes, is_builtin, node_params, refuse_unknown,
@@ -35,7 +35,10 @@ def test_given_the_graph_then_every_node_has_its_full_list_of_specs():
     assert graph_nodes() == ('plant', 'tracker', 'controller', 'reference', 'robot_markers',
                              'recorder', 'player', 'experiment')
     assert node_params('plant') == RIG_PARAMS + PLANT_PARAMS
-    assert node_params('controller') == CONFIG_PARAMS + CONTROLLER_NODE_OWN
+    assert node_params('controller') == CONFIG_PARAMS + CONTROLLER_NODE_OWN + controller_rig_rest()
+    # the controller believes the whole rig: what its law uses, the rest read-only
+    assert {s.name for s in RIG_PARAMS} <= {s.name for s in node_params('controller')}
+    assert not {s.name for s in controller_rig_rest()} & {s.name for s in CONFIG_PARAMS}
     assert node_params('tracker') == TRACKER_PARAMS + TRACKER_NODE_OWN
     assert node_params('reference') == REFERENCE_PARAMS + REFERENCE_NODE_OWN
     assert node_params('robot_markers') == RIG_PARAMS + MARKERS_NODE_OWN
@@ -104,20 +107,22 @@ def test_given_a_misspelt_name_in_a_nodes_section_then_refused_with_the_nearest_
 
 
 def test_given_another_nodes_parameter_in_a_nodes_section_then_refused_naming_its_node(tmp_path):
-    """``kind`` is the reference's: in the controller's section the controller ignores it."""
+    """``kind`` is the reference's, ``watchdog_timeout_s`` the plant's: in the controller's section
+    the controller would ignore them; a rig name there is the controller's belief (legal)."""
     bad = write(tmp_path, 'c.yaml', '''
         /pprobot/controller:
           ros__parameters:
             kind: step
             camera: {scale_px_per_m: 600.0}
+            watchdog_timeout_s: 0.02
             lockstep: true
         ''')
     texts = [p.text for p in check_params_files([bad])]
     assert texts == [
         "unknown parameter 'kind' (not declared by the controller; declared by the reference); "
         'no declared name is close',
-        "unknown parameter 'camera.scale_px_per_m' (not declared by the controller; declared by "
-        'the plant or the robot_markers); nearest: camera.rotation_rad']
+        "unknown parameter 'watchdog_timeout_s' (not declared by the controller; declared by "
+        'the plant); nearest: absolute_timeout_s, joint_state_timeout_s']
 
 
 def test_given_a_name_no_close_name_then_the_group_is_offered(tmp_path):
