@@ -98,8 +98,8 @@ def test_given_a_motion_towards_positive_x_then_the_derivative_term_opposes_it()
     pid = VisualPID(PAPER.replace(gains__ki=[0.0, 0.0]))
     S, _, _ = S_at(np.array([0.0, 0.02]))
     P = PseudoInverses(S)
-    qdot = S @ np.array([0.1, 0.0])               # Xdot = (0.1, 0) m/s
-    pid.step((0.0, 0.0), tuple(qdot), P, DT)
+    theta_dot = S @ np.array([0.1, 0.0])               # Xdot = (0.1, 0) m/s
+    pid.step((0.0, 0.0), tuple(theta_dot), P, DT)
     np.testing.assert_allclose(pid.last_u, [-0.004 * 0.1, 0.0], atol=1e-15)
 
 
@@ -161,7 +161,7 @@ def test_given_reset_then_the_integral_and_last_u_are_zero():
     assert pid.integral == (0.0, 0.0) and pid.last_u == (0.0, 0.0)
 
 
-@pytest.mark.parametrize('Y, qdot, dt', [
+@pytest.mark.parametrize('Y, theta_dot, dt', [
     ((math.nan, 0.0), (0.0, 0.0, 0.0), DT),
     ((0.0, math.inf), (0.0, 0.0, 0.0), DT),
     ((1.0, 1.0), (0.0, math.nan, 0.0), DT),
@@ -170,13 +170,13 @@ def test_given_reset_then_the_integral_and_last_u_are_zero():
     ((1.0, 1.0), (0.0, 0.0, 0.0), -DT),
     ((1.0, 1.0), (0.0, 0.0, 0.0), math.nan),
 ])
-def test_given_bad_inputs_then_step_raises_value_error_and_keeps_its_state(Y, qdot, dt):
+def test_given_bad_inputs_then_step_raises_value_error_and_keeps_its_state(Y, theta_dot, dt):
     pid = VisualPID(PAPER)
     P = pinv_at()
     pid.step((2.0, -1.0), (0.1, 0.0, 0.0), P, DT)
     state = (pid.integral, pid.last_u)
     with pytest.raises(ValueError):
-        pid.step(Y, qdot, P, dt)
+        pid.step(Y, theta_dot, P, dt)
     assert (pid.integral, pid.last_u) == state
 
 
@@ -189,15 +189,15 @@ def test_given_an_infinite_dt_then_step_raises_value_error_and_keeps_its_state()
 
 
 def reference_eq44(cfg, S, steps):
-    """eq. 44 with numpy: tau = (S^T)^+ [K_P Y + K_I sum f(Y) dt - K_D S^+ qdot], clipped."""
+    """eq. 44 with numpy: tau = (S^T)^+ [K_P Y + K_I sum f(Y) dt - K_D S^+ theta_dot], clipped."""
     z = np.zeros(2)
     S_pinv, ST_pinv = np.linalg.pinv(S), np.linalg.pinv(S.T)
     eps = cfg.epsilon_px
     out = []
-    for Y, qdot in steps:
+    for Y, theta_dot in steps:
         Y = np.asarray(Y)
         z = z + eps * np.tanh(Y / eps) * DT
-        u = np.diag(cfg.kp) @ Y + np.diag(cfg.ki) @ z - np.diag(cfg.kd) @ (S_pinv @ np.asarray(qdot))
+        u = np.diag(cfg.kp) @ Y + np.diag(cfg.ki) @ z - np.diag(cfg.kd) @ (S_pinv @ np.asarray(theta_dot))
         out.append(np.clip(ST_pinv @ u, -cfg.torque_limit_nm, cfg.torque_limit_nm))
     return np.array(out), z
 
@@ -229,9 +229,9 @@ def test_given_a_full_rank_S_then_the_pseudo_inverses_are_left_and_right_inverse
     np.testing.assert_allclose(S_pinv, np.linalg.pinv(S), rtol=1e-10, atol=1e-14)
     # from the 2x2 Gram matrix: near isotropy sqrt(half_tr^2 - det) loses half the digits
     np.testing.assert_allclose(P.conditioning, np.linalg.cond(S) ** -1, rtol=1e-6)
-    qdot = S @ np.array([0.03, -0.01])
-    np.testing.assert_allclose(P.velocity(qdot), [0.03, -0.01], rtol=1e-10)
-    np.testing.assert_allclose(pinv_apply(S, qdot), [0.03, -0.01], rtol=1e-10)
+    theta_dot = S @ np.array([0.03, -0.01])
+    np.testing.assert_allclose(P.velocity(theta_dot), [0.03, -0.01], rtol=1e-10)
+    np.testing.assert_allclose(pinv_apply(S, theta_dot), [0.03, -0.01], rtol=1e-10)
     np.testing.assert_allclose(pinv_transpose_apply(S, (1.0, 2.0)), ST_pinv @ [1.0, 2.0], rtol=1e-12,
                                atol=1e-13 * np.abs(ST_pinv).max())
 
@@ -261,8 +261,8 @@ def test_given_a_ramp_then_the_backward_difference_is_exact_after_the_first_samp
     rates, offset = np.array([0.7, -1.3, 0.05]), np.array([0.1, 0.2, -0.3])
     assert est.update(tuple(offset), DT) == (0.0, 0.0, 0.0)
     for k in range(1, 20):
-        qdot = est.update(tuple(k * DT * rates + offset), DT)
-        np.testing.assert_allclose(qdot, rates, rtol=1e-9)
+        theta_dot = est.update(tuple(k * DT * rates + offset), DT)
+        np.testing.assert_allclose(theta_dot, rates, rtol=1e-9)
 
 
 @pytest.mark.parametrize('start, step', [(math.pi - 0.001, 0.002), (-math.pi + 0.001, -0.002)])
@@ -271,8 +271,8 @@ def test_given_an_angle_that_wraps_across_pi_then_the_rate_has_no_spike(start, s
     est.update((start, 0.0, 0.0), DT)
     wrapped = (start + step + math.pi) % (2 * math.pi) - math.pi
     assert abs(wrapped - start) > math.pi        # the reading jumped by almost 2 pi
-    qdot = est.update((wrapped, 0.0, 0.0), DT)
-    assert qdot[0] == pytest.approx(step / DT, rel=1e-9)
+    theta_dot = est.update((wrapped, 0.0, 0.0), DT)
+    assert theta_dot[0] == pytest.approx(step / DT, rel=1e-9)
 
 
 def test_given_a_low_pass_then_it_follows_the_exact_first_order_response_and_converges():

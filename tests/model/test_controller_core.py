@@ -79,10 +79,10 @@ def eq44_S(L, theta, alpha):
     return np.stack([np.cos(psi), np.sin(psi)], axis=1) / (L * np.sin(alpha))[:, None]
 
 
-def eq44_torque(L, theta, alpha, Y, z, qdot, kp, ki, kd, limit):
-    """tau = (S^T)^+ [K_P Y + K_I z - K_D S^+ qdot], clipped (numpy's pseudo-inverses)."""
+def eq44_torque(L, theta, alpha, Y, z, theta_dot, kp, ki, kd, limit):
+    """tau = (S^T)^+ [K_P Y + K_I z - K_D S^+ theta_dot], clipped (numpy's pseudo-inverses)."""
     S = eq44_S(L, theta, alpha)
-    u = np.diag(kp) @ Y + np.diag(ki) @ z - np.diag(kd) @ (np.linalg.pinv(S) @ qdot)
+    u = np.diag(kp) @ Y + np.diag(ki) @ z - np.diag(kd) @ (np.linalg.pinv(S) @ theta_dot)
     return np.clip(np.linalg.pinv(S.T) @ u, -limit, limit)
 
 
@@ -108,11 +108,11 @@ def test_given_the_same_inputs_then_the_torques_of_eq_44_computed_here(beta):
         core.vision(tuple(Xi), now, now)
         if k % 30 == 0:      # the 15 ms absolute encoders: same angles, S unchanged
             core.absolute(THETA, ALPHA, now, now)
-        qdot = np.zeros(3) if last is None else (theta - last) / 0.0005
+        theta_dot = np.zeros(3) if last is None else (theta - last) / 0.0005
         last = theta
         Y = R.T @ (ref - Xi)
         z = z + eps * np.tanh(Y / eps) * 0.0005
-        expected = eq44_torque(L, THETA, ALPHA, Y, z, qdot, kp, ki, kd, limit)
+        expected = eq44_torque(L, THETA, ALPHA, Y, z, theta_dot, kp, ki, kd, limit)
         got = core.tick(now, 0.0005)
         assert core.mode == RUNNING
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)
@@ -214,7 +214,7 @@ def test_given_vision_stops_then_damping_after_the_timeout_and_running_on_fresh_
     core.joint_state((THETA[0] + 1e-5 * k, THETA[1], THETA[2]), now, now)
     tau = core.tick(now, 0.0005)
     assert core.mode == DAMPING and core.transitions['running_to_damping'] == 1
-    # eq. 44 with K_P = K_I = 0 from the inputs: qdot = (1e-5 rad / 0.5 ms, 0, 0), S from the
+    # eq. 44 with K_P = K_I = 0 from the inputs: theta_dot = (1e-5 rad / 0.5 ms, 0, 0), S from the
     # absolute sample; the integral is frozen
     expected = eq44_torque(0.15, THETA, ALPHA, np.zeros(2), np.zeros(2), np.array([0.02, 0.0, 0.0]),
                            (0.0, 0.0), (0.0, 0.0), (0.004, 0.004), 2.5)
@@ -302,24 +302,24 @@ def test_given_jittered_delivery_and_uneven_stamps_then_the_velocity_of_the_stam
     arrivals = [stamps[0], stamps[2], stamps[2], stamps[3], stamps[6], stamps[6], stamps[6]]
     for stamp, arrival in zip(stamps, arrivals):
         core.joint_state(tuple(np.array(THETA) + rate * stamp * 1e-9), int(stamp), int(arrival))
-    np.testing.assert_allclose(core.qdot, rate, rtol=1e-9)
+    np.testing.assert_allclose(core.theta_dot, rate, rtol=1e-9)
 
 
 def test_given_a_duplicate_stamp_then_ignored_and_a_backward_stamp_then_restarted():
     core = make_core()
     core.joint_state((0.0, 0.0, 0.0), 1_000_000, 1_000_000)
     core.joint_state((1e-3, 0.0, 0.0), 1_500_000, 1_500_000)
-    assert core.qdot[0] == pytest.approx(2.0)
+    assert core.theta_dot[0] == pytest.approx(2.0)
     core.joint_state((5.0, 0.0, 0.0), 1_500_000, 1_600_000)      # same stamp: a repeat
-    assert core.qdot[0] == pytest.approx(2.0) and core.counters['duplicate_stamps'] == 1
+    assert core.theta_dot[0] == pytest.approx(2.0) and core.counters['duplicate_stamps'] == 1
     core.joint_state((0.3, 0.0, 0.0), 200_000, 2_000_000)        # publisher restarted
-    assert core.qdot == (0.0, 0.0, 0.0) and core.counters['stamp_resets'] == 1
+    assert core.theta_dot == (0.0, 0.0, 0.0) and core.counters['stamp_resets'] == 1
     core.joint_state((0.3005, 0.0, 0.0), 700_000, 2_500_000)
-    assert core.qdot[0] == pytest.approx(1.0)
+    assert core.theta_dot[0] == pytest.approx(1.0)
 
 
 def test_given_a_cutoff_then_a_first_order_low_pass_of_the_differences_over_the_stamp_intervals():
-    """qdot_k = qdot_{k-1} + a (raw_k - qdot_{k-1}), a = 1 - exp(-2 pi f_c dt_k), raw the backward
+    """theta_dot_k = theta_dot_{k-1} + a (raw_k - theta_dot_{k-1}), a = 1 - exp(-2 pi f_c dt_k), raw the backward
     difference over the stamp interval: the exact discretisation of 1/(1 + s/(2 pi f_c))."""
     fc = 50.0
     core = make_core(velocity__filter_cutoff_hz=fc)
@@ -335,7 +335,7 @@ def test_given_a_cutoff_then_a_first_order_low_pass_of_the_differences_over_the_
             a = 1.0 - math.exp(-2.0 * math.pi * fc * dt_ns * 1e-9)
             expected = expected + a * ((theta - last) / (dt_ns * 1e-9) - expected)
         last = theta
-        np.testing.assert_allclose(core.qdot, expected, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(core.theta_dot, expected, rtol=1e-9, atol=1e-12)
     assert np.abs(expected).max() > 0.1
 
 
@@ -346,8 +346,8 @@ def test_given_a_constant_rate_then_the_low_pass_converges_to_it_with_the_time_c
     n = int(round(tau_s / 0.0005))
     for k in range(n + 1):
         core.joint_state(tuple(rate * k * 0.0005), k * T_NS + T_NS, k * T_NS + T_NS)
-    np.testing.assert_allclose(core.qdot, rate * (1 - math.exp(-n * 0.0005 / tau_s)), rtol=1e-9)
-    np.testing.assert_allclose(core.qdot, rate * (1 - math.exp(-1)), rtol=0.01)
+    np.testing.assert_allclose(core.theta_dot, rate * (1 - math.exp(-n * 0.0005 / tau_s)), rtol=1e-9)
+    np.testing.assert_allclose(core.theta_dot, rate * (1 - math.exp(-1)), rtol=0.01)
 
 
 # --- never a non-finite torque ---------------------------------------------------------------

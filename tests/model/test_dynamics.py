@@ -40,7 +40,7 @@ def mdot(rig, X, Xdot, mode, step_m=1e-6):
 
 
 def joint_rates(rig, X, Xdot, mode, step_m=1e-6):
-    """(thetadot, psidot, alphadot) (3,) each, by central differences of ik / passive_angles along
+    """(theta_dot, psi_dot, alpha_dot) (3,) each, by central differences of ik / passive_angles along
     X + t Xdot: no Jacobian of the code under test (psi = theta + alpha, the link-b angle)."""
     speed = float(np.linalg.norm(Xdot))
     if speed == 0.0:
@@ -52,14 +52,14 @@ def joint_rates(rig, X, Xdot, mode, step_m=1e-6):
 
     def rate(a, b):
         return ((a - b + math.pi) % (2 * math.pi) - math.pi) / (2 * h)
-    td, ad = rate(tp, tm), rate(ap, am)
-    return td, td + ad, ad
+    theta_dot, alpha_dot = rate(tp, tm), rate(ap, am)
+    return theta_dot, theta_dot + alpha_dot, alpha_dot
 
 
 def lagrangian_kinetic_energy(rig, X, Xdot, mode=(1, 1, 1)):
     """The legs' kinetic energy written out from the bodies (not from Mbar or W): per leg a rod of
     mass m1 about A_i plus the rotor (J N^2), a rod of mass m2 whose centre moves with
-    L thetadot e_perp(theta) + r2 psidot e_perp(psi); plus the pin mass at X."""
+    L theta_dot e_perp(theta) + r2 psi_dot e_perp(psi); plus the pin mass at X."""
     p = rig.params
     m1, r1, I1 = p['links.proximal_mass_kg'], p['links.proximal_com_m'], p['links.proximal_inertia_kgm2']
     m2, r2, I2 = p['links.distal_mass_kg'], p['links.distal_com_m'], p['links.distal_inertia_kgm2']
@@ -68,9 +68,9 @@ def lagrangian_kinetic_energy(rig, X, Xdot, mode=(1, 1, 1)):
     X, Xdot = np.asarray(X, dtype=float), np.asarray(Xdot, dtype=float)
     theta = ik(rig, X, mode=mode)
     psi = theta + passive_angles(rig, theta, X)
-    td, pd, _ = joint_rates(rig, X, Xdot, mode)
+    theta_dot, psi_dot, _ = joint_rates(rig, X, Xdot, mode)
     T = 0.5 * p['links.end_effector_mass_kg'] * float(Xdot @ Xdot)
-    for t, s, wt, ws in zip(theta, psi, td, pd):
+    for t, s, wt, ws in zip(theta, psi, theta_dot, psi_dot):
         v_com = L * wt * np.array([-math.sin(t), math.cos(t)]) + r2 * ws * np.array([-math.sin(s), math.cos(s)])
         T += 0.5 * (m1 * r1 ** 2 + I1 + J) * wt ** 2 + 0.5 * m2 * float(v_com @ v_com) + 0.5 * I2 * ws ** 2
     return T
@@ -135,41 +135,41 @@ def test_given_a_motion_then_Mdot_minus_2C_is_skew_symmetric(sample, Xdot):
 @SETTINGS
 @given(workspace_points(), velocities)
 def test_given_the_papers_printed_cbar21_then_skewness_fails_which_is_why_it_is_a_typo(sample, Xdot):
-    """With Cbar_i21 = beta alphadot sin(alpha) as printed, Mdot - 2C is not skew (unless thetadot = alphadot)."""
+    """With Cbar_i21 = beta alpha_dot sin(alpha) as printed, Mdot - 2C is not skew (unless theta_dot = alpha_dot)."""
     mode, X = sample
     _, alpha, S, H = leg_jacobians(RIG, X, mode)
     _, beta, _ = RIG.leg_inertia
     C_typo = coriolis_matrix(RIG, X, Xdot, mode)
     for i in range(3):
         W = np.stack([S[i], H[i]])
-        td, ad = W @ Xdot
+        theta_dot, alpha_dot = W @ Xdot
         delta = np.zeros((2, 2))
-        delta[1, 0] = beta * (ad - td) * math.sin(alpha[i])
+        delta[1, 0] = beta * (alpha_dot - theta_dot) * math.sin(alpha[i])
         C_typo += W.T @ delta @ W
     Md = mdot(RIG, X, Xdot, mode)
     K = Md - 2.0 * C_typo
     # the symmetric part of Mdot - 2C is exactly what the typo adds: -2 sum W^T (delta + delta^T) W,
-    # with delta_21 = beta (alphadot - thetadot) sin(alpha); zero only where thetadot = alphadot
+    # with delta_21 = beta (alpha_dot - theta_dot) sin(alpha); zero only where theta_dot = alpha_dot
     expected = np.zeros((2, 2))
     for i in range(3):
         W = np.stack([S[i], H[i]])
-        td, ad = W @ Xdot
-        d21 = beta * (ad - td) * math.sin(alpha[i])
+        theta_dot, alpha_dot = W @ Xdot
+        d21 = beta * (alpha_dot - theta_dot) * math.sin(alpha[i])
         expected -= 2.0 * W.T @ np.array([[0.0, d21], [d21, 0.0]]) @ W
     scale = max(np.abs(Md).max(), np.abs(C_typo).max())
     np.testing.assert_allclose(K + K.T, expected, atol=1e-6 * scale + 1e-15)
 
 
-def test_given_a_motion_where_thetadot_differs_from_alphadot_then_the_printed_cbar21_breaks_skewness():
+def test_given_a_motion_where_theta_dot_differs_from_alpha_dot_then_the_printed_cbar21_breaks_skewness():
     mode, X, Xdot = (1, 1, 1), np.array([0.01, 0.03]), np.array([0.2, -0.1])
     _, alpha, S, H = leg_jacobians(RIG, X, mode)
     _, beta, _ = RIG.leg_inertia
     C_typo = coriolis_matrix(RIG, X, Xdot, mode)
     for i in range(3):
         W = np.stack([S[i], H[i]])
-        td, ad = W @ Xdot
-        assert abs(td - ad) > 0.1
-        C_typo += W.T @ np.array([[0.0, 0.0], [beta * (ad - td) * math.sin(alpha[i]), 0.0]]) @ W
+        theta_dot, alpha_dot = W @ Xdot
+        assert abs(theta_dot - alpha_dot) > 0.1
+        C_typo += W.T @ np.array([[0.0, 0.0], [beta * (alpha_dot - theta_dot) * math.sin(alpha[i]), 0.0]]) @ W
     Md = mdot(RIG, X, Xdot, mode)
     K = Md - 2.0 * C_typo
     assert np.abs(K + K.T).max() > 0.05 * np.abs(Md).max()
@@ -177,12 +177,12 @@ def test_given_a_motion_where_thetadot_differs_from_alphadot_then_the_printed_cb
 
 @given(st.floats(-3.0, 3.0), st.floats(-5.0, 5.0), st.floats(-5.0, 5.0))
 @settings(max_examples=50, deadline=None)
-def test_given_one_leg_then_cbar21_is_beta_thetadot_sin_alpha_and_mbar_dot_minus_2cbar_is_skew(alpha, td, ad):
+def test_given_one_leg_then_cbar21_is_beta_theta_dot_sin_alpha_and_mbar_dot_minus_2cbar_is_skew(alpha, theta_dot, alpha_dot):
     lam, beta, gam = RIG.leg_inertia
-    Mb, Cb = leg_matrices(RIG, alpha, td, ad)
-    assert Cb[1, 0] == pytest.approx(beta * td * math.sin(alpha), abs=1e-15)
+    Mb, Cb = leg_matrices(RIG, alpha, theta_dot, alpha_dot)
+    assert Cb[1, 0] == pytest.approx(beta * theta_dot * math.sin(alpha), abs=1e-15)
     h = 1e-6
-    Mb_dot = (leg_matrices(RIG, alpha + h * ad, td, ad)[0] - leg_matrices(RIG, alpha - h * ad, td, ad)[0]) / (2 * h)
+    Mb_dot = (leg_matrices(RIG, alpha + h * alpha_dot, theta_dot, alpha_dot)[0] - leg_matrices(RIG, alpha - h * alpha_dot, theta_dot, alpha_dot)[0]) / (2 * h)
     K = Mb_dot - 2.0 * Cb
     np.testing.assert_allclose(K + K.T, 0.0, atol=1e-9)
     np.testing.assert_allclose(Mb, [[lam + 2 * beta * math.cos(alpha), gam + beta * math.cos(alpha)],
@@ -298,8 +298,8 @@ def test_given_a_state_then_kinetic_energy_is_the_bodies_kinetic_energy(X, Xdot,
 
 @pytest.mark.parametrize('tau', [(0.3, -0.2, 0.1), (0.0, 0.0, 0.0), (-0.4, 0.5, 0.2)])
 def test_given_torque_friction_and_load_then_the_energy_changes_by_the_power_balance(tau):
-    """dE/dt = tau . thetadot - Nbar . thetadot - b_a |thetadot|^2 - c_a tanh(thetadot/v_c) . thetadot
-    - b_p |alphadot|^2, with E the bodies' kinetic energy and the joint rates from finite differences
+    """dE/dt = tau . theta_dot - Nbar . theta_dot - b_a |theta_dot|^2 - c_a tanh(theta_dot/v_c) . theta_dot
+    - b_p |alpha_dot|^2, with E the bodies' kinetic energy and the joint rates from finite differences
     of the IK along the simulated trajectory: integrated (trapezoid) over 0.2 s."""
     p = RIG.params
     b_a, b_p = p['friction.active_viscous_nms'], p['friction.passive_viscous_nms']
@@ -310,9 +310,9 @@ def test_given_torque_friction_and_load_then_the_energy_changes_by_the_power_bal
     E, P = [], []
     for s in traj:
         X, V = s[:2], s[2:]
-        td, _, ad = joint_rates(RIG, X, V, (1, 1, 1))
+        theta_dot, _, alpha_dot = joint_rates(RIG, X, V, (1, 1, 1))
         E.append(lagrangian_kinetic_energy(RIG, X, V))
-        P.append((tau_v - n_bar) @ td - b_a * td @ td - c_a * np.tanh(td / v_c) @ td - b_p * ad @ ad)
+        P.append((tau_v - n_bar) @ theta_dot - b_a * theta_dot @ theta_dot - c_a * np.tanh(theta_dot / v_c) @ theta_dot - b_p * alpha_dot @ alpha_dot)
     E, P = np.array(E), np.array(P)
     work = np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * dt)])
     scale = np.sum(np.abs(P)) * dt

@@ -24,7 +24,7 @@ def constant():
     return s.replace(controller=s.controller.replace(law='joint_pid'))
 
 
-def test_given_errors_and_rates_then_the_torque_is_kp_e_plus_ki_z_minus_kd_qdot(constant):
+def test_given_errors_and_rates_then_the_torque_is_kp_e_plus_ki_z_minus_kd_theta_dot(constant):
     cfg = constant.controller.replace(joint_gains__kp=[2.0, 3.0, 4.0], joint_gains__ki=[1.0, 0.0, 2.0],
                                       joint_gains__kd=[0.1, 0.2, 0.3], limits__torque_limit_nm=1.0)
     pid = JointPID(cfg)

@@ -1,7 +1,7 @@
 """The visual PID law of eq. 42-44 and the saturating functions of Definition 1.
 
     tau_a = (S^T)^+ [ K_P Y + K_I ∫ f(Y) dt - K_D Xdot ],   Y = R(beta)^T (Xi* - Xi),
-    Xdot = S^+ qdot_a,   (S^T)^+ = S (S^T S)^-1,   S^+ = (S^T S)^-1 S^T.
+    Xdot = S^+ theta_dot,   (S^T)^+ = S (S^T S)^-1,   S^+ = (S^T S)^-1 S^T.
 
 Only image positions [px], the absolute joint angles (for S) and the active joint velocities
 enter: no forward kinematics, no camera calibration (``eta``, ``h``, ``O`` are not used; the
@@ -23,7 +23,7 @@ import numpy as np
 from .belief import BELIEF_DEFAULTS, BELIEF_OWN_PARAMS, BELIEF_RIG_PARAMS, Belief
 from .joint_law import JOINT_DEFAULTS, JOINT_PARAMS
 from .kinematics import SingularityError
-from .params import ParameterError, ParamSpec, check_owned_groups, validate_params
+from .params import ParamSpec, check_owned_groups, validate_params
 
 __all__ = ['SATURATIONS', 'saturation', 'class_f_margin', 'ControllerConfig', 'CONTROLLER_PARAMS',
            'CONTROLLER_DEFAULTS', 'CONTROLLER_GROUPS', 'CONTROLLER_NODE', 'VisualPID', 'VelocityEstimator', 'jacobian_from_angles',
@@ -266,10 +266,10 @@ class PseudoInverses:
         # S^+ = (S^T S)^-1 S^T = ((S^T)^+)^T
         self.S_pinv = (tuple(r[0] for r in self.ST_pinv), tuple(r[1] for r in self.ST_pinv))
 
-    def velocity(self, qdot) -> tuple[float, float]:
-        """``Xdot = S^+ qdot`` [m/s] for joint rates ``qdot`` (3,) [rad/s]."""
+    def velocity(self, theta_dot) -> tuple[float, float]:
+        """``Xdot = S^+ theta_dot`` [m/s] for joint rates ``theta_dot`` (3,) [rad/s]."""
         r1, r2 = self.S_pinv
-        q1, q2, q3 = qdot
+        q1, q2, q3 = theta_dot
         return r1[0] * q1 + r1[1] * q2 + r1[2] * q3, r2[0] * q1 + r2[1] * q2 + r2[2] * q3
 
     def torques(self, u) -> tuple[float, float, float]:
@@ -284,9 +284,9 @@ def pinv_transpose_apply(S, u, min_cond: float = 1e-6) -> tuple[float, float, fl
     return PseudoInverses(S, min_cond).torques(u)
 
 
-def pinv_apply(S, qdot, min_cond: float = 1e-6) -> tuple[float, float]:
-    """``S^+ qdot = (S^T S)^-1 S^T qdot`` (2,): end-effector velocity [m/s] of joint rates [rad/s]."""
-    return PseudoInverses(S, min_cond).velocity(qdot)
+def pinv_apply(S, theta_dot, min_cond: float = 1e-6) -> tuple[float, float]:
+    """``S^+ theta_dot = (S^T S)^-1 S^T theta_dot`` (2,): end-effector velocity [m/s] of joint rates [rad/s]."""
+    return PseudoInverses(S, min_cond).velocity(theta_dot)
 
 
 def rotated_error(reference_px, measured_px, rotation_rad: float) -> tuple[float, float]:
@@ -299,7 +299,7 @@ def rotated_error(reference_px, measured_px, rotation_rad: float) -> tuple[float
 class VelocityEstimator:
     """Active joint velocities from incremental encoder positions: backward difference + low-pass.
 
-    ``update(theta, dt_s)`` returns ``qdot`` (3,) [rad/s]; the first call returns zeros.  The
+    ``update(theta, dt_s)`` returns ``theta_dot`` (3,) [rad/s]; the first call returns zeros.  The
     difference is wrapped to (-pi, pi] so an encoder reading that wraps does not spike.  With
     ``cutoff_hz > 0`` a first-order low-pass (exact discretisation for ``dt_s``) follows.
     """
@@ -310,15 +310,36 @@ class VelocityEstimator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the last sample: the next :meth:`update` returns zeros."""
         self._last = None
-        self.qdot = (0.0,) * self.n
+        self.theta_dot = (0.0,) * self.n
 
     def update(self, theta: Sequence[float], dt_s: float) -> tuple:
+        """The joint rates after the incremental encoder sample ``theta``.
+
+        Parameters
+        ----------
+        theta : sequence of ``n`` float
+            Active joint angles of the sample [rad] (quantised by the encoders).
+        dt_s : float
+            Time since the previous sample [s], finite and > 0 (the stamps' difference).
+
+        Returns
+        -------
+        tuple of ``n`` float
+            ``theta_dot`` [rad/s]: the backward difference wrapped to (-pi, pi] over ``dt_s``,
+            low-passed when ``cutoff_hz > 0``; zeros at the first call.
+
+        Raises
+        ------
+        ValueError
+            If ``dt_s`` is not finite and positive (the state is kept).
+        """
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
         if self._last is None:
             self._last = tuple(theta)
-            return self.qdot
+            return self.theta_dot
         raw = []
         for t, t0 in zip(theta, self._last):
             d = t - t0
@@ -328,10 +349,10 @@ class VelocityEstimator:
         self._last = tuple(theta)
         if self.cutoff_hz > 0.0:
             a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
-            self.qdot = tuple(q + a * (r - q) for q, r in zip(self.qdot, raw))
+            self.theta_dot = tuple(q + a * (r - q) for q, r in zip(self.theta_dot, raw))
         else:
-            self.qdot = tuple(raw)
-        return self.qdot
+            self.theta_dot = tuple(raw)
+        return self.theta_dot
 
 
 class VisualPID:
@@ -360,16 +381,41 @@ class VisualPID:
         """Swap gains/limits; the integral state is kept (bumpless for K_P, K_D changes)."""
         self.config = config
 
-    def step(self, Y_px, qdot_a, P: PseudoInverses, dt_s: float,
+    def step(self, Y_px, theta_dot, P: PseudoInverses, dt_s: float,
              integrate: bool = True) -> tuple[float, float, float]:
-        """Torques ``tau_a`` (3,) [N m] for one tick of ``dt_s`` [s]."""
+        """Eq. 44 for one tick: ``tau_a = (S^T)^+ [K_P Y + K_I int f(Y) - K_D S^+ theta_dot]``.
+
+        Parameters
+        ----------
+        Y_px : sequence of 2 float
+            The rotated image error ``Y = R(beta)^T (X_i* - X_i)`` [px]
+            (:func:`rotated_error`, with the controller's believed beta).
+        theta_dot : sequence of 3 float
+            Active joint rates [rad/s] (:class:`VelocityEstimator`).
+        P : PseudoInverses
+            ``S^+`` and ``(S^T)^+`` of the last absolute encoder sample.
+        dt_s : float
+            Length of the tick [s], finite and > 0 (more than T after skipped ticks).
+        integrate : bool
+            Advance the integral of ``f(Y)`` (clamped to ``integral_clamp_px_s``); False holds it.
+
+        Returns
+        -------
+        tuple of 3 float
+            ``tau_a`` [N m], each clipped to ``torque_limit_nm``.
+
+        Raises
+        ------
+        ValueError
+            For a non-finite input or a bad ``dt_s``; the integral is then unchanged.
+        """
         cfg = self.config
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
         y1, y2 = float(Y_px[0]), float(Y_px[1])
-        if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in qdot_a):
+        if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in theta_dot):
             raise ValueError('non-finite error or joint velocity')
-        vx, vy = P.velocity(qdot_a)
+        vx, vy = P.velocity(theta_dot)
         z1, z2 = self.integral
         if integrate and (cfg.ki[0] or cfg.ki[1]):
             f = SATURATIONS[cfg.saturation]
@@ -388,10 +434,10 @@ class VisualPID:
         m = cfg.torque_limit_nm
         return max(-m, min(m, t1)), max(-m, min(m, t2)), max(-m, min(m, t3))
 
-    def damping(self, qdot_a, P: PseudoInverses) -> tuple[float, float, float]:
+    def damping(self, theta_dot, P: PseudoInverses) -> tuple[float, float, float]:
         """Damping-only torques ``-(S^T)^+ K_D Xdot`` (3,) [N m]; the integral is untouched."""
         cfg = self.config
-        vx, vy = P.velocity(qdot_a)
+        vx, vy = P.velocity(theta_dot)
         tau = P.torques((-cfg.kd[0] * vx, -cfg.kd[1] * vy))
         m = cfg.torque_limit_nm
         return tuple(max(-m, min(m, t)) for t in tau)

@@ -22,7 +22,7 @@ Per tick, with ``now`` the tick's time:
   belief gives the reference (:meth:`~pprobot_model.belief.Belief.joint_setpoint`, computed when
   the reference or the configuration changes; a set-point the believed legs cannot reach is a
   fault, ``setpoint_reason`` says why).  Both laws share the modes, the velocity estimate and
-  the limits; damping is ``-(S^T)^+ K_D Xdot`` or ``-Kd qdot``.
+  the limits; damping is ``-(S^T)^+ K_D Xdot`` or ``-Kd theta_dot``.
 
 One core, three drivers: the real-time controller node feeds it the samples as they arrive and
 ticks it on wall-clock deadlines; the lockstep controller node and the offline experiment
@@ -173,7 +173,7 @@ class ControllerCore:
         One of :data:`MODES`.
     transitions : dict[str, int]
         Number of mode changes by ``'<from>_to_<to>'`` (every pair of :data:`MODES` is present).
-    qdot : tuple of 3 float
+    theta_dot : tuple of 3 float
         Latest active joint velocity estimate [rad/s].
     P : PseudoInverses or None
         ``S^+`` and ``(S^T)^+`` of the latest absolute sample (None: none yet, or near-singular).
@@ -208,7 +208,7 @@ class ControllerCore:
         self.counters = {f'ticks_{m}': 0 for m in MODES}
         self.counters.update(singular_samples=0, duplicate_stamps=0, stamp_resets=0,
                              nonfinite_outputs=0)
-        self.qdot = self._ZERO
+        self.theta_dot = self._ZERO
         self.P: PseudoInverses | None = None
         self.conditioning = math.nan
         self.singular_reason = ''
@@ -262,9 +262,9 @@ class ControllerCore:
                 self.velocity.reset()
                 last = None
         if last is None:
-            self.qdot = self.velocity.update(theta, 1.0)   # first sample: zeros, dt unused
+            self.theta_dot = self.velocity.update(theta, 1.0)   # first sample: zeros, dt unused
         else:
-            self.qdot = self.velocity.update(theta, (stamp_ns - last) / _NS)
+            self.theta_dot = self.velocity.update(theta, (stamp_ns - last) / _NS)
         self.theta = theta
         self._js_stamp_ns = stamp_ns
         self.arrival_ns['joint_states'] = now_ns
@@ -272,7 +272,14 @@ class ControllerCore:
 
     def absolute(self, theta: Sequence[float], alpha: Sequence[float], stamp_ns: int,
                  now_ns: int) -> None:
-        """An absolute encoder sample: ``theta``, ``alpha`` (3,) [rad]; S is rebuilt from it."""
+        """An absolute encoder sample, taken at ``now_ns`` [ns]: S is rebuilt from it.
+
+        Parameters
+        ----------
+        theta, alpha : sequence of 3 float
+            Active and passive (elbow) joint angles [rad], stamped ``stamp_ns`` [ns].  A
+            near-singular S (``|sin alpha|`` too small) puts the core in fault until the next.
+        """
         self._angles = (tuple(float(t) for t in theta), tuple(float(a) for a in alpha))
         self._build_S(*self._angles)
         if self.P is None:
@@ -281,13 +288,15 @@ class ControllerCore:
         self.stamp_ns['absolute'] = stamp_ns
 
     def vision(self, Xi_px: Sequence[float], stamp_ns: int, now_ns: int) -> None:
-        """A measured image position ``Xi`` (column, row) [px] exposed at ``stamp_ns``."""
+        """A measured image position ``Xi_px`` (column, row) [px] of the frame exposed at
+        ``stamp_ns`` [ns], arrived at ``now_ns`` [ns] (its age decides damping)."""
         self.Xi_px = (float(Xi_px[0]), float(Xi_px[1]))
         self.arrival_ns['vision'] = now_ns
         self.stamp_ns['vision'] = stamp_ns
 
     def reference(self, Xi_ref_px: Sequence[float], stamp_ns: int, now_ns: int) -> None:
-        """The desired image position ``Xi*`` (column, row) [px]."""
+        """The desired image position ``Xi_ref_px`` (column, row) [px] in force from ``stamp_ns``
+        [ns], arrived at ``now_ns`` [ns]."""
         self.Xi_ref_px = (float(Xi_ref_px[0]), float(Xi_ref_px[1]))
         self.arrival_ns['reference'] = now_ns
         self.stamp_ns['reference'] = stamp_ns
@@ -357,6 +366,18 @@ class ControllerCore:
         dt_s : float
             Time since the previous tick [s], > 0 (the period, or a multiple of it after
             skipped ticks): the integral of f(Y) advances by it in running mode.
+
+        Returns
+        -------
+        tuple of 3 float or None
+            ``tau_a`` [N m] of the mode decided at ``now_ns`` (:meth:`decide_mode`): the law's in
+            running mode, damping only when vision is stale, zeros in fault; None while waiting
+            for the first sample of every input.
+
+        Raises
+        ------
+        ValueError
+            If ``dt_s`` is not positive.
         """
         if not dt_s > 0.0:
             raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
@@ -366,12 +387,12 @@ class ControllerCore:
             joint = self._joint_law
             if mode == RUNNING:
                 if joint:
-                    tau = self.joint.step(self.theta_ref, self.theta, self.qdot, dt_s)
+                    tau = self.joint.step(self.theta_ref, self.theta, self.theta_dot, dt_s)
                 else:
                     Y = rotated_error(self.Xi_ref_px, self.Xi_px, self.config.law.rotation_rad)
-                    tau = self.pid.step(Y, self.qdot, self.P, dt_s)
+                    tau = self.pid.step(Y, self.theta_dot, self.P, dt_s)
             elif mode == DAMPING:
-                tau = self.joint.damping(self.qdot) if joint else self.pid.damping(self.qdot, self.P)
+                tau = self.joint.damping(self.theta_dot) if joint else self.pid.damping(self.theta_dot, self.P)
         except ValueError:      # the laws refuse non-finite inputs without changing their state
             tau = (math.nan,) * 3
         if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):

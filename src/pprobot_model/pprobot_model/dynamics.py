@@ -9,7 +9,7 @@ to which the rig adds the reflected rotor inertia (in ``lambda_i``), viscous and
 friction at the active joints, viscous friction at the passive joints, the end-effector pin mass
 and the constant load torque ``Nbar`` at the active joints (``N = S^T Nbar``).
 
-Note on the paper's eq. 24: the printed ``Cbar_i21 = beta_i alphadot_i sin alpha_i`` is a typo;
+Note on the paper's eq. 24: the printed ``Cbar_i21 = beta_i alpha_dot_i sin alpha_i`` is a typo;
 the Christoffel symbols give ``beta_i theta_dot_i sin alpha_i`` (with it ``Mdot - 2C`` is skew, as
 the tests check).
 
@@ -101,7 +101,7 @@ class Dynamics:
             a12 = gam + beta * ca
             a22 = gam
             bs = beta * sa
-            # generalized velocity force of the leg: Mbar Wdot Xdot + Cbar qdot
+            # generalized velocity force of the leg: Mbar Wdot Xdot + Cbar theta_dot
             f1 = a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * theta_dot - bs * (alpha_dot + theta_dot) * alpha_dot
             f2 = a12 * theta_ddot_v + a22 * alpha_ddot_v + bs * theta_dot * theta_dot
             # W_i^T (...)
@@ -158,7 +158,7 @@ class Dynamics:
             a11 = lam + 2.0 * beta * ca
             a12 = gam + beta * ca
             bs = beta * sa
-            # applied minus velocity-dependent forces in the leg's joint space (tau - Mbar Wdot Xdot - Cbar qdot)
+            # applied minus velocity-dependent forces in the leg's joint space (tau - Mbar Wdot Xdot - Cbar theta_dot)
             ta = tau[i] - b_a * theta_dot - nb - (a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * (theta_dot + psi_dot))
             if c_a:
                 ta -= c_a * tanh(theta_dot / v_c)
@@ -220,8 +220,8 @@ def coriolis_matrix(rig: Rig, X, Xdot, mode: Sequence[int] | None = None) -> np.
     for i in range(3):
         Wi = np.stack([S[i], H[i]])
         Wdi = np.stack([Sd[i], Hd[i]])
-        qd = Wi @ Xdot
-        Mb, Cb = leg_matrices(rig, alpha[i], qd[0], qd[1])
+        leg_rates = Wi @ Xdot        # (theta_dot_i, alpha_dot_i)
+        Mb, Cb = leg_matrices(rig, alpha[i], leg_rates[0], leg_rates[1])
         C += Wi.T @ Mb @ Wdi + Wi.T @ Cb @ Wi
     return C
 

@@ -196,7 +196,7 @@ class _Runs:
         self.theta = np.array([p.theta() for p in plants]).T.copy()  # (3, N)
         self.geom = LegArrays.from_plants(plants)
         self.last_q = np.zeros((3, len(setups)))                     # velocity estimator
-        self.qdot = np.zeros((3, len(setups)))
+        self.theta_dot = np.zeros((3, len(setups)))
         self.z = np.zeros((2, len(setups)))                          # integral of f(Y)
         self.S_ok = np.zeros(len(setups), dtype=bool)
         self.Sp = np.zeros((2, 3, len(setups)))                      # S^+ rows
@@ -210,7 +210,7 @@ class _Runs:
 
     _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'joint', 'jkp', 'jki', 'jkd',
                 'has_jki', 'jclamp', 'zj', 'tau_tail', 'clamp', 'tlim', 'min_cond',
-                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'qdot', 'z', 'S_ok', 'Sp',
+                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
 
     def keep(self, mask: np.ndarray) -> None:
@@ -364,9 +364,9 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     d = np.where(wrap, math.pi - np.mod(math.pi - d, two_pi), d)
                 raw = d / T
                 if R.filtered.any():
-                    R.qdot = np.where(R.filtered, R.qdot + R.alpha_f * (raw - R.qdot), raw)
+                    R.theta_dot = np.where(R.filtered, R.theta_dot + R.alpha_f * (raw - R.theta_dot), raw)
                 else:
-                    R.qdot = raw
+                    R.theta_dot = raw
             R.last_q = theta_q
             if k % abs_every == 0:
                 g = R.geom
@@ -405,10 +405,10 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             # eq. 44
             ex, ey = xr_a[0] - R.latest[0], xr_a[1] - R.latest[1]
             y1, y2 = R.rc * ex + R.rs * ey, -R.rs * ex + R.rc * ey
-            qd = R.qdot
+            theta_dot = R.theta_dot
             Sp = R.Sp
-            vx = Sp[0, 0] * qd[0] + Sp[0, 1] * qd[1] + Sp[0, 2] * qd[2]
-            vy = Sp[1, 0] * qd[0] + Sp[1, 1] * qd[1] + Sp[1, 2] * qd[2]
+            vx = Sp[0, 0] * theta_dot[0] + Sp[0, 1] * theta_dot[1] + Sp[0, 2] * theta_dot[2]
+            vy = Sp[1, 0] * theta_dot[0] + Sp[1, 1] * theta_dot[1] + Sp[1, 2] * theta_dot[2]
             integrate = ctrl & R.has_ki & ~joint
             if integrate.any():
                 f = _saturate_f(R.sat, np.stack([y1, y2]), R.eps)
@@ -432,7 +432,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     c = R.jclamp
                     zn = np.where(c > 0.0, np.maximum(-c, np.minimum(c, zn)), zn)
                     R.zj = np.where(integrate_j, zn, R.zj)
-                tj = R.jkp * e + R.jki * R.zj - R.jkd * qd
+                tj = R.jkp * e + R.jki * R.zj - R.jkd * theta_dot
                 tj = np.maximum(-R.tlim, np.minimum(R.tlim, tj))
                 tau = np.where(joint, tj, tau)
             tau = np.where(ctrl, tau, 0.0)

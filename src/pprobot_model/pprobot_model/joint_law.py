@@ -6,10 +6,10 @@ pixel through its believed camera and inverse kinematics
 
     e_i   = theta*_i - theta_i                       [rad]   (theta: incremental encoders)
     z_i  += e_i dt                                   [rad s] (clamped to limits.joint_integral_clamp_rad_s)
-    tau_i = Kp_i e_i + Ki_i z_i - Kd_i qdot_i        [N m]   (clipped to limits.torque_limit_nm)
+    tau_i = Kp_i e_i + Ki_i z_i - Kd_i theta_dot_i        [N m]   (clipped to limits.torque_limit_nm)
 
 Units: ``joint_gains.kp`` [N m/rad], ``joint_gains.ki`` [N m/(rad s)], ``joint_gains.kd``
-[N m s/rad].  The torque limit, the mode machine (waiting, damping with ``-Kd qdot`` and the
+[N m s/rad].  The torque limit, the mode machine (waiting, damping with ``-Kd theta_dot`` and the
 integral frozen, fault), the velocity estimate and the measurement timing are the visual
 PID's (:class:`~pprobot_model.controller_core.ControllerCore`); the measured pixel itself is
 not used, only its freshness (the same vision watchdog for both laws).
@@ -89,7 +89,7 @@ class JointPID:
         """Swap gains and limits; the integral is kept."""
         self.config = config
 
-    def step(self, theta_ref: Sequence[float], theta: Sequence[float], qdot: Sequence[float],
+    def step(self, theta_ref: Sequence[float], theta: Sequence[float], theta_dot: Sequence[float],
              dt_s: float, integrate: bool = True) -> tuple[float, float, float]:
         """Torques (3,) [N m] for one tick of ``dt_s`` [s].
 
@@ -97,7 +97,7 @@ class JointPID:
         ----------
         theta_ref, theta : sequence of 3 float
             Set-point and measured active joint angles [rad].
-        qdot : sequence of 3 float
+        theta_dot : sequence of 3 float
             Active joint velocities [rad/s].
         dt_s : float
             Tick length [s], > 0: the integral advances by ``e dt_s`` (forward Euler, before the
@@ -114,7 +114,7 @@ class JointPID:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
         e = [_wrap(r - t) for r, t in zip(theta_ref, theta)]
-        if not all(math.isfinite(v) for v in e) or not all(math.isfinite(q) for q in qdot):
+        if not all(math.isfinite(v) for v in e) or not all(math.isfinite(q) for q in theta_dot):
             raise ValueError('non-finite joint error or velocity')
         z = list(self.integral)
         ki = cfg.joint_ki
@@ -127,12 +127,12 @@ class JointPID:
         kp, kd = cfg.joint_kp, cfg.joint_kd
         m = cfg.torque_limit_nm
         self.integral = (z[0], z[1], z[2])
-        return tuple(max(-m, min(m, kp[i] * e[i] + ki[i] * z[i] - kd[i] * qdot[i])) for i in range(3))
+        return tuple(max(-m, min(m, kp[i] * e[i] + ki[i] * z[i] - kd[i] * theta_dot[i])) for i in range(3))
 
-    def damping(self, qdot: Sequence[float]) -> tuple[float, float, float]:
-        """Damping-only torques ``-Kd qdot`` (3,) [N m]; the integral is untouched."""
+    def damping(self, theta_dot: Sequence[float]) -> tuple[float, float, float]:
+        """Damping-only torques ``-Kd theta_dot`` (3,) [N m]; the integral is untouched."""
         kd, m = self.config.joint_kd, self.config.torque_limit_nm
-        return tuple(max(-m, min(m, -kd[i] * qdot[i])) for i in range(3))
+        return tuple(max(-m, min(m, -kd[i] * theta_dot[i])) for i in range(3))
 
 
 def null_direction(rig: Rig, X_m: Sequence[float]) -> np.ndarray:
