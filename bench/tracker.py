@@ -45,12 +45,12 @@ from pathlib import Path
 import numpy as np
 
 from benchproc import cpu_s as _cpu_s, stop as _stop_group  # bench/ is on sys.path
+from pprobot_model.registry import TRACKER_EXECUTORS as EXECUTORS  # the node's choices
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
 TARGETS = {'tracker_p99_us': 100.0, 'rms_noiseless_px': 0.05, 'rms_noise_sigma2_px': 0.1,
            'latency_p50_ms': 1.0}
-EXECUTORS = ('events', 'single_threaded')
 
 _CAMERA = r'''
 from pprobot_interfaces.realtime import sleep_until
