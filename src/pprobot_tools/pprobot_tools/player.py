@@ -8,7 +8,10 @@ QoS profile of each topic (transient-local ``reference_px`` stays latched for la
 ``--topics camera/image_raw`` feeds recorded images to a live tracker.  ``--delay`` leaves time
 before the first message, then the player waits (up to ``--wait``) until some subscriber has
 matched (DDS discovery between two fresh processes can take a second or two on a loaded
-machine; endpoints of one participant match together); ``--loop`` starts over at the end.
+machine; endpoints of one participant match together) and gives the match
+:data:`MATCH_SETTLE_S` to complete on the subscriber's side too (a reliable, volatile reader
+that learns of the writer after its first samples starts after them); ``--loop`` starts over at
+the end.
 SIGINT stops.
 """
 from __future__ import annotations
@@ -22,6 +25,11 @@ from .bagfile import msg_class_of, open_reader, qos_from_bag
 from .recorder import resolve_topics
 
 __all__ = ['PlayStats', 'Player', 'add_arguments', 'cmd_play']
+
+MATCH_SETTLE_S = 0.5
+"""After the first subscriber matched: time for the match to complete on its side too [s]."""
+FLUSH_TIMEOUT_S = 5.0
+"""At the end of a play: the longest wait for the subscribers' acknowledgements [s]."""
 
 
 @dataclass
@@ -137,6 +145,8 @@ class Player:
             while not self._stop and time.monotonic() < deadline and not any(
                     p.get_subscription_count() for p in self.publishers.values()):
                 time.sleep(0.01)
+            if any(p.get_subscription_count() for p in self.publishers.values()):
+                self._sleep_until(time.monotonic_ns() + int(MATCH_SETTLE_S * 1e9))
             while not self._stop:
                 passes += 1
                 wall0 = time.monotonic_ns()
@@ -150,12 +160,22 @@ class Player:
                     published[conn.topic] += 1
                 if not self.loop:
                     break
+            if not self._stop:
+                self._flush()
         finally:
             self.close()
         late = np.asarray(late_ns, dtype=float) / 1e3
         return PlayStats(published,
                          float(np.percentile(late, 50)) if late.size else float('nan'),
                          float(np.percentile(late, 99)) if late.size else float('nan'), passes)
+
+    def _flush(self) -> None:
+        """Before the node goes: let every reliable subscriber acknowledge the last messages
+        (the middleware sends asynchronously; a writer destroyed at once can lose them)."""
+        from rclpy.duration import Duration
+        for pub in self.publishers.values():
+            if pub.get_subscription_count():
+                pub.wait_for_all_acked(Duration(seconds=FLUSH_TIMEOUT_S))
 
     def _sleep_until(self, deadline_ns: int) -> None:
         """Wait for monotonic ``deadline_ns`` [ns], or until :meth:`stop`."""
