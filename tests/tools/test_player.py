@@ -1,5 +1,10 @@
 """pprobot play: a live subscriber receives the bag's messages, byte for byte, in order, with the
-recorded spacing (scaled by --rate); --topics / --exclude / --start-offset select what is sent."""
+recorded spacing (scaled by --rate); --topics / --exclude / --start-offset select what is sent.
+
+The bag records its publishers as reliable (the player offers each topic's recorded QoS), so
+"every message" does not depend on how the host schedules the two processes: a best-effort
+stream played on a loaded machine may lose a sample, which is the stream's contract, not the
+player's."""
 from __future__ import annotations
 
 import time
@@ -10,7 +15,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces.contract import ACTIVE_JOINTS, GROUND_TRUTH, JOINT_STATES, TOPICS, \
-    sensor_qos
+    lockstep_qos
 from pprobot_interfaces import make_joint_state, position_to_point
 from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
 
@@ -38,7 +43,7 @@ def _write_bag(path):
         msgtype = msgtype_of(spec.msg_type)
         msgdef, digest = msgdef_of(msgtype)
         conn = writer.add_connection(spec.full_name, msgtype, msgdef=msgdef, rihs01=digest,
-                                     offered_qos_profiles=[qos_to_bag(spec.qos)])
+                                     offered_qos_profiles=[qos_to_bag(lockstep_qos())])
         sent[spec.full_name] = []
         for i, t in enumerate(times):
             data = serialize_message(make(i, t))
@@ -61,8 +66,7 @@ def _take_all(probe, subs, until_s):
 
 
 def _subscribe(probe, *names):
-    qos = sensor_qos()
-    qos.depth = 1000
+    qos = lockstep_qos()
     return {TOPICS[n].full_name: probe.node.create_subscription(
         TOPICS[n].msg_type, TOPICS[n].full_name, lambda _: None, qos, raw=True) for n in names}
 

@@ -8,10 +8,9 @@ QoS profile of each topic (transient-local ``reference_px`` stays latched for la
 ``--topics camera/image_raw`` feeds recorded images to a live tracker.  ``--delay`` leaves time
 before the first message, then the player waits (up to ``--wait``) until some subscriber has
 matched (DDS discovery between two fresh processes can take a second or two on a loaded
-machine; endpoints of one participant match together) and gives the match
-:data:`MATCH_SETTLE_S` to complete on the subscriber's side too (a reliable, volatile reader
-that learns of the writer after its first samples starts after them); ``--loop`` starts over at
-the end.
+machine), up to :data:`MATCH_SETTLE_S` more for the other topics' subscribers, and
+:data:`READER_SETTLE_S` for the matches to complete on the subscribers' side (a reader that learns
+of the writer after its first samples misses them); ``--loop`` starts over at the end.
 SIGINT stops.
 """
 from __future__ import annotations
@@ -26,8 +25,11 @@ from .recorder import resolve_topics
 
 __all__ = ['PlayStats', 'Player', 'add_arguments', 'cmd_play']
 
-MATCH_SETTLE_S = 0.5
-"""After the first subscriber matched: time for the match to complete on its side too [s]."""
+MATCH_SETTLE_S = 1.0
+"""After the first topic's subscriber matched: the longest wait for the other topics' [s]."""
+READER_SETTLE_S = 0.5
+"""Then: time for the matches to complete on the subscribers' side too [s] (a reader that learns
+of the writer after its first samples misses them, best-effort or volatile)."""
 FLUSH_TIMEOUT_S = 5.0
 """At the end of a play: the longest wait for the subscribers' acknowledgements [s]."""
 
@@ -146,7 +148,12 @@ class Player:
                     p.get_subscription_count() for p in self.publishers.values()):
                 time.sleep(0.01)
             if any(p.get_subscription_count() for p in self.publishers.values()):
-                self._sleep_until(time.monotonic_ns() + int(MATCH_SETTLE_S * 1e9))
+                # the other topics' subscribers (if any) match within MATCH_SETTLE_S of the first
+                others = time.monotonic() + MATCH_SETTLE_S
+                while not self._stop and time.monotonic() < others and not all(
+                        p.get_subscription_count() for p in self.publishers.values()):
+                    time.sleep(0.01)
+                self._sleep_until(time.monotonic_ns() + int(READER_SETTLE_S * 1e9))
             while not self._stop:
                 passes += 1
                 wall0 = time.monotonic_ns()
