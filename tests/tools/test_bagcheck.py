@@ -152,11 +152,10 @@ def test_given_a_bag_of_cut_messages_when_played_then_subscribers_read_them_as_b
         tmp_path, node_procs, ros_probe):
     """The player republishes the cut bytes; rclpy and the controller's raw reader decode them
     as rclpy's own padded messages."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     from pprobot_interfaces.cdr import RawJointState
-    from pprobot_interfaces.contract import ACTIVE_JOINTS, JOINT_STATES, sensor_qos
+    from pprobot_interfaces.contract import ACTIVE_JOINTS, JOINT_STATES, lockstep_qos
     from pprobot_interfaces import make_joint_state
 
     spec = TOPICS[JOINT_STATES]
@@ -171,13 +170,14 @@ def test_given_a_bag_of_cut_messages_when_played_then_subscribers_read_them_as_b
     writer.open()
     msgdef, digest = msgdef_of(msgtype)
     conn = writer.add_connection(spec.full_name, msgtype, msgdef=msgdef, rihs01=digest,
-                                 offered_qos_profiles=[qos_to_bag(sensor_qos())])
+                                 offered_qos_profiles=[qos_to_bag(lockstep_qos())])
     for i, data in enumerate(cut):
         writer.write(conn, T0_NS + i * 5_000_000, data)
     writer.close()
 
     probe = ros_probe()
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    # reliable (the player offers the recorded QoS): every message arrives whatever the load
+    qos = lockstep_qos()
     raw = probe.collect(JointState, spec.full_name, qos, raw=True)
     msgs = probe.collect(JointState, spec.full_name, qos)
     player = node_procs(['pprobot', 'play', str(bag), '--delay', '1.5'], name='player')
