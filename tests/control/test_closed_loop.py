@@ -21,6 +21,11 @@ from pprobot_model.rig import Rig
 
 pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
+DEFAULT_SIGINT = ('env', '--default-signal=INT')
+"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
+when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
+inherits and bash cannot trap."""
+
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'
 SET_POINT = (76.0, 54.0)
@@ -30,7 +35,7 @@ RUN_S = 6.0
 def test_given_the_four_nodes_then_the_end_effector_converges_to_the_set_point(ros_env, tmp_path):
     from pprobot_tools.report import read_series
     bag = tmp_path / 'bag'
-    argv = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), '--lockstep', '--experiment', 'constant',
+    argv = [*DEFAULT_SIGINT, 'bash', str(ROOT / 'scripts' / 'run_graph.sh'), '--lockstep', '--experiment', 'constant',
             '--duration', str(RUN_S), '--record', str(bag), '--domain-id', ros_env['ROS_DOMAIN_ID'],
             '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60']
     proc = subprocess.Popen(argv, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

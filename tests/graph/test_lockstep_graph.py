@@ -29,6 +29,11 @@ from pprobot_model.lockstep import SIM_EPOCH_NS
 
 pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
+DEFAULT_SIGINT = ('env', '--default-signal=INT')
+"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
+when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
+inherits and bash cannot trap."""
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
 PAPER = ROOT / 'config' / 'experiments' / 'paper.yaml'
@@ -47,7 +52,7 @@ def _experiment_file(tmp_path: Path, extra: str = '') -> Path:
 
 
 def _run_graph(env, tmp_path, *args, timeout_s=240.0):
-    argv = ['bash', str(SCRIPT), '--lockstep', '--domain-id', env['ROS_DOMAIN_ID'],
+    argv = [*DEFAULT_SIGINT, 'bash', str(SCRIPT), '--lockstep', '--domain-id', env['ROS_DOMAIN_ID'],
             '--log-dir', str(tmp_path / 'logs'), '--health-timeout', '60', *args]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)

@@ -16,6 +16,11 @@ from pathlib import Path
 
 import pytest
 
+DEFAULT_SIGINT = ('env', '--default-signal=INT')
+"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
+when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
+inherits and bash cannot trap."""
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
 SUBSET = ['--no-controller', '--no-reference']
@@ -45,7 +50,7 @@ def graph(tmp_path, ros_env):
     def start(*args, log_dir=None):
         env = {**ros_env, 'PPROBOT_TEST_MARKER': marker}
         log_dir = log_dir or tmp_path / 'logs'
-        argv = ['bash', str(SCRIPT), '--domain-id', ros_env['ROS_DOMAIN_ID'],
+        argv = [*DEFAULT_SIGINT, 'bash', str(SCRIPT), '--domain-id', ros_env['ROS_DOMAIN_ID'],
                 '--log-dir', str(log_dir), '--health-timeout', '15', *args]
         out = open(tmp_path / 'run_graph.out', 'wb')
         proc = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT,

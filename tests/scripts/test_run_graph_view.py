@@ -11,6 +11,11 @@ import subprocess
 import uuid
 from pathlib import Path
 
+DEFAULT_SIGINT = ('env', '--default-signal=INT')
+"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
+when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
+inherits and bash cannot trap."""
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
 
@@ -37,7 +42,7 @@ def _processes_with(marker: str) -> list[int]:
 def test_given_view_then_markers_and_viewer_run_and_stop_cleanly(tmp_path, ros_env):
     port, marker = _free_port(), uuid.uuid4().hex
     log_dir = tmp_path / 'logs'
-    argv = ['bash', str(SCRIPT), '--domain-id', ros_env['ROS_DOMAIN_ID'], '--log-dir', str(log_dir),
+    argv = [*DEFAULT_SIGINT, 'bash', str(SCRIPT), '--domain-id', ros_env['ROS_DOMAIN_ID'], '--log-dir', str(log_dir),
             '--health-timeout', '60', '--no-controller', '--no-reference', '--duration', '3',
             '--view', str(port)]
     proc = subprocess.Popen(argv, env={**ros_env, 'PPROBOT_TEST_MARKER': marker},
