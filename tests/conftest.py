@@ -203,6 +203,16 @@ class NodeProcesses:
         return proc
 
     @staticmethod
+    def wait_for_output(proc: subprocess.Popen, text: str, timeout_s: float = 20.0) -> bool:
+        """True once ``text`` appears in ``proc``'s stdout log; False after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if proc.stdout_log.exists() and text in proc.stdout_log.read_text(errors='replace'):
+                return True
+            time.sleep(0.05)
+        return False
+
+    @staticmethod
     def _signal(proc: subprocess.Popen, sig: int) -> None:
         try:
             os.killpg(proc.pid, sig)  # the group the process leads (start_new_session)

@@ -132,6 +132,23 @@ def test_given_a_motion_then_Mdot_minus_2C_is_skew_symmetric(sample, Xdot):
     np.testing.assert_allclose(K + K.T, 0.0, atol=1e-6 * scale + 1e-15)
 
 
+def _printed_coriolis(X, Xdot, mode):
+    """C with the paper's printed Cbar_i21 = beta alpha_dot sin(alpha) instead of the model's
+    beta theta_dot sin(alpha), and each leg's (theta_dot, alpha_dot)."""
+    _, alpha, S, H = leg_jacobians(RIG, X, mode)
+    _, beta, _ = RIG.leg_inertia
+    C = coriolis_matrix(RIG, X, Xdot, mode)
+    rates = []
+    for i in range(3):
+        W = np.stack([S[i], H[i]])
+        theta_dot, alpha_dot = W @ Xdot
+        delta = np.zeros((2, 2))
+        delta[1, 0] = beta * (alpha_dot - theta_dot) * math.sin(alpha[i])
+        C += W.T @ delta @ W
+        rates.append((theta_dot, alpha_dot))
+    return C, rates
+
+
 @SETTINGS
 @given(workspace_points(), velocities)
 def test_given_the_papers_printed_cbar21_then_skewness_fails_which_is_why_it_is_a_typo(sample, Xdot):
@@ -139,13 +156,7 @@ def test_given_the_papers_printed_cbar21_then_skewness_fails_which_is_why_it_is_
     mode, X = sample
     _, alpha, S, H = leg_jacobians(RIG, X, mode)
     _, beta, _ = RIG.leg_inertia
-    C_typo = coriolis_matrix(RIG, X, Xdot, mode)
-    for i in range(3):
-        W = np.stack([S[i], H[i]])
-        theta_dot, alpha_dot = W @ Xdot
-        delta = np.zeros((2, 2))
-        delta[1, 0] = beta * (alpha_dot - theta_dot) * math.sin(alpha[i])
-        C_typo += W.T @ delta @ W
+    C_typo, _ = _printed_coriolis(X, Xdot, mode)
     Md = mdot(RIG, X, Xdot, mode)
     K = Md - 2.0 * C_typo
     # the symmetric part of Mdot - 2C is exactly what the typo adds: -2 sum W^T (delta + delta^T) W,
@@ -162,14 +173,8 @@ def test_given_the_papers_printed_cbar21_then_skewness_fails_which_is_why_it_is_
 
 def test_given_a_motion_where_theta_dot_differs_from_alpha_dot_then_the_printed_cbar21_breaks_skewness():
     mode, X, Xdot = (1, 1, 1), np.array([0.01, 0.03]), np.array([0.2, -0.1])
-    _, alpha, S, H = leg_jacobians(RIG, X, mode)
-    _, beta, _ = RIG.leg_inertia
-    C_typo = coriolis_matrix(RIG, X, Xdot, mode)
-    for i in range(3):
-        W = np.stack([S[i], H[i]])
-        theta_dot, alpha_dot = W @ Xdot
-        assert abs(theta_dot - alpha_dot) > 0.1
-        C_typo += W.T @ np.array([[0.0, 0.0], [beta * (alpha_dot - theta_dot) * math.sin(alpha[i]), 0.0]]) @ W
+    C_typo, rates = _printed_coriolis(X, Xdot, mode)
+    assert all(abs(theta_dot - alpha_dot) > 0.1 for theta_dot, alpha_dot in rates)
     Md = mdot(RIG, X, Xdot, mode)
     K = Md - 2.0 * C_typo
     assert np.abs(K + K.T).max() > 0.05 * np.abs(Md).max()

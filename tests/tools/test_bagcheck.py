@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import re
 import sys
-import time
 
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
@@ -99,22 +98,13 @@ def test_given_the_same_messages_before_and_after_the_cut_then_every_reader_deco
         assert rows == reference, reader
 
 
-def _wait_for_line(path, text, timeout_s=20.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors='replace'):
-            return True
-        time.sleep(0.05)
-    return False
-
-
 @pytest.mark.parametrize('storage, duration_s', [('mcap', 2.0), ('sqlite3', 1.0)])
 def test_given_a_bag_recorded_from_the_graph_then_every_reader_decodes_every_message_alike(
         tmp_path, node_procs, storage, duration_s):
     bag = tmp_path / 'bag'
     recorder = node_procs(['pprobot', 'record', str(bag), '--storage', storage,
                            '--progress', '0'], name='recorder')
-    assert _wait_for_line(recorder.stdout_log, 'topics subscribed'), node_procs.log(recorder)
+    assert node_procs.wait_for_output(recorder, 'topics subscribed'), node_procs.log(recorder)
     graph = node_procs(SYNTHETIC + ['--duration', str(duration_s)], name='synthetic')
     assert graph.wait(timeout=duration_s + 30) == 0, node_procs.log(graph)
     sent = json.loads(graph.stdout_log.read_text())['sent']

@@ -21,15 +21,6 @@ pytestmark = pytest.mark.node
 SYNTHETIC = [sys.executable, '-m', 'pprobot_tools.synthetic']
 
 
-def _wait_for_line(path, text, timeout_s=20.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors='replace'):
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def _wait_for_count(path, topic, count, timeout_s=30.0):
     """Wait until a progress line of the recorder shows ``count`` messages of ``topic``."""
     pattern = re.compile(re.escape(topic) + r'\s+(\d+)\s')
@@ -45,7 +36,7 @@ def _wait_for_count(path, topic, count, timeout_s=30.0):
 def _record(node_procs, bag, storage='mcap'):
     proc = node_procs(['pprobot', 'record', str(bag), '--storage', storage, '--progress', '1'],
                       name='recorder')
-    assert _wait_for_line(proc.stdout_log, 'topics subscribed'), node_procs.log(proc)
+    assert node_procs.wait_for_output(proc, 'topics subscribed'), node_procs.log(proc)
     return proc
 
 
