@@ -91,6 +91,9 @@ class FakeLockstepInputs:
     def stamp_ns(self, k):
         return NOW + k * 500_000
 
+    def expected_ns(self):
+        return None if self.last_tick is None else self.stamp_ns(self.last_tick + 1)
+
     def offer_joint_state(self, theta, stamp):
         self.offered.append(('joint_state', stamp))
 
@@ -116,3 +119,29 @@ def test_lockstep_offers_every_sample_a_nan_pixel_as_lost_and_sees_a_resent_tick
     assert feed.offered == [('joint_state', feed.stamp_ns(5)), ('vision', None, NOW),
                             ('vision', (3.0, 4.0), NOW + 1), ('reference', (64.0, 60.0), NOW)]
     assert inputs.poll_lockstep(feed) is False
+
+
+def test_lockstep_refuses_a_stamp_far_from_the_tick_awaited_in_the_real_time_order_of_checks():
+    inputs, streams, warnings = make_inputs()
+    feed = FakeLockstepInputs(last_tick=4)
+    hour = 3600 * 10**9
+    # on the tick grid an hour ahead: offered, it would move the controller's tick
+    push(streams, 'joint_states', make_joint_state(feed.stamp_ns(5) + hour, ACTIVE_JOINTS, position=(1.0, 2.0, 3.0)))
+    push(streams, 'absolute', make_joint_state(feed.stamp_ns(5) - hour, ALL_JOINTS, position=(1.0,) * 6))
+    push(streams, 'vision', pixel_to_point((3.0, 4.0), feed.stamp_ns(5) + hour, CAMERA_FRAME))
+    push(streams, 'vision', pixel_to_point((math.nan, math.nan), feed.stamp_ns(5), 'elsewhere'))
+    push(streams, 'vision', pixel_to_point((math.nan, 4.0), feed.stamp_ns(5), CAMERA_FRAME))
+    push(streams, 'reference', pixel_to_point((64.0, 60.0), feed.stamp_ns(5) + hour, CAMERA_FRAME))
+    assert inputs.poll_lockstep(feed) is False
+    # the reference is exempt (published ahead of its stamp, transient-local)
+    assert feed.offered == [('reference', (64.0, 60.0), feed.stamp_ns(5) + hour)]
+    assert streams['joint_states'].rejects.counts == {'bad_stamp': 1}
+    assert streams['absolute'].rejects.counts == {'bad_stamp': 1}
+    # a "lost" answer is one in the camera frame: elsewhere its NaNs are values like any other
+    assert streams['vision'].rejects.counts == {'bad_stamp': 1, 'non_finite': 2}
+    assert 'from the tick awaited' in warnings[0]
+    # before the first incremental sample nothing is awaited: no distance to check
+    first = FakeLockstepInputs()
+    push(streams, 'joint_states', make_joint_state(NOW + hour, ACTIVE_JOINTS, position=(1.0, 2.0, 3.0)))
+    inputs.poll_lockstep(first)
+    assert first.offered == [('joint_state', NOW + hour)]

@@ -116,7 +116,7 @@ class Monitor:
                                         MOTOR_TORQUES, REFERENCE_PX, latched_qos)
 
         self.probe = probe
-        group = PolledCallbackGroup()
+        self.group = group = PolledCallbackGroup()
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                           reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
@@ -308,14 +308,18 @@ class Graph:
         A command put before a node's executable (e.g. ``ip netns exec a``).
     envs : mapping of str to mapping, optional
         A full environment per node (default ``env``).
+    lockstep : bool
+        Run in lockstep simulated time: ``config/lockstep.yaml`` after the experiment's file, as
+        ``scripts/run_graph.sh --lockstep`` does.
     """
 
     def __init__(self, node_procs, env: Mapping[str, str], work_dir: Path,
                  experiment: str | None = 'constant',
                  params: Mapping[str, Mapping[str, object]] | None = None,
                  prefix: Mapping[str, Sequence[str]] | None = None,
-                 envs: Mapping[str, Mapping[str, str]] | None = None):
+                 envs: Mapping[str, Mapping[str, str]] | None = None, lockstep: bool = False):
         self.node_procs = node_procs
+        self.lockstep = lockstep
         self.env = dict(env)
         self.work_dir = Path(work_dir)
         self.experiment = experiment
@@ -330,6 +334,8 @@ class Graph:
         files = [CONFIG / f for f in PARAM_FILES[node]]
         if self.experiment:
             files.append(CONFIG / 'experiments' / f'{self.experiment}.yaml')
+        if self.lockstep:
+            files.append(CONFIG / 'lockstep.yaml')
         overlay = self.work_dir / f'{node}.overlay.yaml'
         overlay.write_text(params_yaml(node, self.params[node]))
         for f in files + [overlay]:

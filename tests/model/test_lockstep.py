@@ -169,6 +169,14 @@ def test_given_stamps_off_the_tick_grid_then_they_are_ignored_and_counted(setup)
     assert gate.counters['off_grid_stamps'] == 2 and gate.next_tick is None
 
 
+def test_given_the_first_sample_then_the_tick_awaited_is_its_next_one_in_simulated_time(setup):
+    gate = _gate(setup)
+    assert gate.expected_ns() is None
+    gate.offer_reference((64.0, 64.0), SIM_EPOCH_NS)
+    gate.offer_joint_state((1.0, 2.0, 3.0), SIM_EPOCH_NS + 3 * T_NS)
+    assert gate.expected_ns() == SIM_EPOCH_NS + 3 * T_NS
+
+
 def test_given_a_square_wave_then_set_points_are_its_changes_from_any_start():
     setup = load_experiment(ROOT / 'config' / 'experiments' / 'paper.yaml')
     ref = Reference(setup.reference)

@@ -11,7 +11,12 @@ by reason on its stream (:class:`InputStream`) and dropped.  Two stages, one per
   the node's clock is refused;
 - :meth:`ControllerInputs.poll_lockstep` offers every sample to
   :class:`pprobot_model.lockstep.LockstepInputs`, which hands it to the core at the tick the rig
-  delivers it (a NaN pixel is the tracker's "lost" answer).
+  delivers it (a NaN pixel is the tracker's "lost" answer); a stamp far from the simulated time
+  of the tick awaited is refused (a forged stamp on the tick grid would otherwise move the
+  controller's tick and stall the graph).
+
+Both stages check a sample in one order (structure and values, frame, stamp, the stamp's
+distance), so a bad sample is counted under the same reason in either mode.
 """
 from __future__ import annotations
 
@@ -70,16 +75,18 @@ class ControllerInputs:
         if stream.rejects.record(exc):
             self._warn(f'dropped {stream.topic}: {exc} ({stream.rejects.count(exc.reason)} so far)')
 
-    def _near(self, stamp: int, now_ns: int) -> int:
+    def _near(self, stamp: int, now_ns: int, clock: str) -> int:
         # a stamp far from the node's clock (a sender with a wrong clock, a forged message)
         # would corrupt the velocity estimate and the staleness checks: refuse it
         if not -self._tolerance_ns <= now_ns - stamp <= self._tolerance_ns:
-            raise MessageRejected('bad_stamp', f'stamp {(stamp - now_ns) * 1e-9:+.3f} s from the '
-                                  f'node clock (tolerance {DEFAULT_STAMP_TOLERANCE_S:g} s)')
+            raise MessageRejected('bad_stamp', f'stamp {(stamp - now_ns) * 1e-9:+.3f} s from {clock} '
+                                  f'(tolerance {DEFAULT_STAMP_TOLERANCE_S:g} s)')
         return stamp
 
-    def joints(self, name: str, now_ns: int | None = None):
-        """Every queued sample of a JointState stream: yields ``(angles [rad], stamp [ns])``."""
+    def joints(self, name: str, now_ns: int | None = None, clock: str = 'the node clock'):
+        """Every queued sample of a JointState stream: yields ``(angles [rad], stamp [ns])``;
+        with ``now_ns`` a stamp farther than the tolerance from it (``clock`` names it in the
+        reason) is refused."""
         stream = self.streams[name]
         read = self._read_js if name == 'joint_states' else self._read_ab
         take = stream.sub.handle.take_message
@@ -88,33 +95,33 @@ class ControllerInputs:
             try:
                 angles, stamp = read(taken[0])
                 if now_ns is not None:
-                    self._near(stamp, now_ns)
+                    self._near(stamp, now_ns, clock)
             except MessageRejected as exc:
                 self.reject(stream, exc)
                 continue
             yield angles, stamp
 
-    def points(self, name: str, now_ns: int | None = None):
-        """Every queued sample of a PointStamped stream: yields ``(Xi [px] or None, stamp [ns])``
-        (None: a vision answer with both coordinates NaN, the tracker lost the marker)."""
+    def points(self, name: str, now_ns: int | None = None, clock: str = 'the node clock',
+               lost_allowed: bool = False):
+        """Every queued sample of a PointStamped stream: yields ``(Xi [px] or None, stamp [ns])``;
+        ``now_ns`` and ``clock`` as in :meth:`joints`.  With ``lost_allowed`` a sample in the
+        camera frame with both coordinates NaN is the tracker's "lost" answer (None)."""
         stream = self.streams[name]
         take = stream.sub.handle.take_message
-        lost_allowed = name == 'vision'
         while (taken := take(PointStamped, True)) is not None:
             stream.taken += 1
             try:
                 m = read_point_stamped(taken[0])
-                if now_ns is not None:          # real time: the frame, then the stamp's age
-                    xi = point_to_pixel(m, CAMERA_FRAME).tolist()
-                    sample = xi, self._near(check_stamp(m.header.stamp), now_ns)
-                else:
-                    stamp = check_stamp(m.header.stamp)
-                    lost = lost_allowed and math.isnan(m.point.x) and math.isnan(m.point.y)
-                    sample = (None if lost else point_to_pixel(m, CAMERA_FRAME).tolist()), stamp
+                lost = (lost_allowed and math.isnan(m.point.x) and math.isnan(m.point.y)
+                        and m.header.frame_id == CAMERA_FRAME)
+                xi = None if lost else point_to_pixel(m, CAMERA_FRAME).tolist()
+                stamp = check_stamp(m.header.stamp)
+                if now_ns is not None:
+                    self._near(stamp, now_ns, clock)
             except MessageRejected as exc:
                 self.reject(stream, exc)
                 continue
-            yield sample
+            yield xi, stamp
 
     def poll_real_time(self, core, now_ns: int, tick: int) -> None:
         """Feed ``core`` every queued sample (module docstring); the handles must be held."""
@@ -144,14 +151,15 @@ class ControllerInputs:
         the last computed tick again (it did not get its torque)."""
         resend = False
         last = inputs.stamp_ns(inputs.last_tick) if inputs.last_tick is not None else None
-        for theta, stamp in self.joints('joint_states'):
+        awaited, clock = inputs.expected_ns(), 'the tick awaited'
+        for theta, stamp in self.joints('joint_states', awaited, clock):
             if stamp == last:
                 resend = True
             else:
                 inputs.offer_joint_state(theta, stamp)
-        for angles, stamp in self.joints('absolute'):
+        for angles, stamp in self.joints('absolute', awaited, clock):
             inputs.offer_absolute(angles[:3], angles[3:], stamp)
-        for Xi, stamp in self.points('vision'):
+        for Xi, stamp in self.points('vision', awaited, clock, lost_allowed=True):
             inputs.offer_vision(Xi, stamp)
         for Xi, stamp in self.points('reference'):
             inputs.offer_reference(Xi, stamp)

@@ -100,6 +100,13 @@ class LockstepInputs:
         """Simulated time of tick ``k`` [ns]."""
         return self.epoch_ns + k * self.period_ns
 
+    def expected_ns(self) -> int | None:
+        """Simulated time of the tick awaited, :attr:`next_tick` [ns] (None before the first
+        incremental sample).  Every sample of the run is stamped within a few ticks of it; a
+        driver refuses one stamped far from it (a forged stamp on the tick grid would otherwise
+        move :attr:`next_tick`)."""
+        return None if self.next_tick is None else self.stamp_ns(self.next_tick)
+
     def tick_of(self, stamp_ns: int) -> int | None:
         """The tick stamped ``stamp_ns``, or None when the stamp is no tick."""
         k, r = divmod(int(stamp_ns) - self.epoch_ns, self.period_ns)
