@@ -80,25 +80,18 @@ def next_domain_id() -> int:
     return 1 + (_DOMAIN_OFFSET + next(_domain_counter)) % 100
 
 
-NODE_TEST_RERUNS = 2
-"""A real-time node test that fails is run again, at most this many times (pytest-rerunfailures).
-
-Real-time node tests run real processes paced by wall-clock deadlines on DDS, on a 2-core
-machine: a starved test process or a late discovery can lose a sample the test counts.  Tests
-marked ``lockstep`` (the closed-loop results: tests/graph, tests/control/test_closed_loop.py)
-and unit tests are never rerun: in lockstep the result does not depend on the host.
-"""
-
-
 def pytest_collection_modifyitems(config, items):
-    """Mark every test that starts nodes or uses an in-test node with ``node``, and the
-    real-time ones (not ``lockstep``) with ``flaky``."""
+    """Mark every test that starts nodes or uses an in-test node with ``node``.
+
+    No test is run again after a failure: closed-loop results are asserted in lockstep (marker
+    ``lockstep``), where they do not depend on the host; the real-time node tests assert
+    counts, survival and structure, and rates only as sanity bounds far below nominal (the
+    figures are the benches').
+    """
     for item in items:
         if _FIXTURES_OF_NODE_TESTS & set(getattr(item, 'fixturenames', ())) or \
                 item.get_closest_marker('lockstep'):
             item.add_marker(pytest.mark.node)
-            if not item.get_closest_marker('lockstep'):
-                item.add_marker(pytest.mark.flaky(reruns=NODE_TEST_RERUNS, reruns_delay=1))
 
 
 # the rig's Fast DDS profile (config/fastdds.xml: fast re-discovery) for this process's probes

@@ -10,7 +10,8 @@ received over the link):
 
 - the closed loop converges: the error (ground truth vs reference) over the last 0.5 s is
   below 1 px and below 2 px for the last 2 s, it never exceeds the initial step (no
-  divergence), and the rig never hit a mechanical stop;
+  divergence), the rig never hit a mechanical stop and the controller never faulted (damping,
+  its reaction to a late vision sample, comes with the host's load in real time);
 - with 5 % loss and 1 ms delay each way (``tc netem``, or ``impairment.py`` in a third
   namespace where the kernel has no netem) it stays so, and the diagnostics show the
   degradation: the controller takes fewer of the plant's joint_states (its
@@ -160,7 +161,9 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
     assert figures['last_2s_max_error_px'] < 2.0, figures
     assert figures['max_error_px'] < 20.0, figures        # the step is 15.6 px
     assert figures['stops'] == 0, figures
-    assert control[-1][1]['mode'] == 'running', figures
+    # damping (a vision sample more than 15 ms late: the law's own reaction) comes and goes
+    # with the host's load in real time; a fault (stale encoders, a singular S) never may
+    assert set(figures['modes']) <= {'running', 'damping'}, figures
     if impaired:
         # 5 % of the frames lost each way; the controller's joint states a millisecond older
         for way in ('link_loss_a_to_b', 'link_loss_b_to_a'):
