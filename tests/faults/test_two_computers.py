@@ -17,7 +17,10 @@ received over the link):
   degradation: the controller takes fewer of the plant's joint_states (its
   ``joint_states_taken`` against the plant's ticks) and their age grows by the delay.  The
   link's own loss is measured by a second recorder in ``b`` (sequence-number gaps of the samples
-  that crossed) and by the one in ``a`` for the torques.
+  that crossed) and by the one in ``a`` for the torques.  These are asserted one-sided (at
+  least the impairment): a recorder starved of CPU on a loaded host drops samples too (2 % of
+  the torques on the clean link once, at load average 4), so how little a clean link loses is
+  a measurement, printed, not asserted.
 """
 from __future__ import annotations
 
@@ -165,11 +168,10 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
     # with the host's load in real time; a fault (stale encoders, a singular S) never may
     assert set(figures['modes']) <= {'running', 'damping'}, figures
     if impaired:
-        # 5 % of the frames lost each way; the controller's joint states a millisecond older
+        # 5 % of the frames lost each way, the controller's joint states a millisecond older.
+        # One-sided: the impairment must show; a loaded host only adds to each figure (a
+        # recorder starved of CPU drops samples it then counts as lost on the link)
         for way in ('link_loss_a_to_b', 'link_loss_b_to_a'):
-            assert 0.02 <= figures[way] <= 0.10, figures
+            assert figures[way] >= 0.02, figures
         assert figures['controller_takes_of_plant_ticks'] <= 0.98, figures
         assert figures['joint_states_age_ms_median'] >= DELAY_MS, figures
-    else:
-        for way in ('link_loss_a_to_b', 'link_loss_b_to_a'):
-            assert figures[way] <= 0.01, figures
