@@ -13,8 +13,10 @@ Note on the paper's eq. 24: the printed ``Cbar_i21 = beta_i alpha_dot_i sin alph
 the Christoffel symbols give ``beta_i theta_dot_i sin alpha_i`` (with it ``Mdot - 2C`` is skew, as
 the tests check).
 
-The hot path (:func:`xddot`) is scalar Python on the trigonometry-free leg geometry of
-:mod:`pprobot_model.kinematics`: one evaluation costs a few microseconds.
+The hot path (:meth:`Dynamics.xddot`, :meth:`Dynamics.rk4_step`) is the compiled scalar
+kernel of :mod:`pprobot_model.kernel` (the same IEEE operations as Python floats, in the same
+order); :meth:`Dynamics.terms` and the matrix functions here are the readable Python forms the
+tests check it against.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .kinematics import leg_geometry
+from .kinematics import WorkspaceError, leg_geometry
 from .rig import Rig
 
 __all__ = ['Dynamics', 'mass_matrix', 'coriolis_matrix', 'gravity_load', 'leg_matrices',
@@ -61,9 +63,9 @@ class Dynamics:
         self.v_c = p['friction.coulomb_smoothing_rad_s']
         self.n_bar = tuple(p['load.active_torque_nm'])
         self.tau_max = p['drive.torque_limit_nm']
-        self._inv_L = 1.0 / self.L
-        self._legs = tuple((bx, by, float(sg), float(nb))
-                           for (bx, by), sg, nb in zip(rig.base_xy, self.mode, self.n_bar))
+        from . import kernel        # numba: imported by what simulates the plant only
+        self._kernel = kernel
+        self.constants = kernel.constants(rig, self.mode)
 
     def terms(self, x: float, y: float, vx: float, vy: float):
         """M (as m11, m12, m22), the velocity-dependent force ``C Xdot`` and the leg data.
@@ -119,59 +121,22 @@ class Dynamics:
     def xddot(self, x: float, y: float, vx: float, vy: float, tau: Sequence[float]):
         """End-effector acceleration (ax, ay) [m/s^2] under active torques ``tau`` (3,) [N m].
 
-        Same model as :meth:`terms` plus friction and load, fused into one scalar loop (the
-        integrator's hot path).  The torque is applied as given (see :meth:`saturate`).
-        Raises WorkspaceError when a leg cannot reach ``(x, y)``.
+        Same model as :meth:`terms` plus friction and load, fused into one scalar loop: the
+        compiled :func:`pprobot_model.kernel.accel`, the integrator's hot path.  The torque is
+        applied as given (see :meth:`saturate`).  Raises WorkspaceError when a leg cannot reach
+        ``(x, y)``, ZeroDivisionError at a singular point.
         """
-        L, iL, lam, beta, gam = self.L, self._inv_L, self.lam, self.beta, self.gam
-        b_a, b_p, c_a, v_c = self.b_a, self.b_p, self.c_a, self.v_c
-        m11 = m22 = self.m_ee
-        m12 = fx = fy = 0.0
-        L2 = L * L
-        tanh, sqrt = math.tanh, math.sqrt
-        i = 0
-        for bx, by, sign, nb in self._legs:
-            dx = x - bx
-            dy = y - by
-            xi2 = dx * dx + dy * dy
-            h2 = L2 - 0.25 * xi2
-            if h2 <= 0.0 or xi2 == 0.0:
-                leg_geometry(self.rig, x, y, self.mode)   # raises WorkspaceError with the message
-            sg = sign * sqrt(h2 / xi2)
-            px, py = 0.5 * dx - sg * dy, 0.5 * dy + sg * dx
-            utx, uty = px * iL, py * iL
-            upx, upy = (dx - px) * iL, (dy - py) * iL
-            sa = utx * upy - uty * upx
-            ca = utx * upx + uty * upy
-            k = iL / sa
-            s1, s2 = upx * k, upy * k
-            wx, wy = utx + upx, uty + upy
-            h1, h2_ = -wx * k, -wy * k
-            theta_dot = s1 * vx + s2 * vy
-            alpha_dot = h1 * vx + h2_ * vy
-            psi_dot = theta_dot + alpha_dot
-            q = ca * alpha_dot * k / sa
-            pk = psi_dot * k
-            theta_ddot_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
-            tk = theta_dot * k
-            alpha_ddot_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
-            a11 = lam + 2.0 * beta * ca
-            a12 = gam + beta * ca
-            bs = beta * sa
-            # applied minus velocity-dependent forces in the leg's joint space (tau - Mbar Wdot Xdot - Cbar theta_dot)
-            ta = tau[i] - b_a * theta_dot - nb - (a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * (theta_dot + psi_dot))
-            if c_a:
-                ta -= c_a * tanh(theta_dot / v_c)
-            tp = -b_p * alpha_dot - (a12 * theta_ddot_v + gam * alpha_ddot_v + bs * theta_dot * theta_dot)
-            fx += s1 * ta + h1 * tp
-            fy += s2 * ta + h2_ * tp
-            u1, u2 = a11 * s1 + a12 * h1, a12 * s1 + gam * h1
-            m11 += s1 * u1 + h1 * u2
-            m12 += s2 * u1 + h2_ * u2
-            m22 += s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)
-            i += 1
-        det = m11 * m22 - m12 * m12
-        return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det
+        ax, ay, status = self._kernel.accel(self.constants, float(x), float(y), float(vx), float(vy),
+                                            float(tau[0]), float(tau[1]), float(tau[2]))
+        if status:
+            self._raise(status, x, y)
+        return ax, ay
+
+    def _raise(self, status: int, x: float, y: float):
+        if status == self._kernel.UNREACHABLE:
+            leg_geometry(self.rig, x, y, self.mode)   # raises WorkspaceError with the message
+            raise WorkspaceError(f'an RK4 stage from X = ({x:.6g}, {y:.6g}) m leaves the workspace')
+        raise ZeroDivisionError(f'singular configuration at X = ({x:.6g}, {y:.6g}) m')
 
     def saturate(self, tau: Sequence[float]) -> tuple[float, float, float]:
         """Actuator torque limits: each component clipped to ±``drive.torque_limit_nm``; NaN -> 0."""
@@ -182,22 +147,15 @@ class Dynamics:
                 0.0 if t3 != t3 else (m if t3 > m else (-m if t3 < -m else float(t3))))
 
     def rk4_step(self, state: Sequence[float], tau: Sequence[float], dt_s: float):
-        """One classical Runge-Kutta step of ``(x, y, vx, vy)`` [m, m/s] with ``tau`` held."""
+        """One classical Runge-Kutta step of ``(x, y, vx, vy)`` [m, m/s] with ``tau`` held
+        (:func:`pprobot_model.kernel.rk4`); raises as :meth:`xddot` does."""
         x, y, vx, vy = state
-        f = self.xddot
-        a1x, a1y = f(x, y, vx, vy, tau)
-        h = 0.5 * dt_s
-        x2, y2, vx2, vy2 = x + h * vx, y + h * vy, vx + h * a1x, vy + h * a1y
-        a2x, a2y = f(x2, y2, vx2, vy2, tau)
-        x3, y3, vx3, vy3 = x + h * vx2, y + h * vy2, vx + h * a2x, vy + h * a2y
-        a3x, a3y = f(x3, y3, vx3, vy3, tau)
-        x4, y4, vx4, vy4 = x + dt_s * vx3, y + dt_s * vy3, vx + dt_s * a3x, vy + dt_s * a3y
-        a4x, a4y = f(x4, y4, vx4, vy4, tau)
-        k = dt_s / 6.0
-        return (x + k * (vx + 2 * vx2 + 2 * vx3 + vx4),
-                y + k * (vy + 2 * vy2 + 2 * vy3 + vy4),
-                vx + k * (a1x + 2 * a2x + 2 * a3x + a4x),
-                vy + k * (a1y + 2 * a2y + 2 * a3y + a4y))
+        *s, status = self._kernel.rk4(self.constants, float(x), float(y), float(vx), float(vy),
+                                      float(tau[0]), float(tau[1]), float(tau[2]), float(dt_s))
+        if status:
+            # where the failing evaluation was does not matter to the caller: name the start
+            self._raise(status, x, y)
+        return tuple(s)
 
 
 def mass_matrix(rig: Rig, X, mode: Sequence[int] | None = None) -> np.ndarray:

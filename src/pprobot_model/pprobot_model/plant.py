@@ -18,13 +18,10 @@ from typing import Sequence
 
 from .camera import project
 from .dynamics import Dynamics
-from .kinematics import WorkspaceError, leg_geometry
+from .kinematics import WorkspaceError
 from .rig import Rig
 
 __all__ = ['Plant', 'StepInfo', 'quantise']
-
-
-_TWO_PI = 2.0 * math.pi
 
 
 def quantise(value: float, counts_per_rev: int) -> float:
@@ -68,6 +65,10 @@ class Plant:
         self.inc_counts = rig['encoders.incremental_counts_per_rev']
         self.abs_counts = rig['encoders.absolute_counts_per_rev']
         self._inc_quantum = 2.0 * math.pi / self.inc_counts
+        self._kernel = self.dynamics._kernel
+        self._C = self.dynamics.constants
+        self._step = self._kernel.plant_step
+        self._h = self.dt_s / self.substeps
         self._X0 = tuple(rig['initial.end_effector_m'] if X0 is None else (float(X0[0]), float(X0[1])))
         self.reset()
 
@@ -82,8 +83,8 @@ class Plant:
         self.ticks = 0
         self.stop_count = 0
         self.saturation_count = 0
-        self._theta = [math.atan2(u[1], u[0]) for u in g.ut]
-        self._geom = g
+        self._theta = (math.atan2(g[1], g[0]), math.atan2(g[3], g[2]), math.atan2(g[5], g[4]))
+        self._g = g
 
     @property
     def t_s(self) -> float:
@@ -91,48 +92,33 @@ class Plant:
         return self.ticks * self.dt_s
 
     def _geometry(self, x: float, y: float):
-        """Leg geometry at (x, y), or None past a mechanical stop."""
-        try:
-            g = leg_geometry(self.rig, x, y)
-        except WorkspaceError:
-            return None
-        sa = g.sa
+        """Leg geometry at (x, y) as :func:`pprobot_model.kernel.geometry` orders it, or None past
+        a mechanical stop."""
+        status, g = self._kernel.geometry(self._C, float(x), float(y))
         lim = self.min_sin
-        if abs(sa[0]) < lim or abs(sa[1]) < lim or abs(sa[2]) < lim:
+        if status or abs(g[6]) < lim or abs(g[7]) < lim or abs(g[8]) < lim:
             return None
         return g
 
     def step(self, tau: Sequence[float]) -> StepInfo:
-        """Advance one control period with ``tau`` (3,) [N m] held; returns a :class:`StepInfo`."""
+        """Advance one control period with ``tau`` (3,) [N m] held; returns a :class:`StepInfo`.
+
+        The torque is saturated (:meth:`Dynamics.saturate`), then the compiled
+        :func:`pprobot_model.kernel.plant_step` integrates, applies the mechanical stop and
+        unwraps the active angles (continuous, as an incremental encoder counts them).
+        """
         tau_s = self.dynamics.saturate(tau)
         saturated = tau_s != tuple(tau)
         if saturated:
             self.saturation_count += 1
-        h = self.dt_s / self.substeps
-        s = self.state
-        at_stop = False
-        try:
-            for _ in range(self.substeps):
-                s = self.dynamics.rk4_step(s, tau_s, h)
-            ok = math.isfinite(s[0] + s[1] + s[2] + s[3])
-        except (WorkspaceError, ZeroDivisionError, OverflowError, ValueError):
-            ok = False
-        g = self._geometry(s[0], s[1]) if ok else None
-        if g is None:
-            at_stop = True
+        x, y, vx, vy = self.state
+        t0, t1, t2 = self._theta
+        at_stop, x, y, vx, vy, t0, t1, t2, self._g = self._step(
+            self._C, x, y, vx, vy, tau_s[0], tau_s[1], tau_s[2], self._h, self.substeps, t0, t1, t2, self._g)
+        if at_stop:
             self.stop_count += 1
-            s = (self.state[0], self.state[1], 0.0, 0.0)
-            g = self._geom
-        self.state = s
-        self._geom = g
-        # continuous (unwrapped) active angles, as an incremental encoder counts them
-        th = self._theta
-        for i, u in enumerate(g.ut):
-            a = math.atan2(u[1], u[0])
-            d = th[i] - a
-            if d > math.pi or d < -math.pi:
-                a += _TWO_PI * round(d / _TWO_PI)
-            th[i] = a
+        self.state = (x, y, vx, vy)
+        self._theta = (t0, t1, t2)
         self.ticks += 1
         return StepInfo(tau_s, saturated, at_stop)
 
@@ -145,12 +131,12 @@ class Plant:
     # --- sensors -------------------------------------------------------------------------------
     def theta(self) -> tuple[float, float, float]:
         """True active joint angles, continuous across turns [rad]."""
-        return tuple(self._theta)
+        return self._theta
 
     def alpha(self) -> tuple[float, float, float]:
         """True passive joint angles, wrapped to (-pi, pi] [rad]."""
-        g = self._geom
-        return tuple(math.atan2(s, c) for s, c in zip(g.sa, g.ca))
+        g = self._g
+        return math.atan2(g[6], g[9]), math.atan2(g[7], g[10]), math.atan2(g[8], g[11])
 
     def incremental_encoders(self) -> tuple[float, float, float]:
         """Active joint angles as the incremental encoders report them (quantised) [rad]."""

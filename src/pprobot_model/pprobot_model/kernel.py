@@ -1,0 +1,263 @@
+"""The plant's compiled kernel: the dynamics of eq. 24-28, RK4, the leg geometry, the stops.
+
+One source for every driver of the plant: :class:`~pprobot_model.dynamics.Dynamics` and
+:class:`~pprobot_model.plant.Plant` (so the offline experiment and both modes of the plant
+node) call :func:`accel`, :func:`rk4` and :func:`plant_step` for one run, the ensemble
+(:mod:`pprobot_model.ensemble_dynamics`) calls :func:`step_runs`, which loops over its runs
+through the same :func:`plant_step`.
+
+Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add,
+so every operation is the IEEE double operation Python's floats do, in the same order;
+``math.sqrt`` is exact and ``math.tanh``/``math.atan2`` are the C library's, as in CPython.
+The compiled kernel therefore gives the same bits as these functions run as Python (set
+``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
+
+``cache=True``: the machine code is kept next to this file (``__pycache__/kernel.*.nbi`` and
+``.nbc``, keyed by the source file's time stamp and the CPU), so only the first process after a
+change compiles (about 2 s); later ones load it (tens of ms) after ``import numba``.  Where this
+package's folder is not writable numba falls back to its user-wide cache
+(``NUMBA_CACHE_DIR``, default ``~/.cache/numba``) and, when nothing is writable, compiles in every
+process.  This module is imported only by what simulates the plant (``Dynamics``), so the other
+nodes never import numba.
+
+Constants: one float64 row per run, :func:`constants` (indices ``C_*``).  Status codes of
+:func:`accel`: 0 ok, :data:`UNREACHABLE` (a leg cannot reach the point: the scalar
+``WorkspaceError``), :data:`SINGULAR` (a division by zero: ``ZeroDivisionError``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ['constants', 'accel', 'rk4', 'geometry', 'plant_step', 'step_runs', 'N_CONSTANTS',
+           'UNREACHABLE', 'SINGULAR']
+
+C_L, C_IL, C_L2, C_LAM, C_BETA, C_GAM, C_MEE, C_BA, C_BP, C_CA, C_VC, C_MINSIN = range(12)
+C_LEG = 12          # leg i: bx, by, sign, n_bar at C_LEG + 4 i
+N_CONSTANTS = C_LEG + 12
+
+UNREACHABLE = 1
+SINGULAR = 2
+
+_TWO_PI = 2.0 * math.pi
+_PI = math.pi
+
+_JIT = dict(cache=True, error_model='numpy', nogil=True)   # never fastmath: bit-identical floats
+
+
+def constants(rig, mode=None) -> np.ndarray:
+    """The kernel's constants of ``rig`` for a working mode (default the rig's), (N_CONSTANTS,).
+
+    Formed with the operations :class:`~pprobot_model.dynamics.Dynamics` always used
+    (``1 / L``, ``L * L``).
+    """
+    p = rig.params
+    mode = tuple(rig.mode if mode is None else mode)
+    lam, beta, gam = rig.leg_inertia
+    L = rig.L
+    c = np.zeros(N_CONSTANTS)
+    c[:C_LEG] = (L, 1.0 / L, L * L, lam, beta, gam, p['links.end_effector_mass_kg'],
+                 p['friction.active_viscous_nms'], p['friction.passive_viscous_nms'],
+                 p['friction.active_coulomb_nm'], p['friction.coulomb_smoothing_rad_s'],
+                 p['limits.min_abs_sin_alpha'])
+    for i, ((bx, by), sg, nb) in enumerate(zip(rig.base_xy, mode, p['load.active_torque_nm'])):
+        c[C_LEG + 4 * i:C_LEG + 4 * i + 4] = (bx, by, float(sg), float(nb))
+    return c
+
+
+@njit(**_JIT)
+def accel(C, x, y, vx, vy, t0, t1, t2):
+    """End-effector acceleration ``(ax, ay, status)`` [m/s^2] under active torques (t0, t1, t2).
+
+    Eq. 28 with the reflected rotor inertia, viscous and smoothed Coulomb friction and the load,
+    fused into one scalar loop over the legs (summed in order 1, 2, 3).
+    """
+    L, iL, lam, beta, gam = C[C_L], C[C_IL], C[C_LAM], C[C_BETA], C[C_GAM]
+    b_a, b_p, c_a, v_c = C[C_BA], C[C_BP], C[C_CA], C[C_VC]
+    m11 = C[C_MEE]
+    m22 = m11
+    m12 = 0.0
+    fx = 0.0
+    fy = 0.0
+    L2 = L * L
+    for i in range(3):
+        o = C_LEG + 4 * i
+        bx, by, sign, nb = C[o], C[o + 1], C[o + 2], C[o + 3]
+        tau = t0 if i == 0 else (t1 if i == 1 else t2)
+        dx = x - bx
+        dy = y - by
+        xi2 = dx * dx + dy * dy
+        h2 = L2 - 0.25 * xi2
+        if h2 <= 0.0 or xi2 == 0.0:
+            return 0.0, 0.0, UNREACHABLE
+        sg = sign * math.sqrt(h2 / xi2)
+        px = 0.5 * dx - sg * dy
+        py = 0.5 * dy + sg * dx
+        utx = px * iL
+        uty = py * iL
+        upx = (dx - px) * iL
+        upy = (dy - py) * iL
+        sa = utx * upy - uty * upx
+        ca = utx * upx + uty * upy
+        if sa == 0.0:
+            return 0.0, 0.0, SINGULAR
+        k = iL / sa
+        s1 = upx * k
+        s2 = upy * k
+        wx = utx + upx
+        wy = uty + upy
+        h1 = -wx * k
+        h2_ = -wy * k
+        theta_dot = s1 * vx + s2 * vy
+        alpha_dot = h1 * vx + h2_ * vy
+        psi_dot = theta_dot + alpha_dot
+        q = ca * alpha_dot * k / sa
+        pk = psi_dot * k
+        theta_ddot_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
+        tk = theta_dot * k
+        alpha_ddot_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
+        a11 = lam + 2.0 * beta * ca
+        a12 = gam + beta * ca
+        bs = beta * sa
+        # applied minus velocity-dependent forces in the leg's joint space
+        # (tau - Mbar Wdot Xdot - Cbar theta_dot)
+        ta = tau - b_a * theta_dot - nb - (a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * (theta_dot + psi_dot))
+        if c_a != 0.0:
+            if v_c == 0.0:
+                return 0.0, 0.0, SINGULAR
+            ta -= c_a * math.tanh(theta_dot / v_c)
+        tp = -b_p * alpha_dot - (a12 * theta_ddot_v + gam * alpha_ddot_v + bs * theta_dot * theta_dot)
+        fx += s1 * ta + h1 * tp
+        fy += s2 * ta + h2_ * tp
+        u1 = a11 * s1 + a12 * h1
+        u2 = a12 * s1 + gam * h1
+        m11 += s1 * u1 + h1 * u2
+        m12 += s2 * u1 + h2_ * u2
+        m22 += s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)
+    det = m11 * m22 - m12 * m12
+    if det == 0.0:
+        return 0.0, 0.0, SINGULAR
+    return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det, 0
+
+
+@njit(**_JIT)
+def rk4(C, x, y, vx, vy, t0, t1, t2, dt_s):
+    """One classical Runge-Kutta step of ``(x, y, vx, vy)`` with the torque held; the new state
+    and a status (the first non-zero one of :func:`accel`)."""
+    a1x, a1y, st = accel(C, x, y, vx, vy, t0, t1, t2)
+    if st:
+        return x, y, vx, vy, st
+    h = 0.5 * dt_s
+    x2, y2, vx2, vy2 = x + h * vx, y + h * vy, vx + h * a1x, vy + h * a1y
+    a2x, a2y, st = accel(C, x2, y2, vx2, vy2, t0, t1, t2)
+    if st:
+        return x, y, vx, vy, st
+    x3, y3, vx3, vy3 = x + h * vx2, y + h * vy2, vx + h * a2x, vy + h * a2y
+    a3x, a3y, st = accel(C, x3, y3, vx3, vy3, t0, t1, t2)
+    if st:
+        return x, y, vx, vy, st
+    x4, y4, vx4, vy4 = x + dt_s * vx3, y + dt_s * vy3, vx + dt_s * a3x, vy + dt_s * a3y
+    a4x, a4y, st = accel(C, x4, y4, vx4, vy4, t0, t1, t2)
+    if st:
+        return x, y, vx, vy, st
+    k = dt_s / 6.0
+    return (x + k * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4),
+            y + k * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4),
+            vx + k * (a1x + 2.0 * a2x + 2.0 * a3x + a4x),
+            vy + k * (a1y + 2.0 * a2y + 2.0 * a3y + a4y), 0)
+
+
+@njit(**_JIT)
+def _leg(C, i, x, y):
+    """Leg ``i``'s ``(ok, cos theta, sin theta, sin alpha, cos alpha)`` at ``(x, y)``."""
+    L = C[C_L]
+    o = C_LEG + 4 * i
+    dx = x - C[o]
+    dy = y - C[o + 1]
+    xi2 = dx * dx + dy * dy
+    h2 = L * L - 0.25 * xi2
+    if h2 <= 0.0 or xi2 == 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    dist = math.sqrt(xi2)
+    s = C[o + 2] * math.sqrt(h2) / dist
+    px, py = 0.5 * dx - s * dy, 0.5 * dy + s * dx
+    utx, uty = px / L, py / L
+    upx, upy = (dx - px) / L, (dy - py) / L
+    return True, utx, uty, utx * upy - uty * upx, utx * upx + uty * upy
+
+
+@njit(**_JIT)
+def geometry(C, x, y):
+    """The leg geometry at ``(x, y)``, as :func:`pprobot_model.kinematics.leg_geometry` computes
+    it: ``(status, g)`` with ``g = (utx1, uty1, utx2, uty2, utx3, uty3, sa1, sa2, sa3, ca1, ca2,
+    ca3)``; status :data:`UNREACHABLE` (and ``g`` zeros) when a leg cannot reach the point."""
+    ok1, ux1, uy1, sa1, ca1 = _leg(C, 0, x, y)
+    ok2, ux2, uy2, sa2, ca2 = _leg(C, 1, x, y)
+    ok3, ux3, uy3, sa3, ca3 = _leg(C, 2, x, y)
+    st = 0 if ok1 and ok2 and ok3 else UNREACHABLE
+    return st, (ux1, uy1, ux2, uy2, ux3, uy3, sa1, sa2, sa3, ca1, ca2, ca3)
+
+
+@njit(**_JIT)
+def _unwrap(th, u, v):
+    """``atan2(v, u)`` moved by whole turns next to the continuous angle ``th`` (Plant's unwrap)."""
+    a = math.atan2(v, u)
+    d = th - a
+    if d > _PI or d < -_PI:
+        a += _TWO_PI * round(d / _TWO_PI)
+    return a
+
+
+@njit(**_JIT)
+def plant_step(C, x, y, vx, vy, t0, t1, t2, h, substeps, th0, th1, th2, g):
+    """One control period of the plant with the (saturated) torque held.
+
+    ``substeps`` RK4 steps of ``h``; then the mechanical stop: when the integration failed,
+    the state is not finite, a leg cannot reach the new point or some ``|sin alpha_i|`` is under
+    ``limits.min_abs_sin_alpha``, the end effector is held at ``(x, y)`` at rest with the
+    previous geometry ``g``.  Returns ``(at_stop, x, y, vx, vy, th0, th1, th2, g)``: the new
+    state, the continuous active angles unwrapped from ``th*`` and the geometry (as
+    :func:`geometry`).
+    """
+    nx, ny, nvx, nvy = x, y, vx, vy
+    st = 0
+    for _ in range(substeps):
+        nx, ny, nvx, nvy, st = rk4(C, nx, ny, nvx, nvy, t0, t1, t2, h)
+        if st:
+            break
+    stop = st != 0 or not math.isfinite(nx + ny + nvx + nvy)
+    if not stop:
+        st, gn = geometry(C, nx, ny)
+        lim = C[C_MINSIN]
+        if st or abs(gn[6]) < lim or abs(gn[7]) < lim or abs(gn[8]) < lim:
+            stop = True
+        else:
+            g = gn
+    if stop:
+        nx, ny, nvx, nvy = x, y, 0.0, 0.0
+    return (stop, nx, ny, nvx, nvy, _unwrap(th0, g[0], g[1]), _unwrap(th1, g[2], g[3]),
+            _unwrap(th2, g[4], g[5]), g)
+
+
+@njit(**_JIT)
+def step_runs(C, x, y, vx, vy, tau, h, substeps, theta, G):
+    """:func:`plant_step` for every run of an ensemble, in place.
+
+    ``C`` (N, N_CONSTANTS); ``x, y, vx, vy`` (N,); ``tau`` (3, N) saturated torques; ``theta``
+    (3, N) continuous active angles; ``G`` (12, N) geometry rows as :func:`geometry` orders them.
+    Returns a (N,) bool: the runs at a mechanical stop this tick.
+    """
+    n = x.shape[0]
+    stop = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        g = (G[0, j], G[1, j], G[2, j], G[3, j], G[4, j], G[5, j], G[6, j], G[7, j], G[8, j],
+             G[9, j], G[10, j], G[11, j])
+        s, x[j], y[j], vx[j], vy[j], theta[0, j], theta[1, j], theta[2, j], gn = plant_step(
+            C[j], x[j], y[j], vx[j], vy[j], tau[0, j], tau[1, j], tau[2, j], h, substeps,
+            theta[0, j], theta[1, j], theta[2, j], g)
+        stop[j] = s
+        for r in range(12):
+            G[r, j] = gn[r]
+    return stop
