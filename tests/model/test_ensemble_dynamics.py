@@ -1,15 +1,16 @@
-"""pprobot_model.ensemble_dynamics: N plants stepped in arrays are N scalar plants.
+"""pprobot_model.ensemble_dynamics: N plants stepped in arrays are N scalar plants, bit for bit.
 
-The scalar :class:`~pprobot_model.plant.Plant` is the independent reference: different rigs
-(masses, friction, load) in one array, random held torques, the same RK4 steps; the arrays must
-give every run's scalar trajectory (the module repeats the scalar operations in their order).
+The scalar :class:`~pprobot_model.plant.Plant` is the reference: different rigs (masses,
+friction, load, Coulomb friction) in one array, random held torques, the same RK4 steps through
+the same compiled kernel; every run must be its scalar plant exactly, stops included.
 """
 import random
 
 import numpy as np
 
-from pprobot_model.ensemble_dynamics import PlantArrays, rk4_substeps, xddot
-from pprobot_model.plant import Plant
+from pprobot_model.ensemble_dynamics import (PlantArrays, plant_geometry, quantise_array, step_plants,
+                                             wrap_array)
+from pprobot_model.plant import Plant, _wrap, quantise
 from pprobot_model.rig import Rig
 
 
@@ -21,35 +22,66 @@ def _rigs():
         for name in ('links.proximal_mass_kg', 'links.distal_mass_kg'):
             p[name] = base[name] * scale
         p['friction.active_viscous_nms'] = base['friction.active_viscous_nms'] * scale
+        p['friction.active_coulomb_nm'] = 0.02 * scale
         out.append(Rig.from_params(p))
     return out
+
+
+def _arrays(plants):
+    x = np.array([p.state[0] for p in plants])
+    y = np.array([p.state[1] for p in plants])
+    vx = np.array([p.state[2] for p in plants])
+    vy = np.array([p.state[3] for p in plants])
+    theta = np.array([p.theta() for p in plants]).T.copy()
+    return x, y, vx, vy, theta, plant_geometry(plants)
 
 
 def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant():
     rigs = _rigs()
     P = PlantArrays.from_rigs(rigs)
     plants = [Plant(r) for r in rigs]
-    pos = np.array([[pl.state[0] for pl in plants], [pl.state[1] for pl in plants]])
-    vel = np.zeros((2, len(rigs)))
+    x, y, vx, vy, theta, G = _arrays(plants)
     rnd = random.Random(4)
     T = rigs[0]['timing.control_period_s']
-    for _ in range(200):
+    for _ in range(300):
         tau = [tuple(rnd.uniform(-0.8, 0.8) for _ in range(3)) for _ in rigs]
-        for pl, t in zip(plants, tau):
-            pl.step(t)
-        pos, vel, failed = rk4_substeps(P, pos, vel, np.array(tau).T, T, 1, True)
-        assert not failed.any()
+        infos = [pl.step(t) for pl, t in zip(plants, tau)]
+        stop = step_plants(P, x, y, vx, vy, np.array(tau).T, T, 1, theta, G)
         for j, pl in enumerate(plants):
-            assert abs(pos[0, j] - pl.state[0]) <= 1e-13 and abs(pos[1, j] - pl.state[1]) <= 1e-13
-            assert abs(vel[0, j] - pl.state[2]) <= 1e-11 and abs(vel[1, j] - pl.state[3]) <= 1e-11
+            assert bool(stop[j]) == infos[j].at_stop
+            assert pl.state == (x[j], y[j], vx[j], vy[j])
+            assert pl.theta() == tuple(theta[:, j]) and pl.alpha() == tuple(np.arctan2(G[6:9, j], G[9:12, j]))
 
 
-def test_given_zero_torque_at_rest_then_the_acceleration_is_the_loads_alone():
-    rig = Rig.default()
-    P = PlantArrays.from_rigs([rig, rig])
-    plant = Plant(rig)
-    pos = np.array([[plant.state[0]] * 2, [plant.state[1]] * 2])
-    a = xddot(P, pos, np.zeros((2, 2)), np.zeros((3, 2)), True)
-    # both columns the same rig: the same numbers; the load makes it move from rest
-    np.testing.assert_array_equal(a[:, 0], a[:, 1])
-    assert np.linalg.norm(a[:, 0]) > 0.0
+def test_given_a_run_driven_into_a_stop_then_it_is_held_as_the_scalar_plant_holds_it():
+    rigs = _rigs()[:2]
+    P = PlantArrays.from_rigs(rigs)
+    plants = [Plant(r) for r in rigs]
+    x, y, vx, vy, theta, G = _arrays(plants)
+    tau = [(1.2, -1.2, 1.2), (0.0, 0.0, 0.0)]
+    stops = 0
+    for _ in range(400):
+        infos = [pl.step(t) for pl, t in zip(plants, tau)]
+        stop = step_plants(P, x, y, vx, vy, np.array(tau).T, 5e-4, 1, theta, G)
+        stops += int(stop[0])
+        assert [bool(s) for s in stop] == [i.at_stop for i in infos]
+        for j, pl in enumerate(plants):
+            assert pl.state == (x[j], y[j], vx[j], vy[j]) and pl.theta() == tuple(theta[:, j])
+    assert stops > 0
+
+
+def test_taking_a_subset_of_the_runs_keeps_their_constants():
+    rigs = _rigs()
+    P = PlantArrays.from_rigs(rigs)
+    sub = P.take(np.array([False, True, True]))
+    np.testing.assert_array_equal(sub.C, P.C[1:])
+    np.testing.assert_array_equal(sub.bx, P.bx[:, 1:])
+
+
+def test_the_encoders_in_arrays_are_the_plants():
+    rnd = random.Random(1)
+    v = np.array([rnd.uniform(-20, 20) for _ in range(300)])
+    n = 4096
+    q = np.full(v.shape, 2.0 * np.pi / n)
+    assert quantise_array(v, q).tolist() == [quantise(a, n) for a in v]
+    assert wrap_array(v).tolist() == [_wrap(a) for a in v]

@@ -337,22 +337,41 @@ class VelocityEstimator:
         """
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be > 0, got {dt_s!r}')
-        if self._last is None:
-            self._last = tuple(theta)
+        last = self._last
+        theta = tuple(theta)
+        self._last = theta
+        if last is None:
             return self.theta_dot
-        raw = []
-        for t, t0 in zip(theta, self._last):
-            d = t - t0
-            if d > math.pi or d <= -math.pi:
-                d = math.pi - (math.pi - d) % (2.0 * math.pi)      # into (-pi, pi]
-            raw.append(d / dt_s)
-        self._last = tuple(theta)
+        if self.n == 3:         # the rig's three joints, unrolled (the controller's hot path)
+            pi, two_pi = math.pi, 2.0 * math.pi
+            d1, d2, d3 = theta[0] - last[0], theta[1] - last[1], theta[2] - last[2]
+            if d1 > pi or d1 <= -pi:
+                d1 = pi - (pi - d1) % two_pi       # into (-pi, pi]
+            if d2 > pi or d2 <= -pi:
+                d2 = pi - (pi - d2) % two_pi
+            if d3 > pi or d3 <= -pi:
+                d3 = pi - (pi - d3) % two_pi
+            raw = (d1 / dt_s, d2 / dt_s, d3 / dt_s)
+        else:
+            raw = []
+            for t, t0 in zip(theta, last):
+                d = t - t0
+                if d > math.pi or d <= -math.pi:
+                    d = math.pi - (math.pi - d) % (2.0 * math.pi)      # into (-pi, pi]
+                raw.append(d / dt_s)
+            raw = tuple(raw)
         if self.cutoff_hz > 0.0:
             a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
             self.theta_dot = tuple(q + a * (r - q) for q, r in zip(self.theta_dot, raw))
         else:
-            self.theta_dot = tuple(raw)
+            self.theta_dot = raw
         return self.theta_dot
+
+
+def _clip(v: float, m: float) -> float:
+    """``max(-m, min(m, v))`` without the two calls (the same result, NaN included: m)."""
+    v = v if v < m else m
+    return v if v > -m else -m
 
 
 class VisualPID:
@@ -413,7 +432,8 @@ class VisualPID:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
         y1, y2 = float(Y_px[0]), float(Y_px[1])
-        if not (math.isfinite(y1) and math.isfinite(y2)) or not all(math.isfinite(q) for q in theta_dot):
+        isfinite = math.isfinite
+        if not (isfinite(y1) and isfinite(y2)) or not all(map(isfinite, theta_dot)):
             raise ValueError('non-finite error or joint velocity')
         vx, vy = P.velocity(theta_dot)
         z1, z2 = self.integral
@@ -424,15 +444,16 @@ class VisualPID:
             z2 += f(y2, eps) * dt_s
             c = cfg.integral_clamp_px_s
             if c > 0.0:
-                z1 = max(-c, min(c, z1))
-                z2 = max(-c, min(c, z2))
-        u = (cfg.kp[0] * y1 + cfg.ki[0] * z1 - cfg.kd[0] * vx,
-             cfg.kp[1] * y2 + cfg.ki[1] * z2 - cfg.kd[1] * vy)
+                z1 = _clip(z1, c)
+                z2 = _clip(z2, c)
+        kp, ki, kd = cfg.kp, cfg.ki, cfg.kd
+        u = (kp[0] * y1 + ki[0] * z1 - kd[0] * vx,
+             kp[1] * y2 + ki[1] * z2 - kd[1] * vy)
         t1, t2, t3 = P.torques(u)
         self.integral = (z1, z2)
         self.last_u = u
         m = cfg.torque_limit_nm
-        return max(-m, min(m, t1)), max(-m, min(m, t2)), max(-m, min(m, t3))
+        return _clip(t1, m), _clip(t2, m), _clip(t3, m)
 
     def damping(self, theta_dot, P: PseudoInverses) -> tuple[float, float, float]:
         """Damping-only torques ``-(S^T)^+ K_D Xdot`` (3,) [N m]; the integral is untouched."""

@@ -33,8 +33,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .control_law import SATURATIONS
-from .ensemble_dynamics import (COMMON_TIMING, LegArrays, PlantArrays, leg_geometry_arrays,
-                                quantise_array, rk4_substeps, unwrap_theta, wrap_array)
+from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, plant_geometry, quantise_array,
+                                step_plants, wrap_array)
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
 from .lockstep import SIM_EPOCH_NS
@@ -194,7 +194,7 @@ class _Runs:
         self.vx = np.zeros(len(setups))
         self.vy = np.zeros(len(setups))
         self.theta = np.array([p.theta() for p in plants]).T.copy()  # (3, N)
-        self.geom = LegArrays.from_plants(plants)
+        self.G = plant_geometry(plants)                              # (12, N) the kernel's geometry
         self.last_q = np.zeros((3, len(setups)))                     # velocity estimator
         self.theta_dot = np.zeros((3, len(setups)))
         self.z = np.zeros((2, len(setups)))                          # integral of f(Y)
@@ -210,7 +210,7 @@ class _Runs:
 
     _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'joint', 'jkp', 'jki', 'jkd',
                 'has_jki', 'jclamp', 'zj', 'tau_tail', 'clamp', 'tlim', 'min_cond',
-                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
+                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'G', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
 
     def keep(self, mask: np.ndarray) -> None:
@@ -218,7 +218,6 @@ class _Runs:
         for name in self._PER_RUN:
             setattr(self, name, getattr(self, name)[..., mask])
         self.P = self.P.take(mask)
-        self.geom = self.geom.take(mask)
 
 
 def _joint_setpoint(config, Xi_ref_px) -> tuple[np.ndarray, bool]:
@@ -316,7 +315,6 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         for k, v, (th, ok) in zip(ticks[1:], values[1:], setpoints[i][1:]):
             by_tick.setdefault(int(k), []).append((i, v, th, ok))
     tail_from = n - max(1, int(round(options.tail_s / T)))
-    coulomb = R.P.uses_coulomb
 
     ids = np.arange(N)                       # original index of each active run
     X_log = np.full((n, 2, N), np.nan)
@@ -369,8 +367,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     R.theta_dot = raw
             R.last_q = theta_q
             if k % abs_every == 0:
-                g = R.geom
-                al = np.arctan2(g.sa, g.ca)
+                al = np.arctan2(R.G[6:9], R.G[9:12])
                 R.min_sin = np.minimum(R.min_sin, np.min(np.abs(np.sin(al)), axis=0))
                 th_abs = wrap_array(quantise_array(R.theta, P.abs_quantum))
                 al_abs = wrap_array(quantise_array(al, P.abs_quantum))
@@ -442,19 +439,9 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             # the plant: actuator limits (NaN -> 0), RK4, stops
             m = P.tau_max
             tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
-            pos, vel, failed = rk4_substeps(P, np.stack([R.x, R.y]), np.stack([R.vx, R.vy]), tau_s, T,
-                                            substeps, coulomb)
-            x, y, vxs, vys = pos[0], pos[1], vel[0], vel[1]
-            g_new, past = leg_geometry_arrays(P, x, y)
-            stop = failed | past
-            if stop.any():
-                x, y = np.where(stop, R.x, x), np.where(stop, R.y, y)
-                vxs, vys = np.where(stop, 0.0, vxs), np.where(stop, 0.0, vys)
-                g_new = R.geom.where(stop, g_new)
-                R.stops += stop
-            R.x, R.y, R.vx, R.vy = x, y, vxs, vys
-            R.geom = g_new
-            R.theta = unwrap_theta(R.theta, g_new)
+            stop = step_plants(P, R.x, R.y, R.vx, R.vy, tau_s, T, substeps, R.theta, R.G)
+            x, y = R.x, R.y
+            R.stops += stop
             R.tau_peak = np.maximum(R.tau_peak, np.abs(tau_s))
             X_log[k, 0, ids] = x
             X_log[k, 1, ids] = y

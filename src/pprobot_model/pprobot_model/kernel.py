@@ -31,12 +31,16 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ['constants', 'accel', 'rk4', 'geometry', 'plant_step', 'step_runs', 'N_CONSTANTS',
-           'UNREACHABLE', 'SINGULAR']
+__all__ = ['constants', 'accel', 'rk4', 'geometry', 'plant_step', 'plant_tick', 'step_runs',
+           'N_CONSTANTS', 'N_STATE', 'UNREACHABLE', 'SINGULAR']
 
-C_L, C_IL, C_L2, C_LAM, C_BETA, C_GAM, C_MEE, C_BA, C_BP, C_CA, C_VC, C_MINSIN = range(12)
-C_LEG = 12          # leg i: bx, by, sign, n_bar at C_LEG + 4 i
+C_L, C_IL, C_L2, C_LAM, C_BETA, C_GAM, C_MEE, C_BA, C_BP, C_CA, C_VC, C_MINSIN, C_H, C_SUBSTEPS = range(14)
+C_LEG = 14          # leg i: bx, by, sign, n_bar at C_LEG + 4 i
 N_CONSTANTS = C_LEG + 12
+
+S_X, S_Y, S_VX, S_VY, S_TH = 0, 1, 2, 3, 4     # plant state row: x, y, vx, vy, theta (3), geometry (12)
+S_G = 7
+N_STATE = S_G + 12
 
 UNREACHABLE = 1
 SINGULAR = 2
@@ -51,7 +55,7 @@ def constants(rig, mode=None) -> np.ndarray:
     """The kernel's constants of ``rig`` for a working mode (default the rig's), (N_CONSTANTS,).
 
     Formed with the operations :class:`~pprobot_model.dynamics.Dynamics` always used
-    (``1 / L``, ``L * L``).
+    (``1 / L``, ``L * L``, the RK4 step ``timing.control_period_s / timing.substeps_per_tick``).
     """
     p = rig.params
     mode = tuple(rig.mode if mode is None else mode)
@@ -61,7 +65,8 @@ def constants(rig, mode=None) -> np.ndarray:
     c[:C_LEG] = (L, 1.0 / L, L * L, lam, beta, gam, p['links.end_effector_mass_kg'],
                  p['friction.active_viscous_nms'], p['friction.passive_viscous_nms'],
                  p['friction.active_coulomb_nm'], p['friction.coulomb_smoothing_rad_s'],
-                 p['limits.min_abs_sin_alpha'])
+                 p['limits.min_abs_sin_alpha'],
+                 p['timing.control_period_s'] / p['timing.substeps_per_tick'], p['timing.substeps_per_tick'])
     for i, ((bx, by), sg, nb) in enumerate(zip(rig.base_xy, mode, p['load.active_torque_nm'])):
         c[C_LEG + 4 * i:C_LEG + 4 * i + 4] = (bx, by, float(sg), float(nb))
     return c
@@ -239,6 +244,24 @@ def plant_step(C, x, y, vx, vy, t0, t1, t2, h, substeps, th0, th1, th2, g):
         nx, ny, nvx, nvy = x, y, 0.0, 0.0
     return (stop, nx, ny, nvx, nvy, _unwrap(th0, g[0], g[1]), _unwrap(th1, g[2], g[3]),
             _unwrap(th2, g[4], g[5]), g)
+
+
+@njit(**_JIT)
+def plant_tick(C, S, t0, t1, t2):
+    """:func:`plant_step` of one plant whose state row ``S`` (N_STATE,) it updates in place
+    (x, y, vx, vy, the three continuous active angles, the geometry), with the RK4 step and
+    substeps of ``C``.  Returns ``(at_stop, x, y, vx, vy, th0, th1, th2)``.
+
+    The scalar plant's entry point: one array instead of 19 floats makes the call from Python
+    cheaper (numba's dispatch costs about 25 ns a scalar argument and much more for a tuple).
+    """
+    g = (S[7], S[8], S[9], S[10], S[11], S[12], S[13], S[14], S[15], S[16], S[17], S[18])
+    stop, x, y, vx, vy, th0, th1, th2, gn = plant_step(C, S[0], S[1], S[2], S[3], t0, t1, t2, C[C_H],
+                                                       int(C[C_SUBSTEPS]), S[4], S[5], S[6], g)
+    S[0], S[1], S[2], S[3], S[4], S[5], S[6] = x, y, vx, vy, th0, th1, th2
+    for r in range(12):
+        S[7 + r] = gn[r]
+    return stop, x, y, vx, vy, th0, th1, th2
 
 
 @njit(**_JIT)

@@ -16,6 +16,8 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
+
 from .camera import project
 from .dynamics import Dynamics
 from .kinematics import WorkspaceError
@@ -67,8 +69,7 @@ class Plant:
         self._inc_quantum = 2.0 * math.pi / self.inc_counts
         self._kernel = self.dynamics._kernel
         self._C = self.dynamics.constants
-        self._step = self._kernel.plant_step
-        self._h = self.dt_s / self.substeps
+        self._tick = self._kernel.plant_tick
         self._X0 = tuple(rig['initial.end_effector_m'] if X0 is None else (float(X0[0]), float(X0[1])))
         self.reset()
 
@@ -84,7 +85,12 @@ class Plant:
         self.stop_count = 0
         self.saturation_count = 0
         self._theta = (math.atan2(g[1], g[0]), math.atan2(g[3], g[2]), math.atan2(g[5], g[4]))
-        self._g = g
+        self._S = np.array(self.state + self._theta + tuple(g), dtype=float)
+
+    @property
+    def _g(self) -> tuple:
+        """The kernel's geometry (12 floats, :func:`pprobot_model.kernel.geometry`) at the state."""
+        return tuple(self._S[7:19].tolist())
 
     @property
     def t_s(self) -> float:
@@ -111,10 +117,7 @@ class Plant:
         saturated = tau_s != tuple(tau)
         if saturated:
             self.saturation_count += 1
-        x, y, vx, vy = self.state
-        t0, t1, t2 = self._theta
-        at_stop, x, y, vx, vy, t0, t1, t2, self._g = self._step(
-            self._C, x, y, vx, vy, tau_s[0], tau_s[1], tau_s[2], self._h, self.substeps, t0, t1, t2, self._g)
+        at_stop, x, y, vx, vy, t0, t1, t2 = self._tick(self._C, self._S, tau_s[0], tau_s[1], tau_s[2])
         if at_stop:
             self.stop_count += 1
         self.state = (x, y, vx, vy)
@@ -125,6 +128,7 @@ class Plant:
     def hold(self) -> StepInfo:
         """Advance one control period with the end effector held at rest (brakes engaged)."""
         self.state = (self.state[0], self.state[1], 0.0, 0.0)
+        self._S[2] = self._S[3] = 0.0
         self.ticks += 1
         return StepInfo((0.0, 0.0, 0.0), False, False)
 
@@ -135,8 +139,8 @@ class Plant:
 
     def alpha(self) -> tuple[float, float, float]:
         """True passive joint angles, wrapped to (-pi, pi] [rad]."""
-        g = self._g
-        return math.atan2(g[6], g[9]), math.atan2(g[7], g[10]), math.atan2(g[8], g[11])
+        sa1, sa2, sa3, ca1, ca2, ca3 = self._S[13:19].tolist()
+        return math.atan2(sa1, ca1), math.atan2(sa2, ca2), math.atan2(sa3, ca3)
 
     def incremental_encoders(self) -> tuple[float, float, float]:
         """Active joint angles as the incremental encoders report them (quantised) [rad]."""

@@ -255,11 +255,12 @@ class RigClock:
         t1 = time.perf_counter()
         self.step_time_s = t1 - t0
         self.last_step = info
-        for frame in self._pending:
-            if self.render and not frame.rendered and frame.render_tick <= k:
-                self.renderer.render(frame.Xi_px, out=frame.slot.pixels)
-                frame.rendered = True
-                self.render_time_s = time.perf_counter() - t1
+        if self.render:
+            for frame in self._pending:
+                if not frame.rendered and frame.render_tick <= k:
+                    self.renderer.render(frame.Xi_px, out=frame.slot.pixels)
+                    frame.rendered = True
+                    self.render_time_s = time.perf_counter() - t1
         self.k = k + 1
         return info
 

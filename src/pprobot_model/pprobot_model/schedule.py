@@ -7,7 +7,8 @@ the plant's camera latency into tick counts, rounded once, and says with bit fla
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from .params import ParameterError
@@ -62,6 +63,22 @@ class Schedule:
     render_delay_ticks: int
     watchdog_ticks: float
     delivery_ticks: int = 0
+    _table: tuple = field(default=(), init=False, repr=False, compare=False)
+    _steady: int = field(default=0, init=False, repr=False, compare=False)
+
+    _MAX_TABLE = 1 << 16
+
+    def __post_init__(self):
+        # the flags repeat with the least common multiple of the periods once every delay has
+        # passed: a table of one cycle makes events() one lookup in the loops' hot path
+        cycle = math.lcm(self.vision_every, self.absolute_every, self.diagnostics_every)
+        start = max(self.render_delay_ticks, self.latency_ticks, self.delivery_ticks, 0)
+        object.__setattr__(self, '_steady', start)
+        if cycle <= self._MAX_TABLE:
+            table = [0] * cycle
+            for k in range(start, start + cycle):
+                table[k % cycle] = self._events(k)
+            object.__setattr__(self, '_table', tuple(table))
 
     @classmethod
     def from_rig(cls, rig: Rig, config: PlantConfig | None = None) -> 'Schedule':
@@ -98,6 +115,12 @@ class Schedule:
 
     def events(self, k: int) -> int:
         """Event flags (:data:`ABSOLUTE`, :data:`EXPOSURE`, ...) of tick ``k`` >= 0."""
+        table = self._table
+        if table and k >= self._steady:
+            return table[k % len(table)]
+        return self._events(k)
+
+    def _events(self, k: int) -> int:
         flags = 0
         if k % self.absolute_every == 0:
             flags |= ABSOLUTE
