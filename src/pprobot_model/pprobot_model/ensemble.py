@@ -32,9 +32,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .control_law import SATURATIONS
 from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, plant_geometry, quantise_array,
-                                step_plants, wrap_array)
+                                wrap_array)
+from .ensemble_kernel import law_constants, tick_runs
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
 from .lockstep import SIM_EPOCH_NS
@@ -135,58 +135,18 @@ def _common(setups: Sequence[ExperimentSetup], name: str):
     return v0
 
 
-def _saturate_f(names: np.ndarray, y: np.ndarray, eps: np.ndarray) -> np.ndarray:
-    """f(y, eps) of Definition 1, per run (``names`` (N,) of SATURATIONS keys)."""
-    first = names[0]
-    if (names == first).all():
-        if first == 'tanh':
-            return eps * np.tanh(y / eps)
-        if first == 'atan':
-            return (2.0 * eps / math.pi) * np.arctan(0.5 * math.pi * y / eps)
-    out = np.empty_like(y)
-    for name in np.unique(names):
-        m = names == name
-        if name == 'tanh':
-            out[..., m] = eps[m] * np.tanh(y[..., m] / eps[m])
-        elif name == 'atan':
-            out[..., m] = (2.0 * eps[m] / math.pi) * np.arctan(0.5 * math.pi * y[..., m] / eps[m])
-        else:
-            raise ValueError(f'saturation.function: {name!r} has no vectorised form (known: {sorted(SATURATIONS)})')
-    return out
-
-
 class _Runs:
     """Per-run controller constants and state of the active runs (run axis last)."""
 
     def __init__(self, setups: Sequence[ExperimentSetup]):
         cfgs = [s.controller for s in setups]
         self.P = PlantArrays.from_rigs([s.rig for s in setups])
-        arr = lambda f: np.array([f(c) for c in cfgs], dtype=float)   # noqa: E731
-        self.kp = arr(lambda c: c.kp).T.copy()                      # (2, N)
-        self.ki = arr(lambda c: c.ki).T.copy()
-        self.kd = arr(lambda c: c.kd).T.copy()
-        self.has_ki = np.array([bool(c.ki[0] or c.ki[1]) for c in cfgs])
-        self.sat = np.array([c.saturation for c in cfgs])
-        self.eps = arr(lambda c: c.epsilon_px)
-        self.rc = arr(lambda c: math.cos(c.rotation_rad))
-        self.rs = arr(lambda c: math.sin(c.rotation_rad))
-        self.Lc = arr(lambda c: c.belief.proximal_m).T.copy()         # (3, N) believed proximal links
-        self.joint = np.array([c.law == 'joint_pid' for c in cfgs])
-        self.jkp = arr(lambda c: c.joint_kp).T.copy()               # (3, N)
-        self.jki = arr(lambda c: c.joint_ki).T.copy()
-        self.jkd = arr(lambda c: c.joint_kd).T.copy()
-        self.has_jki = np.array([bool(c.joint_ki[0] or c.joint_ki[1] or c.joint_ki[2]) for c in cfgs])
-        self.jclamp = arr(lambda c: c.joint_integral_clamp_rad_s)
+        T = setups[0].rig['timing.control_period_s']
+        self.K = law_constants(cfgs, T)                              # (N_LAW, N) the laws' constants
+        self.Lc = np.array([c.belief.proximal_m for c in cfgs], dtype=float).T.copy()   # (3, N) believed proximal links
+        self.min_cond = np.array([c.min_jacobian_conditioning for c in cfgs], dtype=float)
         self.zj = np.zeros((3, len(setups)))                         # joint PID integral [rad s]
         self.tau_tail = np.zeros((3, len(setups)))
-        self.clamp = arr(lambda c: c.integral_clamp_px_s)
-        self.tlim = arr(lambda c: c.torque_limit_nm)
-        self.min_cond = arr(lambda c: c.min_jacobian_conditioning)
-        self.cutoff = arr(lambda c: c.filter_cutoff_hz)
-        T = setups[0].rig['timing.control_period_s']
-        # the velocity filter's coefficient, as VelocityEstimator.update forms it
-        self.alpha_f = np.array([1.0 - math.exp(-2.0 * math.pi * c * T) if c > 0.0 else 0.0 for c in self.cutoff])
-        self.filtered = self.cutoff > 0.0
         self.noise = np.array([s.vision_noise_px for s in setups], dtype=float)
         plants = [Plant(s.rig) for s in setups]
         self.x = np.array([p.state[0] for p in plants])
@@ -208,9 +168,7 @@ class _Runs:
         self.faults = np.zeros(len(setups), dtype=np.int64)
         self.noise_draws = None                                      # (m, 2, N), set by the caller
 
-    _PER_RUN = ('kp', 'ki', 'kd', 'has_ki', 'sat', 'eps', 'rc', 'rs', 'Lc', 'joint', 'jkp', 'jki', 'jkd',
-                'has_jki', 'jclamp', 'zj', 'tau_tail', 'clamp', 'tlim', 'min_cond',
-                'cutoff', 'alpha_f', 'filtered', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'G', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
+    _PER_RUN = ('K', 'Lc', 'zj', 'tau_tail', 'min_cond', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'G', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
 
     def keep(self, mask: np.ndarray) -> None:
@@ -341,6 +299,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         R.keep(keep)
         ids = ids[keep]
 
+    h_step = T / substeps                    # the scalar plant's RK4 step
     err_state = np.seterr(all='ignore')
     try:
         for k in range(n):
@@ -351,21 +310,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     xr[:, i] = v
                     thr[:, i] = th
                     sp_ok[i] = ok
-            xr_a = xr[:, ids]
             P = R.P
-            # incremental encoders and backward-difference velocity
-            theta_q = quantise_array(R.theta, P.inc_quantum)
-            if k > 0:
-                d = theta_q - R.last_q
-                wrap = (d > math.pi) | (d <= -math.pi)
-                if wrap.any():
-                    d = np.where(wrap, math.pi - np.mod(math.pi - d, two_pi), d)
-                raw = d / T
-                if R.filtered.any():
-                    R.theta_dot = np.where(R.filtered, R.theta_dot + R.alpha_f * (raw - R.theta_dot), raw)
-                else:
-                    R.theta_dot = raw
-            R.last_q = theta_q
             if k % abs_every == 0:
                 al = np.arctan2(R.G[6:9], R.G[9:12])
                 R.min_sin = np.minimum(R.min_sin, np.min(np.abs(np.sin(al)), axis=0))
@@ -377,6 +322,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             why = np.empty(len(ids), dtype=object)
             if k % vision_every == 0:
                 j = k // vision_every
+                xr_a = xr[:, ids]
                 cx, cy = P.project(R.x, R.y)
                 e = np.hypot(xr_a[0] - cx, xr_a[1] - cy)
                 bad = ~np.isfinite(e)
@@ -395,54 +341,17 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
                 jd = (k - vision_delay) // vision_every
                 R.latest = meas_log[jd][:, ids]
-            seen = R.S_ok & np.isfinite(R.latest[0])
-            joint = R.joint
-            any_joint = joint.any()
-            ctrl = seen & (~joint | sp_ok[ids]) if any_joint else seen
-            # eq. 44
-            ex, ey = xr_a[0] - R.latest[0], xr_a[1] - R.latest[1]
-            y1, y2 = R.rc * ex + R.rs * ey, -R.rs * ex + R.rc * ey
-            theta_dot = R.theta_dot
-            Sp = R.Sp
-            vx = Sp[0, 0] * theta_dot[0] + Sp[0, 1] * theta_dot[1] + Sp[0, 2] * theta_dot[2]
-            vy = Sp[1, 0] * theta_dot[0] + Sp[1, 1] * theta_dot[1] + Sp[1, 2] * theta_dot[2]
-            integrate = ctrl & R.has_ki & ~joint
-            if integrate.any():
-                f = _saturate_f(R.sat, np.stack([y1, y2]), R.eps)
-                zn = R.z + f * T
-                c = R.clamp
-                zn = np.where(c > 0.0, np.maximum(-c, np.minimum(c, zn)), zn)
-                R.z = np.where(integrate, zn, R.z)
-            u1 = R.kp[0] * y1 + R.ki[0] * R.z[0] - R.kd[0] * vx
-            u2 = R.kp[1] * y2 + R.ki[1] * R.z[1] - R.kd[1] * vy
-            tau = R.STp[:, 0] * u1 + R.STp[:, 1] * u2                  # (3, N)
-            tau = np.maximum(-R.tlim, np.minimum(R.tlim, tau))
-            if any_joint:
-                # the joint PID (JointPID.step): e = theta* - theta from the incremental encoders
-                e = thr[:, ids] - theta_q
-                wrap = (e > math.pi) | (e <= -math.pi)
-                if wrap.any():
-                    e = np.where(wrap, math.pi - np.mod(math.pi - e, two_pi), e)
-                integrate_j = ctrl & joint & R.has_jki
-                if integrate_j.any():
-                    zn = R.zj + e * T
-                    c = R.jclamp
-                    zn = np.where(c > 0.0, np.maximum(-c, np.minimum(c, zn)), zn)
-                    R.zj = np.where(integrate_j, zn, R.zj)
-                tj = R.jkp * e + R.jki * R.zj - R.jkd * theta_dot
-                tj = np.maximum(-R.tlim, np.minimum(R.tlim, tj))
-                tau = np.where(joint, tj, tau)
-            tau = np.where(ctrl, tau, 0.0)
+            # encoders, velocity, the law, the actuator limits and the plant, run by run
+            tau_s = np.empty((3, len(ids)))
+            seen = np.empty(len(ids), dtype=bool)
+            stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok, R.latest,
+                             R.Sp, R.STp, R.theta, R.last_q, R.theta_dot, R.z, R.zj, P.C, R.x, R.y, R.vx,
+                             R.vy, R.G, h_step, substeps, tau_s, seen, R.tau_peak)
+            x, y = R.x, R.y
             if options.record:
                 used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)
                 used_log[k, 1, ids] = np.where(seen, R.latest[1], np.nan)
-            # the plant: actuator limits (NaN -> 0), RK4, stops
-            m = P.tau_max
-            tau_s = np.where(np.isnan(tau), 0.0, np.maximum(-m, np.minimum(m, tau)))
-            stop = step_plants(P, R.x, R.y, R.vx, R.vy, tau_s, T, substeps, R.theta, R.G)
-            x, y = R.x, R.y
             R.stops += stop
-            R.tau_peak = np.maximum(R.tau_peak, np.abs(tau_s))
             X_log[k, 0, ids] = x
             X_log[k, 1, ids] = y
             if k >= tail_from:
