@@ -300,6 +300,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         ids = ids[keep]
 
     h_step = T / substeps                    # the scalar plant's RK4 step
+    tau_s, seen = np.empty((3, N)), np.empty(N, dtype=bool)   # the tick's torques, and vision seen
     err_state = np.seterr(all='ignore')
     try:
         for k in range(n):
@@ -318,8 +319,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 al_abs = wrap_array(quantise_array(al, P.abs_quantum))
                 R.S_ok = _rebuild_S(R, th_abs, al_abs)
                 R.faults += ~R.S_ok
-            flag = np.zeros(len(ids), dtype=bool)
-            why = np.empty(len(ids), dtype=object)
+            flag = why = None                # which runs to retire this tick, and why
             if k % vision_every == 0:
                 j = k // vision_every
                 xr_a = xr[:, ids]
@@ -327,9 +327,11 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 e = np.hypot(xr_a[0] - cx, xr_a[1] - cy)
                 bad = ~np.isfinite(e)
                 big = e > options.max_error_px
-                why[big] = 'diverged'
-                why[bad] = 'non_finite'
-                flag |= bad | big
+                if bad.any() or big.any():
+                    why = np.empty(len(ids), dtype=object)
+                    why[big] = 'diverged'
+                    why[bad] = 'non_finite'
+                    flag = bad | big
                 nz = R.noise > 0.0
                 nd = R.noise_draws[j]
                 mx = np.where(nz, cx + nd[0], cx)
@@ -342,31 +344,29 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 jd = (k - vision_delay) // vision_every
                 R.latest = meas_log[jd][:, ids]
             # encoders, velocity, the law, the actuator limits and the plant, run by run
-            tau_s = np.empty((3, len(ids)))
-            seen = np.empty(len(ids), dtype=bool)
+            if tau_s.shape[1] != len(ids):
+                tau_s, seen = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool)
             stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok, R.latest,
                              R.Sp, R.STp, R.theta, R.last_q, R.theta_dot, R.z, R.zj, P.C, R.x, R.y, R.vx,
-                             R.vy, R.G, h_step, substeps, tau_s, seen, R.tau_peak)
-            x, y = R.x, R.y
+                             R.vy, R.G, h_step, substeps, tau_s, seen, R.tau_peak, R.stops, R.tau_tail,
+                             k >= tail_from, X_log[k])
             if options.record:
                 used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)
                 used_log[k, 1, ids] = np.where(seen, R.latest[1], np.nan)
-            R.stops += stop
-            X_log[k, 0, ids] = x
-            X_log[k, 1, ids] = y
-            if k >= tail_from:
-                R.tau_tail += tau_s
-            if options.record:
                 tau_log[k][:, ids] = tau_s
                 integ_log[k][:, ids] = R.z
                 jinteg_log[k][:, ids] = R.zj
             if options.flag_on_stop and stop.any():
+                if flag is None:
+                    flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
                 why[stop & ~flag] = 'mechanical_stop'
                 flag |= stop
             if options.flag_on_singular and k % abs_every == 0 and not R.S_ok.all():
+                if flag is None:
+                    flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
                 why[~R.S_ok & ~flag] = 'singular_jacobian'
                 flag |= ~R.S_ok
-            if flag.any():
+            if flag is not None and flag.any():
                 retire(flag, k, why)
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1, n)

@@ -87,7 +87,7 @@ def _f(code, y, eps):
 @njit(**_JIT)
 def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
               theta, last_q, theta_dot, z, zj, C, x, y, vx, vy, G, h, substeps,
-              tau_out, seen_out, peak):
+              tau_out, seen_out, peak, stops, tail, in_tail, X_row):
     """One tick of every active run, in place; returns the (n,) bool of runs at a stop.
 
     ``first``: tick 0 (the velocity is zero, the first sample only stored).  ``K`` (N_LAW, n)
@@ -99,7 +99,9 @@ def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, late
     stepped, ``last_q``, ``theta_dot`` (3, n), ``z`` (2, n), ``zj`` (3, n), the plant's
     ``x, y, vx, vy`` (n,) and ``G`` (12, n) (see :func:`pprobot_model.kernel.step_runs`).  Out:
     ``tau_out`` (3, n) the torques applied (saturated), ``seen_out`` (n,) whether the run had S
-    and a vision sample, ``peak`` (3, n) the largest |torque| applied so far.
+    and a vision sample; accumulated: ``peak`` (3, n) the largest |torque| applied, ``stops``
+    (n,) the ticks at a stop, ``tail`` (3, n) the sum of the torques applied while ``in_tail``;
+    ``X_row`` (2, N) gets the new position of run ``ids[j]`` in column ``ids[j]``.
     """
     n = x.shape[0]
     stop = np.zeros(n, dtype=np.bool_)
@@ -187,6 +189,14 @@ def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, late
             C[j], x[j], y[j], vx[j], vy[j], t0, t1, t2, h, substeps,
             theta[0, j], theta[1, j], theta[2, j], g)
         stop[j] = s
+        if s:
+            stops[j] += 1
+        if in_tail:
+            tail[0, j] += t0
+            tail[1, j] += t1
+            tail[2, j] += t2
+        X_row[0, i] = x[j]
+        X_row[1, i] = y[j]
         for r in range(12):
             G[r, j] = gn[r]
     return stop
