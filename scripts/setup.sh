@@ -15,6 +15,24 @@ if sys.version_info < (3, 11):
     sys.exit(f"setup.sh: Python >= 3.11 needed, found {sys.version.split()[0]}")
 PY
 
+# Compiles the plant's numba kernel (pprobot_model.kernel, ensemble_kernel) into its cache next to
+# the sources (src/pprobot_model/pprobot_model/__pycache__/*.nbi, *.nbc), so that no node or test
+# process compiles it at start (10-20 s once after a fresh clone or a change of the kernel's
+# source; a second when the cache is valid).
+warm_kernel() {
+    "$venv/bin/python" - <<'PY'
+import time
+t0 = time.perf_counter()
+from pathlib import Path
+from pprobot_model.ensemble import run_ensemble
+from pprobot_model.experiment import load_experiment, run_experiment
+setup = load_experiment(Path('config/experiments/paper.yaml'))
+run_experiment(setup, 0.05)
+run_ensemble([setup, setup.replace(seed=1)], 0.05)
+print(f'setup.sh: plant kernel compiled or loaded from its cache in {time.perf_counter() - t0:.1f} s')
+PY
+}
+
 stamp_of() {
     cat requirements.lock src/pprobot_*/setup.py src/pprobot_*/setup.cfg src/pprobot_*/package.xml \
         | sha256sum | cut -d' ' -f1
@@ -23,6 +41,7 @@ want=$(stamp_of)
 stamp_file=$venv/.pprobot-setup-stamp
 if [[ -x $venv/bin/python && -f $stamp_file && $(cat "$stamp_file") == "$want" ]]; then
     echo "setup.sh: $venv is up to date"
+    warm_kernel
     exit 0
 fi
 
@@ -46,4 +65,5 @@ rclpy.shutdown()
 import cv2, numpy, rosbags, pprobot_model  # noqa: F401
 print('setup.sh: rclpy', rclpy.get_rmw_implementation_identifier(), 'ok')
 PY
+warm_kernel
 echo "$want" > "$stamp_file"

@@ -58,7 +58,7 @@ def _run(fn, base, ticks=60):
     rnd = random.Random(3)
     ids = np.arange(n)
     xr = np.array([[70.0] * n, [60.0] * n])
-    thr = np.array([p.theta() for p in plants]).T + 0.01
+    thr = np.ascontiguousarray(np.array([p.theta() for p in plants]).T + 0.01)
     sp_ok = np.ones(n, dtype=bool)
     peak, stops, tail, X_row = np.zeros((3, n)), np.zeros(n, dtype=np.int64), np.zeros((3, n)), np.zeros((2, n))
     tau, seen = np.empty((3, n)), np.empty(n, dtype=bool)

@@ -103,6 +103,7 @@ def test_no_fast_math_and_no_fused_multiply_add():
     # the cached machine code cannot be inspected: compile the same function with the same options
     from numba import njit
     fresh = njit(**dict(kernel._JIT, cache=False))(kernel.accel.py_func)
+    assert kernel._JIT == dict(cache=True, error_model='numpy', nogil=True)
     fresh(C, *_states(1)[0])
     sig = fresh.signatures[0]
     ir = fresh.inspect_llvm(sig)
@@ -128,3 +129,11 @@ def test_a_process_that_does_not_simulate_never_imports_numba():
 @pytest.mark.parametrize('value', [0.0, -0.0, 1e-300, 0.3, -2.5, 19.0, -40.3, 1e3])
 def test_unwrap_uses_the_c_librarys_atan2_and_pythons_round(value):
     assert kernel._unwrap(value, 0.6, -0.8) == kernel._unwrap.py_func(value, 0.6, -0.8)
+
+
+def test_a_function_numba_cannot_cache_is_compiled_uncached_instead_of_failing():
+    scope = {}
+    exec('def f(a, b):\n    return a * b + 1.0\n', scope)     # no source file: no cache location
+    f = kernel.jit(scope['f'])
+    assert f(2.0, 3.0) == 7.0
+    assert type(f._cache).__name__ == 'NullCache'

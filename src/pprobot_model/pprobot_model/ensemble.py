@@ -173,8 +173,8 @@ class _Runs:
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the runs where ``mask`` is false (masked out of further stepping)."""
-        for name in self._PER_RUN:
-            setattr(self, name, getattr(self, name)[..., mask])
+        for name in self._PER_RUN:      # C order: the layout the compiled tick is cached for
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[..., mask]))
         self.P = self.P.take(mask)
 
 
@@ -342,7 +342,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     R.latest = np.stack([mx, my])
             if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
                 jd = (k - vision_delay) // vision_every
-                R.latest = meas_log[jd][:, ids]
+                R.latest = np.ascontiguousarray(meas_log[jd][:, ids])
             # encoders, velocity, the law, the actuator limits and the plant, run by run
             if tau_s.shape[1] != len(ids):
                 tau_s, seen = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool)

@@ -19,9 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
-
-from .kernel import plant_step
+from .kernel import jit, plant_step
 
 __all__ = ['law_constants', 'tick_runs', 'N_LAW', 'SAT_CODES']
 
@@ -33,7 +31,6 @@ N_LAW = 27
 SAT_CODES = {'tanh': 0, 'atan': 1}
 """The saturating functions f the kernel knows (:data:`pprobot_model.control_law.SATURATIONS`)."""
 
-_JIT = dict(cache=True, error_model='numpy', nogil=True)   # never fastmath: bit-identical floats
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
@@ -63,28 +60,28 @@ def law_constants(configs, control_period_s: float) -> np.ndarray:
     return out
 
 
-@njit(**_JIT)
+@jit
 def _clip(v, m):
     """``max(-m, min(m, v))`` as Python evaluates it."""
     v = v if v < m else m
     return v if v > -m else -m
 
 
-@njit(**_JIT)
+@jit
 def _wrap(d):
     if d > _PI or d <= -_PI:
         d = _PI - (_PI - d) % _TWO_PI          # into (-pi, pi]
     return d
 
 
-@njit(**_JIT)
+@jit
 def _f(code, y, eps):
     if code == 0:
         return eps * math.tanh(y / eps)
     return (2.0 * eps / _PI) * math.atan(0.5 * _PI * y / eps)
 
 
-@njit(**_JIT)
+@jit
 def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
               theta, last_q, theta_dot, z, zj, C, x, y, vx, vy, G, h, substeps,
               tau_out, seen_out, peak, stops, tail, in_tail, X_row):

@@ -51,6 +51,18 @@ _PI = math.pi
 _JIT = dict(cache=True, error_model='numpy', nogil=True)   # never fastmath: bit-identical floats
 
 
+def jit(fn):
+    """``numba.njit`` with :data:`_JIT`: cached machine code, IEEE floats (no fastmath).
+
+    Where numba finds no writable cache location for the function's file (a read-only tree and
+    no writable user cache), the function is compiled in every process instead of failing.
+    """
+    try:
+        return njit(**_JIT)(fn)
+    except RuntimeError:            # "cannot cache function ...: no locator available"
+        return njit(**dict(_JIT, cache=False))(fn)
+
+
 def constants(rig, mode=None) -> np.ndarray:
     """The kernel's constants of ``rig`` for a working mode (default the rig's), (N_CONSTANTS,).
 
@@ -72,7 +84,7 @@ def constants(rig, mode=None) -> np.ndarray:
     return c
 
 
-@njit(**_JIT)
+@jit
 def accel(C, x, y, vx, vy, t0, t1, t2):
     """End-effector acceleration ``(ax, ay, status)`` [m/s^2] under active torques (t0, t1, t2).
 
@@ -147,7 +159,7 @@ def accel(C, x, y, vx, vy, t0, t1, t2):
     return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det, 0
 
 
-@njit(**_JIT)
+@jit
 def rk4(C, x, y, vx, vy, t0, t1, t2, dt_s):
     """One classical Runge-Kutta step of ``(x, y, vx, vy)`` with the torque held; the new state
     and a status (the first non-zero one of :func:`accel`)."""
@@ -174,7 +186,7 @@ def rk4(C, x, y, vx, vy, t0, t1, t2, dt_s):
             vy + k * (a1y + 2.0 * a2y + 2.0 * a3y + a4y), 0)
 
 
-@njit(**_JIT)
+@jit
 def _leg(C, i, x, y):
     """Leg ``i``'s ``(ok, cos theta, sin theta, sin alpha, cos alpha)`` at ``(x, y)``."""
     L = C[C_L]
@@ -193,7 +205,7 @@ def _leg(C, i, x, y):
     return True, utx, uty, utx * upy - uty * upx, utx * upx + uty * upy
 
 
-@njit(**_JIT)
+@jit
 def geometry(C, x, y):
     """The leg geometry at ``(x, y)``, as :func:`pprobot_model.kinematics.leg_geometry` computes
     it: ``(status, g)`` with ``g = (utx1, uty1, utx2, uty2, utx3, uty3, sa1, sa2, sa3, ca1, ca2,
@@ -205,7 +217,7 @@ def geometry(C, x, y):
     return st, (ux1, uy1, ux2, uy2, ux3, uy3, sa1, sa2, sa3, ca1, ca2, ca3)
 
 
-@njit(**_JIT)
+@jit
 def _unwrap(th, u, v):
     """``atan2(v, u)`` moved by whole turns next to the continuous angle ``th`` (Plant's unwrap)."""
     a = math.atan2(v, u)
@@ -215,7 +227,7 @@ def _unwrap(th, u, v):
     return a
 
 
-@njit(**_JIT)
+@jit
 def plant_step(C, x, y, vx, vy, t0, t1, t2, h, substeps, th0, th1, th2, g):
     """One control period of the plant with the (saturated) torque held.
 
@@ -246,7 +258,7 @@ def plant_step(C, x, y, vx, vy, t0, t1, t2, h, substeps, th0, th1, th2, g):
             _unwrap(th2, g[4], g[5]), g)
 
 
-@njit(**_JIT)
+@jit
 def plant_tick(C, S, t0, t1, t2):
     """:func:`plant_step` of one plant whose state row ``S`` (N_STATE,) it updates in place
     (x, y, vx, vy, the three continuous active angles, the geometry), with the RK4 step and
@@ -264,7 +276,7 @@ def plant_tick(C, S, t0, t1, t2):
     return stop, x, y, vx, vy, th0, th1, th2
 
 
-@njit(**_JIT)
+@jit
 def step_runs(C, x, y, vx, vy, tau, h, substeps, theta, G):
     """:func:`plant_step` for every run of an ensemble, in place.
 
