@@ -2,7 +2,8 @@
 PID law of the paper (eq. 44), the stability conditions (eq. 47-48), the rig's plant, the one
 closed-loop core every driver runs (:class:`RigClock` for the plant side, :class:`ControllerCore`
 for the controller side, :class:`LockstepInputs` between them in lockstep) and the offline
-closed-loop experiment with its response metrics.  numpy only; it never imports ROS.
+closed-loop experiment with its response metrics.  numpy, and numba for the plant's compiled
+kernel (:mod:`pprobot_model.kernel`, imported only by what simulates the plant); it never imports ROS.
 
 Public API (stable, see shared/docs/ARCHITECTURE.md §5)::
 

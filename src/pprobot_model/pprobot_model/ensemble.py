@@ -1,4 +1,4 @@
-"""N offline closed loops stepped together in numpy arrays: the research engine's core.
+"""N offline closed loops stepped together: the research engine's core.
 
 :func:`run_ensemble` runs N :class:`~pprobot_model.experiment.ExperimentSetup` at once, each
 with its own rig, gains, reference, noise and seed, with the offline experiment's timing model
@@ -15,9 +15,14 @@ mechanical stops).  Each run has its own belief (the controller's model of the r
 ``ControllerConfig``) and its own truth (its ``Rig``): runs with different calibration errors
 share a batch.
 
-Run by run the result equals ``run_experiment`` of the same setup (the tests check 1e-9 px on
-the trajectory and 1e-9 on every metric); only ulp-level differences of numpy's ``tanh`` and
-``arctan2`` against :mod:`math` remain.
+The tick between sensor events is compiled, run by run
+(:func:`pprobot_model.ensemble_kernel.tick_runs`: encoders, velocity, the law, the actuator
+limits and the scalar plant's own :func:`pprobot_model.kernel.plant_step`); the absolute samples
+(S and its pseudo-inverses) and the exposures are formed in numpy arrays, on the ticks that
+have them.  Run by run the result equals ``run_experiment`` of the same setup (the tests check
+1e-9 px on the trajectory and 1e-9 on every metric; on the project's machine it is equal to the
+last bit): only numpy's ``sin``, ``cos`` and ``arctan2`` of the absolute samples can differ from
+:mod:`math`'s by an ulp where numpy uses its own SIMD routines.
 
 A run that leaves the workspace (a mechanical stop), meets a near-singular S, or diverges
 (non-finite, or an image error above :attr:`EnsembleOptions.max_error_px`) is flagged:

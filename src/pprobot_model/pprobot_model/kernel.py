@@ -13,12 +13,14 @@ The compiled kernel therefore gives the same bits as these functions run as Pyth
 ``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
 
 ``cache=True``: the machine code is kept next to this file (``__pycache__/kernel.*.nbi`` and
-``.nbc``, keyed by the source file's time stamp and the CPU), so only the first process after a
-change compiles (about 2 s); later ones load it (tens of ms) after ``import numba``.  Where this
-package's folder is not writable numba falls back to its user-wide cache
-(``NUMBA_CACHE_DIR``, default ``~/.cache/numba``) and, when nothing is writable, compiles in every
-process.  This module is imported only by what simulates the plant (``Dynamics``), so the other
-nodes never import numba.
+``.nbc``, keyed by the source file's time stamp and the CPU).  Compiling it costs 5-15 s of one
+core, once after a fresh clone or a change of this file: ``scripts/setup.sh`` does it, so that no
+node or test process pays it.  A process that simulates then pays ``import numba`` (about 0.3 s)
+and the first load from the cache (about 0.2 s, numba's code generator starting).  Where this
+package's folder is not writable numba uses its user-wide cache (``NUMBA_CACHE_DIR``, default
+``~/.cache/numba``); where nothing is, :func:`jit` compiles in every process instead.  This
+module is imported only by what simulates the plant (:class:`~pprobot_model.dynamics.Dynamics`),
+so the controller, tracker and reference nodes never import numba.
 
 Constants: one float64 row per run, :func:`constants` (indices ``C_*``).  Status codes of
 :func:`accel`: 0 ok, :data:`UNREACHABLE` (a leg cannot reach the point: the scalar
