@@ -16,7 +16,7 @@ mechanical stops).  Each run has its own belief (the controller's model of the r
 share a batch.
 
 The tick between sensor events is compiled, run by run
-(:func:`pprobot_model.ensemble_kernel.tick_runs`: encoders, velocity, the law, the actuator
+(:func:`pprobot_model.kernel.tick_runs`: encoders, velocity, the law, the actuator
 limits and the scalar plant's own :func:`pprobot_model.kernel.plant_step`); the absolute samples
 (S and its pseudo-inverses) and the exposures are formed in numpy arrays, on the ticks that
 have them.  Run by run the result equals ``run_experiment`` of the same setup (the tests check
@@ -39,7 +39,7 @@ import numpy as np
 
 from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, plant_geometry, quantise_array,
                                 wrap_array)
-from .ensemble_kernel import law_constants, tick_runs
+from .kernel import law_constants, tick_runs
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
 from .lockstep import SIM_EPOCH_NS
