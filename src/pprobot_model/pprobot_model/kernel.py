@@ -1,4 +1,4 @@
-"""The plant's compiled kernel: the dynamics of eq. 24-28, RK4, the leg geometry, the stops.
+"""The compiled kernel: the plant (eq. 24-28, RK4, leg geometry, stops) and the ensemble's tick.
 
 One source for every driver of the plant: :class:`~pprobot_model.dynamics.Dynamics` and
 :class:`~pprobot_model.plant.Plant` (so the offline experiment and both modes of the plant
@@ -14,9 +14,10 @@ The compiled kernel therefore gives the same bits as these functions run as Pyth
 ``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
 
 ``cache=True``: the machine code is kept next to this file (``__pycache__/kernel.*.nbi`` and
-``.nbc``, keyed by the source file's time stamp and the CPU).  Compiling it costs 5-15 s of one
-core, once after a fresh clone or a change of this file: ``scripts/setup.sh`` does it, so that no
-node or test process pays it.  A process that simulates then pays ``import numba`` (about 0.3 s)
+``.nbc``, keyed by the hash of this file's source and the CPU: every compiled function is in this
+one file, because numba does not see a change in another file a cached function calls).
+Compiling it costs 5-15 s of one core, once after a fresh clone or a change of this file:
+``scripts/setup.sh`` does it, so that no node or test process pays it.  A process that simulates then pays ``import numba`` (about 0.3 s)
 and the first load from the cache (about 0.2 s, numba's code generator starting).  Where this
 package's folder is not writable numba uses its user-wide cache (``NUMBA_CACHE_DIR``, default
 ``~/.cache/numba``); where nothing is, :func:`jit` compiles in every process instead.  This
