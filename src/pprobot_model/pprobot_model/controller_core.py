@@ -91,6 +91,7 @@ CONFIG_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + CORE_PARAMS + TIMING_
 """Every parameter :meth:`CoreConfig.from_params` reads."""
 
 _NS = 1_000_000_000
+_TICKS = {m: f'ticks_{m}' for m in MODES}
 
 
 @dataclass(frozen=True)
@@ -348,11 +349,12 @@ class ControllerCore:
                 arrival['vision'] is None or arrival['reference'] is None:
             return WAITING
         cfg = self.config
-        if self.P is None or self._stale('joint_states', now_ns, cfg.joint_state_timeout_s) or \
-                self._stale('absolute', now_ns, cfg.absolute_timeout_s) or \
-                (self.theta_ref is None and cfg.law.law == 'joint_pid'):
+        # _stale, written out (the hot path of every tick)
+        if self.P is None or (now_ns - arrival['joint_states']) > cfg.joint_state_timeout_s * _NS or \
+                (now_ns - arrival['absolute']) > cfg.absolute_timeout_s * _NS or \
+                (self.theta_ref is None and self._joint_law):
             return FAULT
-        if self._stale('vision', now_ns, cfg.vision_timeout_s):
+        if (now_ns - arrival['vision']) > cfg.vision_timeout_s * _NS:
             return DAMPING
         return RUNNING
 
@@ -401,7 +403,7 @@ class ControllerCore:
         if mode != self.mode:
             self.transitions[f'{self.mode}_to_{mode}'] += 1
             self.mode = mode
-        self.counters['ticks_' + mode] += 1
+        self.counters[_TICKS[mode]] += 1
         if mode == WAITING:
             return None
         self.tau = tau
