@@ -1,0 +1,238 @@
+"""pprobot_model.kernel: the compiled plant and ensemble tick are the Python arithmetic, bit for bit.
+
+The kernel's functions run compiled (numba) and as the Python they are written in (``py_func``);
+both must give the same floats, and the geometry the same floats as
+:func:`pprobot_model.kinematics.leg_geometry`.  No fast-math: no fused multiply-add in the code.
+The ensemble's tick (:func:`~pprobot_model.kernel.tick_runs`) is the scalar
+:class:`VelocityEstimator`, :class:`VisualPID`, :class:`JointPID` and :class:`Plant`, tick by
+tick (the whole-run equality is tests/model/test_ensemble.py's).
+"""
+import dataclasses
+import math
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pprobot_model import kernel
+from pprobot_model.control_law import PseudoInverses, VelocityEstimator, VisualPID, jacobian_from_angles, rotated_error
+from pprobot_model.ensemble_dynamics import PlantArrays, plant_geometry
+from pprobot_model.experiment import load_experiment
+from pprobot_model.joint_law import JointPID
+from pprobot_model.kernel import N_LAW, law_constants, tick_runs
+from pprobot_model.kinematics import leg_geometry
+from pprobot_model.plant import Plant
+from pprobot_model.rig import Rig
+
+RIG = Rig.default()
+C = kernel.constants(RIG)
+
+
+def _states(n, seed=3):
+    rnd = random.Random(seed)
+    out = []
+    while len(out) < n:
+        x, y = rnd.uniform(-0.08, 0.08), rnd.uniform(-0.08, 0.08)
+        vx, vy = rnd.gauss(0, 0.3), rnd.gauss(0, 0.3)
+        tau = tuple(rnd.uniform(-1.5, 1.5) for _ in range(3))
+        out.append((x, y, vx, vy) + tau)
+    return out
+
+
+def test_compiled_accel_and_rk4_equal_their_python_bit_for_bit():
+    for s in _states(400):
+        assert kernel.accel(C, *s) == kernel.accel.py_func(C, *s)
+        assert kernel.rk4(C, *s, 5e-4) == kernel.rk4.py_func(C, *s, 5e-4)
+
+
+def test_coulomb_friction_uses_the_c_librarys_tanh():
+    p = dict(RIG.params)
+    p['friction.active_coulomb_nm'] = 0.05
+    c = kernel.constants(Rig.from_params(p))
+    for s in _states(200, seed=5):
+        assert kernel.accel(c, *s) == kernel.accel.py_func(c, *s)
+
+
+def test_geometry_equals_kinematics_leg_geometry_bit_for_bit():
+    rnd = random.Random(7)
+    for _ in range(500):
+        x, y = rnd.uniform(-0.12, 0.12), rnd.uniform(-0.12, 0.12)
+        status, g = kernel.geometry(C, x, y)
+        try:
+            ref = leg_geometry(RIG, x, y)
+        except Exception:
+            assert status == kernel.UNREACHABLE
+            continue
+        assert status == 0
+        assert g[0:6] == tuple(v for u in ref.ut for v in u)
+        assert g[6:9] == ref.sa and g[9:12] == ref.ca
+
+
+def test_unreachable_and_singular_points_give_a_status_not_an_exception():
+    assert kernel.accel(C, 5.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0)[2] == kernel.UNREACHABLE
+    assert kernel.geometry(C, 5.0, 5.0)[0] == kernel.UNREACHABLE
+    # a base joint itself: |X - A_i| = 0
+    bx, by = RIG.base_xy[0]
+    assert kernel.accel(C, bx, by, 0.0, 0.0, 0.0, 0.0, 0.0)[2] == kernel.UNREACHABLE
+
+
+def test_plant_step_at_a_stop_holds_the_position_at_rest():
+    plant = Plant(RIG)
+    x, y, _, _ = plant.state
+    g = plant._g
+    th = plant.theta()
+    stop, nx, ny, vx, vy, t0, t1, t2, gn = kernel.plant_step(C, x, y, 500.0, 0.0, 0.0, 0.0, 0.0, 5e-4, 1, *th, g)
+    assert stop and (nx, ny, vx, vy) == (x, y, 0.0, 0.0) and gn == g and (t0, t1, t2) == th
+
+
+def test_step_runs_is_plant_step_per_run():
+    rnd = random.Random(2)
+    n = 5
+    plants = [Plant(RIG) for _ in range(n)]
+    Cs = np.tile(C, (n, 1))
+    x = np.array([p.state[0] for p in plants])
+    y = np.array([p.state[1] for p in plants])
+    vx, vy = np.zeros(n), np.zeros(n)
+    theta = np.array([p.theta() for p in plants]).T.copy()
+    G = np.array([p._g for p in plants]).T.copy()
+    for _ in range(100):
+        tau = np.array([[rnd.uniform(-0.5, 0.5) for _ in range(n)] for _ in range(3)])
+        stop = kernel.step_runs(Cs, x, y, vx, vy, tau, 5e-4, 1, theta, G)
+        for j, p in enumerate(plants):
+            info = p.step(tuple(tau[:, j]))
+            assert info.at_stop == stop[j]
+            assert p.state == (x[j], y[j], vx[j], vy[j]) and p.theta() == tuple(theta[:, j])
+
+
+def test_no_fast_math_and_no_fused_multiply_add():
+    for f in (kernel.accel, kernel.rk4, kernel.plant_step, kernel.step_runs):
+        assert not f.targetoptions.get('fastmath')
+        assert type(f._cache).__name__ == 'FunctionCache'    # cache=True
+    # the cached machine code cannot be inspected: compile the same function with the same options
+    from numba import njit
+    fresh = njit(**dict(kernel._JIT, cache=False))(kernel.accel.py_func)
+    assert kernel._JIT == dict(cache=True, error_model='numpy', nogil=True)
+    fresh(C, *_states(1)[0])
+    sig = fresh.signatures[0]
+    ir = fresh.inspect_llvm(sig)
+    assert ' fast ' not in ir and ' contract ' not in ir and 'fmuladd' not in ir
+    asm = fresh.inspect_asm(sig).lower()
+    assert 'vfmadd' not in asm and 'vfmsub' not in asm and 'vfnmadd' not in asm
+
+
+def test_a_process_that_does_not_simulate_never_imports_numba():
+    code = ('import sys, pprobot_model, pprobot_model.controller_core, pprobot_model.registry\n'
+            'from pprobot_model.experiment import load_experiment\n'
+            'assert "numba" not in sys.modules, "numba imported"\n'
+            'from pprobot_model.plant import Plant\n'
+            'from pprobot_model.rig import Rig\n'
+            'Plant(Rig.default())\n'
+            'assert "numba" in sys.modules\n'
+            'print("ok")')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == 'ok'
+
+
+@pytest.mark.parametrize('value', [0.0, -0.0, 1e-300, 0.3, -2.5, 19.0, -40.3, 1e3])
+def test_unwrap_uses_the_c_librarys_atan2_and_pythons_round(value):
+    assert kernel._unwrap(value, 0.6, -0.8) == kernel._unwrap.py_func(value, 0.6, -0.8)
+
+
+def test_a_function_numba_cannot_cache_is_compiled_uncached_instead_of_failing():
+    scope = {}
+    exec('def f(a, b):\n    return a * b + 1.0\n', scope)     # no source file: no cache location
+    f = kernel.jit(scope['f'])
+    assert f(2.0, 3.0) == 7.0
+    assert type(f._cache).__name__ == 'NullCache'
+
+
+# --- the ensemble tick ---------------------------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[2]
+T = 5e-4
+
+
+@pytest.fixture(scope='module')
+def base():
+    return load_experiment(ROOT / 'config/experiments/paper.yaml')
+
+
+def _configs(base):
+    c = base.controller
+    return [c, c.replace(velocity__filter_cutoff_hz=40.0, limits__integral_clamp_px_s=0.001),
+            c.replace(saturation__function='atan', saturation__epsilon_px=2.0, camera__rotation_rad=0.1),
+            c.replace(law='joint_pid', limits__joint_integral_clamp_rad_s=1e-5),
+            c.replace(limits__torque_limit_nm=0.01)]
+
+
+def _state(n, plants):
+    x = np.array([p.state[0] for p in plants])
+    y = np.array([p.state[1] for p in plants])
+    theta = np.array([p.theta() for p in plants]).T.copy()
+    return x, y, np.zeros(n), np.zeros(n), theta, plant_geometry(plants)
+
+
+def _run(fn, base, ticks=60):
+    """Runs tick_runs (``fn``) beside the scalar classes; asserts equality every tick."""
+    cfgs = _configs(base)
+    n = len(cfgs)
+    rig = base.rig
+    plants = [Plant(rig) for _ in cfgs]
+    P = PlantArrays.from_rigs([rig] * n)
+    K = law_constants(cfgs, T)
+    x, y, vx, vy, theta, G = _state(n, plants)
+    last_q, theta_dot, z, zj = np.zeros((3, n)), np.zeros((3, n)), np.zeros((2, n)), np.zeros((3, n))
+    vel = [VelocityEstimator(c.filter_cutoff_hz) for c in cfgs]
+    pid = [VisualPID(c) for c in cfgs]
+    jpid = [JointPID(c) for c in cfgs]
+    rnd = random.Random(3)
+    ids = np.arange(n)
+    xr = np.array([[70.0] * n, [60.0] * n])
+    thr = np.ascontiguousarray(np.array([p.theta() for p in plants]).T + 0.01)
+    sp_ok = np.ones(n, dtype=bool)
+    peak, stops, tail, X_row = np.zeros((3, n)), np.zeros(n, dtype=np.int64), np.zeros((3, n)), np.zeros((2, n))
+    tau, seen = np.empty((3, n)), np.empty(n, dtype=bool)
+    for k in range(ticks):
+        if k % 30 == 0:     # new S from the true angles, as the absolute encoders give it
+            Ps = [PseudoInverses(jacobian_from_angles(c.belief.proximal_m, p.theta(), p.alpha())) for c, p in zip(cfgs, plants)]
+            Sp = np.array([[list(r) for r in Pi.S_pinv] for Pi in Ps]).transpose(1, 2, 0).copy()
+            STp = np.array([[list(r) for r in Pi.ST_pinv] for Pi in Ps]).transpose(1, 2, 0).copy()
+        latest = np.array([[p.image_px()[0] + rnd.gauss(0, 0.5) for p in plants],
+                           [p.image_px()[1] + rnd.gauss(0, 0.5) for p in plants]])
+        enc = [p.incremental_encoders() for p in plants]
+        fn(k == 0, T, K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, np.ones(n, dtype=bool), latest, Sp, STp,
+           theta, last_q, theta_dot, z, zj, P.C, x, y, vx, vy, G, T, 1, tau, seen, peak, stops, tail, True, X_row)
+        for j, c in enumerate(cfgs):
+            td = vel[j].update(enc[j], T)
+            if c.law == 'joint_pid':
+                want = jpid[j].step(tuple(thr[:, j]), enc[j], td, T)
+                assert tuple(zj[:, j]) == jpid[j].integral
+            else:
+                Y = rotated_error(xr[:, j], latest[:, j], c.rotation_rad)
+                want = pid[j].step(Y, td, Ps[j], T)
+                assert tuple(z[:, j]) == pid[j].integral
+            assert tuple(theta_dot[:, j]) == td
+            info = plants[j].step(want)
+            assert tuple(tau[:, j]) == info.tau_applied, (k, j)
+            assert plants[j].state == (x[j], y[j], vx[j], vy[j]) and plants[j].theta() == tuple(theta[:, j])
+            assert (X_row[0, j], X_row[1, j]) == (x[j], y[j])
+    assert seen.all() and (peak > 0).all()
+
+
+def test_a_compiled_tick_is_the_scalar_controller_and_plant(base):
+    _run(tick_runs, base)
+
+
+def test_the_python_of_the_kernel_is_the_same_tick(base):
+    _run(tick_runs.py_func, base, ticks=35)
+
+
+def test_law_constants_refuse_an_unknown_saturation(base):
+    c = dataclasses.replace(base.controller, saturation='cubic')
+    with pytest.raises(ValueError, match='saturation.function'):
+        law_constants([c], T)
+    K = law_constants([base.controller.replace(velocity__filter_cutoff_hz=40.0)], T)
+    assert K.shape == (N_LAW, 1) and K[25, 0] == 1.0 - math.exp(-2.0 * math.pi * 40.0 * T)
