@@ -15,7 +15,7 @@ if sys.version_info < (3, 11):
     sys.exit(f"setup.sh: Python >= 3.11 needed, found {sys.version.split()[0]}")
 PY
 
-# Compiles the plant's numba kernel (pprobot_model.kernel, ensemble_kernel) into its cache next to
+# Compiles the plant's numba kernel (pprobot_model.kernel) into its cache next to
 # the sources (src/pprobot_model/pprobot_model/__pycache__/*.nbi, *.nbc), so that no node or test
 # process compiles it at start (10-20 s once after a fresh clone or a change of the kernel's
 # source; a second when the cache is valid).
