@@ -17,7 +17,7 @@ import math
 import struct
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 from geometry_msgs.msg import PointStamped
@@ -26,7 +26,7 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 
-from faultlib import Graph, Monitor
+from faultlib import Graph, Monitor, num
 from pprobot_interfaces import (
     ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CAMERA_IMAGE, END_EFFECTOR_PX, JOINT_STATES,
     JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, ns_to_stamp, pixel_to_point,
@@ -257,6 +257,22 @@ lockstep the history holds 10 000 and the plant waits for the real answer)."""
 
 # --- the rig ---------------------------------------------------------------------------------
 
+class Prepared(NamedTuple):
+    """A kind about to be injected (:meth:`HostileRig.prepare`)."""
+
+    kind: Kind
+    node: str
+    """The node the topic feeds."""
+    part: str
+    """Its diagnostics part that counts the rejections."""
+    counter: str | None
+    """The count's key (None: the middleware drops the kind, nothing to count)."""
+    counted0: float
+    """The count before the injection."""
+    restarted: list
+    """Nodes restarted first (an earlier kind killed them)."""
+
+
 class HostileRig:
     """A running rig, its monitor and one hostile publisher per input topic.
 
@@ -302,6 +318,18 @@ class HostileRig:
             assert self.graph.wait_running(self.monitor, 30.0, after_ns=t), self.graph.logs()
             self.monitor.run(1.0)
         return dead
+
+    def prepare(self, name: str) -> 'Prepared':
+        """Before injecting kind ``name``: restart what an earlier kind killed and wait for a
+        status of the node the topic feeds, which holds the count before the injection."""
+        kind = KINDS[name]
+        _, _, _, node, part, prefix = TOPICS[kind.topic]
+        restarted = self.ensure_running()
+        start = self.monitor.wait_status(node, part, timeout_s=10.0)
+        assert start is not None, self.graph.logs()
+        counter = f'{prefix}_{kind.reason}' if kind.reason else None
+        return Prepared(kind, node, part, counter, num(start.values, counter, 0.0) if counter else 0.0,
+                        restarted)
 
     def inject(self, kind: Kind) -> tuple[int, int, int]:
         """Publish ``kind`` at its rate for its duration (in batches of at most 1 ms), polling

@@ -23,7 +23,7 @@ from __future__ import annotations
 import pytest
 
 from faultlib import DIAG_PERIOD_S, Graph, Monitor, num
-from hostile import KINDS, TOPICS, HostileRig
+from hostile import KINDS, HostileRig
 from pprobot_interfaces.contract import LOCKSTEP_QOS_DEPTH
 
 pytestmark = [pytest.mark.node, pytest.mark.lockstep]
@@ -78,15 +78,9 @@ def _snapshot(mon: Monitor, after_ns: int | None = None) -> dict:
 @pytest.mark.parametrize('name', list(KINDS))
 def test_given_a_hostile_publisher_then_every_message_is_counted_and_the_loop_does_not_notice(
         hostile, name):
-    kind = KINDS[name]
-    _, _, _, node, part, prefix = TOPICS[kind.topic]
     mon, graph = hostile.monitor, hostile.graph
-    restarted = hostile.ensure_running()
-    start = mon.wait_status(node, part, timeout_s=10.0)
-    assert start is not None, graph.logs()
+    kind, node, part, counted, counted0, restarted = hostile.prepare(name)
     before = _snapshot(mon)
-    counted = f'{prefix}_{kind.reason}' if kind.reason else None
-    counted0 = num(start.values, counted, 0.0) if counted else 0.0
 
     sent, t0, t1 = hostile.inject(kind)
     # reliable streams: wait until every message reached the node (bursts: a status after them)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import pytest
 
 from faultlib import DIAG_PERIOD_S, Graph, Monitor, num
-from hostile import KINDS, TOPICS, HostileRig
+from hostile import HostileRig
 
 pytestmark = pytest.mark.node
 
@@ -38,15 +38,9 @@ def hostile(module_node_procs, module_ros_env, module_ros_probe, tmp_path_factor
 
 @pytest.mark.parametrize('name', REAL_TIME_KINDS)
 def test_given_a_hostile_publisher_in_real_time_then_counted_and_every_node_goes_on(hostile, name):
-    kind = KINDS[name]
-    _, _, _, node, part, prefix = TOPICS[kind.topic]
     mon, graph = hostile.monitor, hostile.graph
-    restarted = hostile.ensure_running()
-    start = mon.wait_status(node, part, timeout_s=10.0)
-    assert start is not None, graph.logs()
+    kind, node, part, counted, counted0, restarted = hostile.prepare(name)
     before = {key: mon.status(*key) for key in ADVANCING}
-    counted = f'{prefix}_{kind.reason}'
-    counted0 = num(start.values, counted, 0.0)
 
     sent, t0, t1 = hostile.inject(kind)
     after = mon.wait_status(node, part, timeout_s=10.0, after_ns=t1 + int(DIAG_PERIOD_S * 1e9))
