@@ -99,7 +99,12 @@ def test_given_square_waves_then_one_message_per_change_stamped_at_the_change(
     for k, msg in enumerate(got[1:10]):
         # exactly on the schedule of the node's start: no drift, no repeats, nothing between
         assert stamp_ns(msg) - t1 == pytest.approx(k * 0.125 * NS, abs=2)
-    assert (t1 - stamp_ns(got[0])) % (NS // 8) <= 2 or (t1 - stamp_ns(got[0])) % (NS // 8) >= NS // 8 - 2
+    off_grid = (t1 - stamp_ns(got[0])) % (NS // 8)
+    if 2 < off_grid < NS // 8 - 2:
+        # a wake-up later than a whole segment (a starved process: seen at load average 4)
+        # publishes the segment it wakes up in, stamped when it woke
+        t0_s = ((stamp_ns(got[0]) - t1) / NS + phases[0] * 0.125) % 0.5   # both waves repeat in 0.5 s
+        assert xy(got[0]) == segment_value(ref, t0_s), (xy(got[0]), t0_s)
     assert all(xy(a) != xy(b) for a, b in zip(got, got[1:]))
     assert node_procs.stop(proc) == 0
 

@@ -5,8 +5,8 @@ starts elsewhere (0.03, 0) m with no load, so it rests exactly there without com
 reference node holding (40, 90) px.  Same node names, same topics.  A probe on each domain:
 
 - on A the graph has one plant and one reference, every reference received is A's, no ground
-  truth sample is B's resting position, and A's controller brings A's end effector to A's
-  set-point;
+  truth sample is B's resting position, and A's controller brings A's end effector towards A's
+  set-point (the error falls to under half of its start);
 - on B no torque ever arrives (A's controller does not drive B: B's watchdog is still waiting
   for its first command), the end effector has not moved, and the reference is B's.
 """
@@ -54,9 +54,15 @@ def test_given_two_rigs_on_two_domains_then_neither_sees_the_other(
     assert {xy for _, _, xy in on_a.data['reference']} == {A_REFERENCE_PX}
     a_xy = np.array([xy for _, _, xy in on_a.data['ground_truth']])
     assert np.linalg.norm(a_xy - B_START_M, axis=1).min() > 5e-3       # A never rests at B's start
-    newest = max(st for _, st, _ in on_a.data['ground_truth'])
+    # A's loop closed on A's plant: its error fell to under half of what it was at the start
+    # (how far in 5 s of real time depends on the host: 1.3 px left of 15.6 at load average 4)
+    stamps = [st for _, st, _ in on_a.data['ground_truth']]
+    first = max(min(stamps), min(st for _, st, _ in on_a.data['reference']))  # errors need a reference
+    newest = max(stamps)
+    e0 = image_errors(on_a, first, first + 500_000_000)
     e = image_errors(on_a, newest - 500_000_000, newest + 1)
-    assert e.size > 100 and e.mean() < 1.0, e.mean()          # A's loop closed on A's plant
+    print(f'rig A error: first 0.5 s {e0.mean():.2f} px, last 0.5 s {e.mean():.2f} px')
+    assert e0.size > 100 and e.size > 100 and e.mean() < 0.5 * e0.mean(), (e0.mean(), e.mean())
 
     assert on_b.data['torques'] == []
     torque_b = on_b.status('plant', 'torque')
