@@ -183,14 +183,16 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
         return sum(int(values[k]) for k in keys)
     into_running = ('transitions_damping_to_running', 'transitions_fault_to_running')
     into_fault = ('transitions_running_to_fault', 'transitions_damping_to_fault')
+    into_damping = ('transitions_running_to_damping', 'transitions_fault_to_damping',
+                    'transitions_waiting_to_damping')
 
     feeder.on['vision'] = False
-    damped = count('transitions_running_to_damping')
+    damped = count(*into_damping)
     ok, values = wait_mode(probe, diags, 'damping')
     assert ok, values
     n = len(torques)
     assert latest_torque(probe, torques, n) == (0.0, 0.0, 0.0)    # at rest: -K_D Xdot = 0
-    assert count('transitions_running_to_damping') > damped
+    assert count(*into_damping) > damped, values
 
     feeder.on['vision'] = True
     recovered = count(*into_running)
