@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from pprobot_interfaces import (
     ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
     JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, command_qos, diagnostics_qos,
-    latched_qos, make_joint_state, ns_to_stamp, pixel_to_point, sensor_qos,
+    latched_qos, make_joint_state, pixel_to_point, sensor_qos,
 )
 
 from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
@@ -252,23 +252,20 @@ def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_pr
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
     js = feeder.pub['joint_states']
     now = time.time_ns()
+    bad = [make_joint_state(now, ACTIVE_JOINTS, position=(math.nan, 0.0, 0.0)),
+           make_joint_state(now, ('theta1', 'theta2', 'thetaX'), position=THETA)]
     short = make_joint_state(now, ACTIVE_JOINTS, position=THETA)
     short.position = [0.0, 0.0]
-    bad = {'rejected_joint_states_non_finite': (js, make_joint_state(now, ACTIVE_JOINTS, position=(math.nan, 0.0, 0.0))),
-           'rejected_joint_states_missing_name': (js, make_joint_state(now, ('theta1', 'theta2', 'thetaX'), position=THETA)),
-           'rejected_joint_states_wrong_length': (js, short),
-           'rejected_vision_non_finite': (feeder.pub['vision'], pixel_to_point((math.inf, 3.0), now, CAMERA_FRAME))}
-    # best-effort keep-last-5 streams beside the feeder's own samples: a loaded host can lose
-    # one, so each is sent again (every 0.3 s, at most 10 times) until the node counted it
-    sent = {}
-    for key, (pub, msg) in bad.items():
-        for sent[key] in range(1, 11):
-            msg.header.stamp = ns_to_stamp(time.time_ns())
-            pub.publish(msg)
-            if probe.spin_until(lambda: int(control_values(diags).get(key, 0)) >= 1, 0.3):
-                break
-    counts = {k: int(control_values(diags).get(k, 0)) for k in bad}
-    assert all(1 <= counts[k] <= sent[k] for k in bad), (counts, sent, control_values(diags))
+    bad.append(short)
+    for msg in bad:
+        js.publish(msg)
+        time.sleep(0.003)
+    feeder.pub['vision'].publish(pixel_to_point((math.inf, 3.0), now, CAMERA_FRAME))
+    expected = {'rejected_joint_states_non_finite': '1', 'rejected_joint_states_missing_name': '1',
+                'rejected_joint_states_wrong_length': '1', 'rejected_vision_non_finite': '1'}
+    ok = probe.spin_until(
+        lambda: all(control_values(diags).get(k) == v for k, v in expected.items()), 3.0)
+    assert ok, control_values(diags)
     assert control_values(diags)['mode'] == 'running'
     assert all(math.isfinite(t) for m in torques for t in m.effort)
     assert 'dropped' in node_procs.log(proc) and 'non_finite' in node_procs.log(proc)
