@@ -145,3 +145,59 @@ def test_run_spinning_node_exits_2_with_the_node_name_on_a_bad_parameter():
                           capture_output=True, timeout=60)
     assert proc.stdout.split() == ['exit', '2'], proc.stderr
     assert 'spinning: segments: must not be empty' in proc.stderr
+
+
+# --- the lockstep stop: every reliable sample acknowledged before the process goes --------------
+
+_BURST = r'''
+import os, signal, sys, time
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from sensor_msgs.msg import Image
+from pprobot_interfaces.node_main import run_spinning_node
+
+N = int(sys.argv[1])
+
+class Burst(Node):
+    """A lockstep node that publishes N large samples at once and is stopped at once."""
+    def __init__(self):
+        super().__init__('burst')
+        self.lockstep = True
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=N,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(Image, '/burst', qos)
+        self.timer = self.create_timer(0.05, self.burst)
+
+    def burst(self):
+        if self.pub.get_subscription_count() < 1:
+            return
+        self.timer.cancel()
+        time.sleep(0.5)
+        msg = Image(height=128, width=128, encoding='mono8', step=128, data=bytes(128 * 128))
+        for i in range(N):
+            msg.header.frame_id = str(i)
+            self.pub.publish(msg)
+        os.kill(os.getpid(), signal.SIGTERM)     # the spin loop ends after this callback
+
+print('exit', run_spinning_node('burst', Burst), flush=True)
+'''
+
+
+def test_a_lockstep_node_stopped_right_after_a_burst_still_delivers_every_reliable_sample(
+        ros_env, ros_probe):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+    n = 3000                                           # 49 MB: longer to send than to exit
+    probe = ros_probe(namespace='/')
+    got = probe.collect(Image, '/burst', QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=n, reliability=ReliabilityPolicy.RELIABLE))
+    proc = subprocess.Popen([sys.executable, '-c', _BURST, str(n)], env=ros_env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=90)
+    finally:
+        proc.kill()
+    assert out.split() == ['exit', '0'], err
+    assert 'did not acknowledge' not in err
+    probe.spin_until(lambda: len(got) >= n, 10.0)
+    assert [m.header.frame_id for m in got] == [str(i) for i in range(n)]

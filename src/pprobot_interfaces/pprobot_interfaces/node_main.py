@@ -14,25 +14,37 @@ or callback boundary (rclpy's own handlers would shut the context down in the mi
 a callback would then fail on an invalid context).  A bad parameter (``ParameterError``, or
 rclpy's refusal of a parameter value) prints ``<node>: <message>`` on stderr and returns 2, as
 does an init error such as a parameter file that does not parse (``<node>: cannot start: ...``).
+
+At the stop, a lockstep node (``node.lockstep`` true) first waits, at most
+:data:`LOCKSTEP_FLUSH_TIMEOUT_S` in all, until every matched subscriber has acknowledged every
+sample of its reliable publishers (:func:`flush_publishers`): in lockstep every stream is
+reliable and a bag must hold every tick, but a recorder starved of CPU may still be behind
+when the run is stopped.
 """
 from __future__ import annotations
 
 import signal
 import sys
 import threading
+import time
 from typing import Any, Callable
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.duration import Duration
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from pprobot_model.params import ParameterError
 
 from .parameters import check_node_arguments
 
-__all__ = ['run_polled_node', 'run_spinning_node']
+__all__ = ['run_polled_node', 'run_spinning_node', 'flush_publishers', 'LOCKSTEP_FLUSH_TIMEOUT_S']
+
+LOCKSTEP_FLUSH_TIMEOUT_S = 3.0
+"""Longest wait of a lockstep node at its stop for its subscribers' acknowledgements [s]."""
 
 _BAD_PARAMETER = (ParameterError, InvalidParameterTypeException, InvalidParameterValueException)
 
@@ -46,6 +58,28 @@ def _init(node_name: str, args) -> bool:
         print(f'{node_name}: cannot start: {exc}', file=sys.stderr)
         return False
     return True
+
+
+def flush_publishers(node, timeout_s: float) -> bool:
+    """Wait until every matched subscriber of every reliable publisher of ``node`` acknowledged
+    every sample, at most ``timeout_s`` [s] in all; False when the time ran out first."""
+    deadline = time.monotonic() + timeout_s
+    for pub in list(node.publishers):
+        if (pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE
+                or not pub.get_subscription_count()):
+            continue
+        left = deadline - time.monotonic()
+        if left <= 0.0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            return False
+    return True
+
+
+def _finish(node) -> None:
+    if node is not None and getattr(node, 'lockstep', False) and rclpy.ok():
+        if not flush_publishers(node, LOCKSTEP_FLUSH_TIMEOUT_S):
+            node.get_logger().warning(
+                f'lockstep stop: a subscriber did not acknowledge every sample within '
+                f'{LOCKSTEP_FLUSH_TIMEOUT_S:g} s (a recorder may miss the end of the run)')
 
 
 def _build(node_name: str, build_node: Callable[[], Any]):
@@ -101,6 +135,7 @@ def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        _finish(node)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         if spinner is not None:
@@ -139,6 +174,7 @@ def run_spinning_node(node_name: str, build_node: Callable[[], Any], args=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        _finish(node)
         if executor is not None:
             executor.shutdown()
         if node is not None:
