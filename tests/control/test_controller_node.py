@@ -1,8 +1,11 @@
 """controller_node in its own process, driven by fake inputs published from the test.
 
 Modes through waiting -> running -> damping -> running -> fault -> running, observed on
-``motor_torques`` and ``/diagnostics``; a refused runtime parameter change leaves the old gains
-in force; bad messages are rejected and counted by reason; a bad parameter exits with code 2.
+``motor_torques`` and ``/diagnostics`` (in real time: the modes' timeouts are wall-clock time
+there); a refused runtime parameter change leaves the old gains in force, bad messages are
+rejected and counted by reason, a belief in the controller's section drives its law (in
+lockstep, from a stand-in of the lockstep plant: every tick is computed and answered whatever
+the host does, so the torques are exact); a bad parameter exits with code 2.
 """
 import math
 import threading
@@ -14,15 +17,18 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces import (
-    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
-    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, command_qos, diagnostics_qos,
-    latched_qos, make_joint_state, pixel_to_point, sensor_qos,
+    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CLOCK, DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
+    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, REFERENCE_PX, SIM_EPOCH_NS, clock_qos, command_qos,
+    diagnostics_qos, latched_qos, lockstep_latched_qos, lockstep_qos, make_joint_state,
+    ns_to_stamp, pixel_to_point, sensor_qos,
 )
 
 from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
+from pprobot_model.schedule import ABSOLUTE, DELIVERY
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,8 +42,17 @@ L = 0.15
 
 # --- the node in its own process ----------------------------------------------------------
 
-TOLERANT = {'joint_state_timeout_s': 0.2, 'absolute_timeout_s': 0.5, 'vision_timeout_frames': 40}
-"""Timeouts for the tests that are not about modes: the feeder is a thread of a busy test process."""
+LOCKSTEP = CONFIG / 'lockstep.yaml'
+
+
+def _schedule():
+    from pprobot_model.experiment import core_config, load_experiment
+    return core_config(load_experiment(CONFIG / 'experiments' / 'paper_no_integral.yaml',
+                                       CONFIG)).schedule()
+
+
+SCHEDULE = _schedule()
+"""The rig's schedule as the controller knows it from config/rig.yaml (absolute, delivery ticks)."""
 
 
 def controller_argv(*extra_files, fast=True, **params):
@@ -106,15 +121,82 @@ class Feeder:
             self._thread.join(timeout=2.0)
 
 
+class LockstepFeeder(Feeder):
+    """A stand-in of the lockstep plant: ticks of simulated time, at most ``rate_hz`` a second.
+
+    Tick ``k`` (stamp ``SIM_EPOCH_NS + k T``) publishes ``/clock``, at a delivery tick the
+    tracker's pixel for the exposure ``delivery_ticks`` earlier, at an absolute tick the
+    absolute sample, and the incremental sample, on the lockstep QoS (reliable), once the
+    controller's subscriptions are matched.  It does not wait for the torques: the controller
+    computes each tick once it holds the tick's samples, however late.
+    """
+
+    def __init__(self, probe, rate_hz=500.0):
+        self.pub = {
+            'joint_states': probe.publisher(JointState, JOINT_STATES, lockstep_qos()),
+            'absolute': probe.publisher(JointState, JOINT_STATES_ABSOLUTE, lockstep_qos()),
+            'vision': probe.publisher(PointStamped, END_EFFECTOR_PX, lockstep_qos()),
+        }
+        self.clock = probe.publisher(Clock, CLOCK, clock_qos())
+        self.schedule = SCHEDULE
+        self.period_s = 1.0 / rate_hz
+        self.theta = THETA
+        self.k = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def stamp_ns(self, k):
+        return SIM_EPOCH_NS + k * self.schedule.period_ns
+
+    def _run(self):
+        while not all(p.get_subscription_count() for p in self.pub.values()):
+            if self._stop.wait(0.05):
+                return
+        time.sleep(0.2)                                  # let the endpoints' matching settle
+        due = time.monotonic()
+        while not self._stop.is_set():
+            k, stamp = self.k, self.stamp_ns(self.k)
+            self.clock.publish(Clock(clock=ns_to_stamp(stamp)))
+            flags = self.schedule.events(k)
+            if flags & DELIVERY:
+                exposure = self.stamp_ns(k - self.schedule.delivery_ticks)
+                self.pub['vision'].publish(self.message('vision', exposure))
+            if flags & ABSOLUTE:
+                self.pub['absolute'].publish(self.message('absolute', stamp))
+            self.pub['joint_states'].publish(self.message('joint_states', stamp))
+            self.k += 1
+            due += self.period_s
+            time.sleep(max(0.0, due - time.monotonic()))
+
+    def start(self):
+        self._thread.start()
+        return self
+
+
 @pytest.fixture
 def rig(ros_probe):
-    """The probe, a started feeder, and collectors of torques and controller diagnostics."""
+    """The probe, a real-time feeder (not started), and collectors of torques and controller
+    diagnostics."""
     probe = ros_probe()
     feeder = Feeder(probe)
     torques = probe.collect(JointState, MOTOR_TORQUES, command_qos())
     diags = probe.collect(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
     ref_pub = probe.publisher(PointStamped, REFERENCE_PX, latched_qos())
     ref_pub.publish(pixel_to_point(REF, time.time_ns(), CAMERA_FRAME))
+    yield probe, feeder, torques, diags
+    feeder.stop()
+
+
+@pytest.fixture
+def lockstep_rig(ros_probe):
+    """The probe, a lockstep feeder (not started), collectors of every torque and of the
+    controller's diagnostics; the set-point is in force from tick 0."""
+    probe = ros_probe()
+    feeder = LockstepFeeder(probe)
+    torques = probe.collect(JointState, MOTOR_TORQUES, lockstep_qos())
+    diags = probe.collect(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
+    ref_pub = probe.publisher(PointStamped, REFERENCE_PX, lockstep_latched_qos())
+    ref_pub.publish(pixel_to_point(REF, SIM_EPOCH_NS, CAMERA_FRAME))
     yield probe, feeder, torques, diags
     feeder.stop()
 
@@ -218,11 +300,11 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
 
 
 def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_returned(
-        node_procs, rig):
-    probe, feeder, torques, diags = rig
-    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml', **TOLERANT),
+        node_procs, lockstep_rig):
+    probe, feeder, torques, diags = lockstep_rig
+    proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml', LOCKSTEP),
                       name='controller')
-    feeder.start(joint_states=True, absolute=True, vision=True)
+    feeder.start()
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
     before = latest_torque(probe, torques)
     assert before == pytest.approx(expected_torque((0.22, 0.22)), rel=1e-9)
@@ -245,13 +327,13 @@ def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_r
     assert node_procs.stop(proc) == 0
 
 
-def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_procs, rig):
-    probe, feeder, torques, diags = rig
-    proc = node_procs(controller_argv(**TOLERANT), name='controller')
-    feeder.start(joint_states=True, absolute=True, vision=True)
+def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_procs, lockstep_rig):
+    probe, feeder, torques, diags = lockstep_rig
+    proc = node_procs(controller_argv(LOCKSTEP), name='controller')
+    feeder.start()
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
     js = feeder.pub['joint_states']
-    now = time.time_ns()
+    now = feeder.stamp_ns(feeder.k)
     bad = [make_joint_state(now, ACTIVE_JOINTS, position=(math.nan, 0.0, 0.0)),
            make_joint_state(now, ('theta1', 'theta2', 'thetaX'), position=THETA)]
     short = make_joint_state(now, ACTIVE_JOINTS, position=THETA)
@@ -259,14 +341,14 @@ def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_pr
     bad.append(short)
     for msg in bad:
         js.publish(msg)
-        time.sleep(0.003)
     feeder.pub['vision'].publish(pixel_to_point((math.inf, 3.0), now, CAMERA_FRAME))
     expected = {'rejected_joint_states_non_finite': '1', 'rejected_joint_states_missing_name': '1',
                 'rejected_joint_states_wrong_length': '1', 'rejected_vision_non_finite': '1'}
     ok = probe.spin_until(
         lambda: all(control_values(diags).get(k) == v for k, v in expected.items()), 3.0)
     assert ok, control_values(diags)
-    assert control_values(diags)['mode'] == 'running'
+    values = control_values(diags)
+    assert values['mode'] == 'running' and values['transitions_waiting_to_running'] == '1', values
     assert all(math.isfinite(t) for m in torques for t in m.effort)
     assert 'dropped' in node_procs.log(proc) and 'non_finite' in node_procs.log(proc)
     assert node_procs.stop(proc) == 0
@@ -334,17 +416,17 @@ BELIEF_OVERLAY = '''/**/controller:
 
 @pytest.mark.parametrize('law', ['visual_pid', 'joint_pid'])
 def test_given_a_belief_in_the_controller_section_then_its_law_uses_it_and_not_a_later_slash_star_star(
-        node_procs, rig, tmp_path, law):
+        node_procs, lockstep_rig, tmp_path, law):
     """The node declares the rig names it believes: its own section wins over /** (even a /**
     given later), and the torque is the law's with that belief (constant inputs, no integral)."""
     from pprobot_model.experiment import load_experiment
-    probe, feeder, torques, diags = rig
+    probe, feeder, torques, diags = lockstep_rig
     overlay = tmp_path / 'belief.yaml'
     # in the file's controller section: a -p override is a /** value, below controller.yaml's own
     overlay.write_text(BELIEF_OVERLAY.replace('LAW', law))
     proc = node_procs(controller_argv(CONFIG / 'experiments' / 'paper_no_integral.yaml', overlay,
-                                      **TOLERANT), name='controller')
-    feeder.start(joint_states=True, absolute=True, vision=True)
+                                      LOCKSTEP), name='controller')
+    feeder.start()
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
     # the same files offline: the belief the node must hold (L 0.16, beta 0.2, O_x 4 mm)
     setup = load_experiment(overlay, CONFIG)
