@@ -30,6 +30,9 @@ Fixtures
     module's tests (e.g. one running graph that several tests inject faults into), stopped and
     closed after the module's last test.
 
+``scriptlib.py`` beside this file (put on ``sys.path`` here) holds what the tests of the shell
+scripts share.
+
 Tests that use ``node_procs`` or ``ros_probe`` are marked ``node`` automatically
 (``pytest -m "not node"`` skips them); mark the module ``pytestmark = pytest.mark.node`` too
 so the intent is visible.
@@ -69,6 +72,7 @@ _FIXTURES_OF_NODE_TESTS = {'node_procs', 'ros_probe', 'module_node_procs', 'modu
 _DOMAIN_OFFSET = os.getpid() % 100
 _domain_counter = itertools.count()
 _VENV_BIN = str(Path(sys.executable).parent)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def next_domain_id() -> int:

@@ -19,12 +19,9 @@ import pytest
 from pprobot_model.camera import project
 from pprobot_model.rig import Rig
 
-pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
+from scriptlib import DEFAULT_SIGINT
 
-DEFAULT_SIGINT = ('env', '--default-signal=INT')
-"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
-when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
-inherits and bash cannot trap."""
+pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / 'config'

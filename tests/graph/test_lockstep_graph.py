@@ -27,12 +27,9 @@ from pprobot_interfaces.contract import END_EFFECTOR_PX, MOTOR_TORQUES, lockstep
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS
 
-pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
+from scriptlib import DEFAULT_SIGINT
 
-DEFAULT_SIGINT = ('env', '--default-signal=INT')
-"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
-when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
-inherits and bash cannot trap."""
+pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'

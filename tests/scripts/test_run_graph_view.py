@@ -11,10 +11,7 @@ import subprocess
 import uuid
 from pathlib import Path
 
-DEFAULT_SIGINT = ('env', '--default-signal=INT')
-"""Prefix of the script's command: SIGINT back to its default, so Ctrl-C reaches the script even
-when pytest itself was started as a background job with SIGINT ignored (POSIX), which a child
-inherits and bash cannot trap."""
+from scriptlib import DEFAULT_SIGINT
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
