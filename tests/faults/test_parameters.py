@@ -4,7 +4,9 @@
   the parameter (``<node>: <parameter>: <reason>``).  The bad files of one node start at once.
 - A bad runtime change through ``/pprobot/<node>/set_parameters`` on the running rig: refused,
   the reason names the parameter, ``get_parameters`` still returns the old value, and the rig
-  keeps running.
+  keeps running.  The rig runs in lockstep (the parameter path is the same in both modes): its
+  controller stays ``running`` whatever the host does, where in real time a starved process
+  may damp or fault for a while, as designed.
 """
 from __future__ import annotations
 
@@ -117,9 +119,9 @@ class ParameterClient:
 
 @pytest.fixture(scope='module')
 def running(module_node_procs, module_ros_env, module_ros_probe, tmp_path_factory):
-    """The rig of the module, running, its monitor and a parameter client."""
+    """The rig of the module, running in lockstep, its monitor and a parameter client."""
     graph = Graph(module_node_procs, module_ros_env, tmp_path_factory.mktemp('params'),
-                  'constant')
+                  'constant', lockstep=True)
     monitor = Monitor(module_ros_probe('params_monitor'), ())
     graph.start()
     assert graph.wait_running(monitor, 30.0), graph.logs()
