@@ -236,6 +236,17 @@ def latest_torque(probe, torques, after=0):
     return tuple(torques[-1].effort)
 
 
+def settled_torque(probe, torques, expected):
+    """In lockstep: wait until the newest torque is ``expected`` (ticks computed earlier may
+    still be on their way) and check that the next 20 are it too; returns it."""
+    assert probe.spin_until(lambda: torques and tuple(torques[-1].effort) == expected, 5.0), \
+        (torques[-1].effort if torques else None, expected)
+    n = len(torques)
+    latest_torque(probe, torques, n)
+    assert all(tuple(m.effort) == expected for m in torques[n:]), [m.effort for m in torques[n:]]
+    return tuple(torques[-1].effort)
+
+
 def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_running(
         node_procs, rig):
     probe, feeder, torques, diags = rig
@@ -296,7 +307,7 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
     assert ok and count(*out_of_fault) > recovered, values
     assert values['transitions_waiting_to_running'] == '1'
     assert all(math.isfinite(t) for m in torques for t in m.effort)
-    assert node_procs.stop(proc) == 0
+    assert node_procs.stop(proc) == 0, node_procs.log(proc)
 
 
 def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_returned(
@@ -306,25 +317,24 @@ def test_given_a_refused_gain_change_then_the_old_gains_stay_and_the_reason_is_r
                       name='controller')
     feeder.start()
     assert wait_mode(probe, diags, 'running', 8.0)[0], node_procs.log(proc)
-    before = latest_torque(probe, torques)
-    assert before == pytest.approx(expected_torque((0.22, 0.22)), rel=1e-9)
+    before = settled_torque(probe, torques, pytest.approx(expected_torque((0.22, 0.22)), rel=1e-9))
 
+    n0 = len(torques)
     for bad, why in (([-0.1, 0.22], 'gains.kp'), ([0.22], 'expected 2 values'),
                      ([math.nan, 0.22], 'finite')):
         (result,) = set_params(probe, gains__kp=bad)
         assert not result.successful and 'gains.kp' in result.reason and why in result.reason, \
             result.reason
-    n = len(torques)
-    assert latest_torque(probe, torques, n) == before
+    latest_torque(probe, torques, len(torques))
+    assert all(tuple(m.effort) == before for m in torques[n0:])      # every tick: the old gains
     values = control_values(diags)
     assert wait_mode(probe, diags, 'running')[1]['refused_parameter_changes'] == '3'
     assert values['kp'] == '[0.22, 0.22]'
 
     (result,) = set_params(probe, gains__kp=[0.44, 0.44])
     assert result.successful, result.reason
-    n = len(torques)
-    assert latest_torque(probe, torques, n) == pytest.approx(expected_torque((0.44, 0.44)), rel=1e-9)
-    assert node_procs.stop(proc) == 0
+    settled_torque(probe, torques, pytest.approx(expected_torque((0.44, 0.44)), rel=1e-9))
+    assert node_procs.stop(proc) == 0, node_procs.log(proc)
 
 
 def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_procs, lockstep_rig):
@@ -351,7 +361,7 @@ def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_pr
     assert values['mode'] == 'running' and values['transitions_waiting_to_running'] == '1', values
     assert all(math.isfinite(t) for m in torques for t in m.effort)
     assert 'dropped' in node_procs.log(proc) and 'non_finite' in node_procs.log(proc)
-    assert node_procs.stop(proc) == 0
+    assert node_procs.stop(proc) == 0, node_procs.log(proc)
 
 
 def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_numbers(
@@ -363,7 +373,7 @@ def test_given_the_defaults_then_the_proposition_2_verdict_is_logged_with_its_nu
     log = node_procs.log(proc)
     assert 'eq. 47 lambda_min(K_D) = 0.004' in log and 'FAILS' in log
     assert 'eq. 48 lambda_min(K_P) = 0.22' in log and ': holds' in log
-    assert node_procs.stop(proc) == 0
+    assert node_procs.stop(proc) == 0, node_procs.log(proc)
 
 
 @pytest.mark.parametrize('content, name', [
@@ -441,5 +451,5 @@ def test_given_a_belief_in_the_controller_section_then_its_law_uses_it_and_not_a
         from pprobot_model.joint_law import JointPID
         expected = JointPID(setup.controller).step(belief.joint_setpoint(REF), THETA, (0.0,) * 3, 5e-4)
         assert 0.1 < max(abs(x) for x in expected) < 2.5      # not at the clip
-    assert latest_torque(probe, torques) == pytest.approx(expected, rel=1e-9)
-    assert node_procs.stop(proc) == 0
+    settled_torque(probe, torques, pytest.approx(expected, rel=1e-9))
+    assert node_procs.stop(proc) == 0, node_procs.log(proc)

@@ -43,7 +43,7 @@ from .parameters import check_node_arguments
 
 __all__ = ['run_polled_node', 'run_spinning_node', 'flush_publishers', 'LOCKSTEP_FLUSH_TIMEOUT_S']
 
-LOCKSTEP_FLUSH_TIMEOUT_S = 3.0
+LOCKSTEP_FLUSH_TIMEOUT_S = 2.0
 """Longest wait of a lockstep node at its stop for its subscribers' acknowledgements [s]."""
 
 _BAD_PARAMETER = (ParameterError, InvalidParameterTypeException, InvalidParameterValueException)
