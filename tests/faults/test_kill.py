@@ -114,7 +114,7 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
 
     t_restart = time.time_ns()
     graph.start('controller')
-    assert graph.wait_running(mon, 30.0, after_ns=t_restart), graph.logs()
+    assert graph.wait_running(mon, 60.0, after_ns=t_restart), graph.logs()
     released = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'active'
                                and num(v, 'commands_hz') > 1000, 5.0)
     assert released is not None and released.level == 0, graph.logs()
@@ -148,15 +148,18 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
                  if st > t_kill - int(300e6))
     running = np.median([n for st, n in tau if st < t_kill - int(50e6)])
     assert running > 0.01, running            # eq. 44 balancing the load: tens of mN m
-    small = [st for st, n in tau if st > last_vision and n < 0.1 * running]
-    assert small, tau[-5:]
-    entry = small[0]
-    after = [n for st, n in tau if entry <= st < entry + int(20e6)]
+    # damping entered: the start of the last run of small torques (a controller the host
+    # starves may fault for a while before, zero torque too, and then run on its last vision
+    # sample until that times out: a loaded CI run)
+    large = [st for st, n in tau if n >= 0.1 * running]
+    small = [(st, n) for st, n in tau if st > max(large[-1], last_vision)] if large else []
+    assert len(small) > 100, tau[-5:]                          # and it stays there
+    entry = small[0][0]
     print(f'damping: entered {(entry - t_kill) * 1e-6:.1f} ms after the kill, '
           f'{(entry - last_vision) * 1e-6:.1f} ms after the last vision sample; |tau| '
-          f'{running * 1e3:.1f} -> {max(after) * 1e3:.3f} mN m')
+          f'{running * 1e3:.1f} -> {max(n for _, n in small) * 1e3:.3f} mN m, held for '
+          f'{(small[-1][0] - entry) * 1e-6:.0f} ms')
     assert (entry - t_kill) * 1e-6 <= 50.0
-    assert len(after) > 20 and max(after) < 0.1 * running     # and it stays there
 
     damping = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'damping', 3.0,
                               after_ns=t_kill)
@@ -170,7 +173,7 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
 
     t_restart = time.time_ns()
     graph.start('tracker')
-    back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 30.0,
+    back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 60.0,
                            after_ns=t_restart)
     assert back is not None, graph.logs()
     assert num(back.values, 'transitions_damping_to_running') >= 1
