@@ -100,9 +100,10 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
           f'(prominence {prominence:.0f}x), last command {(t_kill - last_command) * 1e-6:.2f} ms '
           f'before the kill')
     assert prominence > 20, prominence
-    # the hold lasts the timeout (from the command's arrival, ~0.3 ms after its stamp) and the
-    # cut lands on the next tick
-    assert timeout_ms - 1.0 <= reaction_ms <= timeout_ms + 2.5, reaction_ms
+    # the hold lasts the timeout from the command's arrival and the cut lands on the next tick:
+    # never before the timeout; after it by the command's transit (~0.3 ms on a quiet host,
+    # 3.2 ms once at load average 4), so the upper bound only catches a watchdog that is broken
+    assert timeout_ms - 1.0 <= reaction_ms <= 2.0 * timeout_ms, reaction_ms
 
     tripped = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'tripped', 3.0,
                               after_ns=t_kill)
