@@ -369,6 +369,15 @@ class Graph:
         """The tail of every node's stderr (for assertion messages)."""
         return '\n'.join(f'--- {n} (exit {p.poll()}):\n{self.log(n)}' for n, p in self.procs.items())
 
+    def not_running(self, monitor: Monitor, after_ns: int = 0) -> str:
+        """Why :meth:`wait_running` failed, for its assertion: the newest controller status
+        received after ``after_ns`` (mode, ages, transitions), the torques counted, the logs."""
+        values = monitor.status('controller', 'control', after_ns) or {}
+        shown = {k: v for k, v in values.items()
+                 if k == 'mode' or k.endswith('_age_ms') or (k.startswith('transitions_') and v != '0')}
+        torques = monitor.count('torques', after_ns) if 'torques' in monitor.data else None
+        return f'controller status: {shown or None}; torques received: {torques}\n{self.logs()}'
+
     def wait_running(self, monitor: Monitor, timeout_s: float = 30.0,
                      after_ns: int = 0) -> bool:
         """Until a controller status received after ``after_ns`` says ``running`` and (when the

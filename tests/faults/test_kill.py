@@ -85,7 +85,7 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     graph = rig('constant')
     mon = monitor()
     graph.start()
-    assert graph.wait_running(mon, 30.0), graph.logs()
+    assert graph.wait_running(mon, 30.0), graph.not_running(mon)
     mon.run(3.0)
     before = mon.status('plant', 'torque')
     assert before['watchdog'] == 'active', before
@@ -115,7 +115,7 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
 
     t_restart = time.time_ns()
     graph.start('controller')
-    assert graph.wait_running(mon, 60.0, after_ns=t_restart), graph.logs()
+    assert graph.wait_running(mon, 60.0, after_ns=t_restart), graph.not_running(mon, t_restart)
     released = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'active'
                                and num(v, 'commands_hz') > 1000, 5.0)
     assert released is not None and released.level == 0, graph.logs()
@@ -133,7 +133,7 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
     graph = rig('constant')
     mon = monitor()
     graph.start()
-    assert graph.wait_running(mon, 30.0), graph.logs()
+    assert graph.wait_running(mon, 30.0), graph.not_running(mon)
     mon.run(3.0)
     control = mon.status('controller', 'control')
     # entering damping is counted from every mode it may come from: a controller the host
@@ -176,7 +176,7 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
     graph.start('tracker')
     back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 60.0,
                            after_ns=t_restart)
-    assert back is not None, graph.logs()
+    assert back is not None, graph.not_running(mon, t_restart)
     assert num(back.values, 'transitions_damping_to_running') >= 1
     ok, took_s, error = _converges(mon, t_restart, 20.0)
     print(f'tracker restarted: running after {(back.rx_ns - t_restart) * 1e-9:.1f} s, error '
@@ -198,7 +198,7 @@ def test_given_the_recorder_of_the_running_rig_killed_then_the_bag_reads_up_to_a
                      or recorder.poll() is not None, 20.0), node_procs.log(recorder)
     graph = rig('constant')
     graph.start()
-    assert graph.wait_running(mon, 30.0), graph.logs()
+    assert graph.wait_running(mon, 30.0), graph.not_running(mon)
     # discovery between the recorder and each node can lag under load: count from the moment
     # the recorder receives every stream
     fast = [spec.full_name for spec in TOPICS.values() if (spec.rate_hz or 0.0) >= 100.0]
