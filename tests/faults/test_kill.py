@@ -6,7 +6,8 @@
 - the tracker: the controller's vision goes stale and it enters damping within 50 ms; a new
   tracker brings it back to running and the error converges again;
 - the recorder (``pprobot record``) of the running rig: the bag reads back up to at most 1 s
-  before the kill, ``pprobot report`` accepts it, and the rig did not notice.
+  before the kill (plus the longest the recorder was starved of CPU: its largest hole), ``pprobot
+  report`` accepts it, and the rig did not notice.
 
 The times are measured on the wire, not taken from the nodes' word: the plant's torque cut is
 found in its ground truth (the end effector's acceleration jumps when the held command drops to
