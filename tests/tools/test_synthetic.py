@@ -49,10 +49,16 @@ def test_given_a_run_then_every_sample_carries_its_scheduled_stamp_and_the_templ
     templates = template_messages()
     for name, every_ns in (('end_effector_px', 5_000_000), ('joint_states_absolute', 15_000_000)):
         msgs = [deserialize_message(data, TOPICS[name].msg_type) for _, data in got[name]]
-        assert len(msgs) >= 0.8 * summary['sent'][TOPICS[name].full_name], name
+        # how many arrive is the probe's discovery, not the publisher's schedule: best-effort
+        # samples sent before the probe's reader matched the writer are gone (28 of 60 once, on a
+        # quiet machine), so only the samples that came are judged, from the first one on
+        sent = summary['sent'][TOPICS[name].full_name]
+        assert len(msgs) >= 5, (name, len(msgs), sent)
         offsets = [stamp_to_ns(m.header.stamp) - summary['start_ns'] for m in msgs]
         assert all(o % every_ns == 0 and 0 <= o < 300_000_000 for o in offsets), offsets[:5]
         assert offsets == sorted(set(offsets))
+        # from the first sample received on, every scheduled one came, up to the last tick
+        assert offsets == list(range(offsets[0], sent * every_ns, every_ns)), (name, offsets)
         ref = templates[name]
         for m in msgs:
             m.header.stamp = ref.header.stamp
