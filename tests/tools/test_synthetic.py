@@ -1,5 +1,6 @@
 """pprobot_tools.synthetic: one plausible message per contract topic, the contract's rates, and a
 live run whose samples carry their scheduled stamps (the stamp bytes rewritten in place)."""
+import copy
 import json
 import sys
 
@@ -35,8 +36,11 @@ def test_given_the_schedule_then_each_period_is_the_contracts_rate():
 @pytest.mark.node
 def test_given_a_run_then_every_sample_carries_its_scheduled_stamp_and_the_template(node_procs, ros_probe):
     probe = ros_probe()
-    got = {n: probe.collect(TOPICS[n].msg_type, TOPICS[n].full_name, TOPICS[n].qos, raw=True)
-           for n in ('end_effector_px', 'joint_states_absolute')}
+    got = {}
+    for n in ('end_effector_px', 'joint_states_absolute'):
+        qos = copy.copy(TOPICS[n].qos)
+        qos.depth = 1000             # the contract's best-effort, a history the whole run fits in
+        got[n] = probe.collect(TOPICS[n].msg_type, TOPICS[n].full_name, qos, raw=True)
     proc = node_procs([sys.executable, '-m', 'pprobot_tools.synthetic', '--duration', '0.3', '--wait', '10',
                        '--topics', 'end_effector_px', '/pprobot/joint_states_absolute'], name='synthetic')
     assert probe.spin_until(lambda: proc.poll() is not None, timeout_s=60.0)
@@ -49,16 +53,17 @@ def test_given_a_run_then_every_sample_carries_its_scheduled_stamp_and_the_templ
     templates = template_messages()
     for name, every_ns in (('end_effector_px', 5_000_000), ('joint_states_absolute', 15_000_000)):
         msgs = [deserialize_message(data, TOPICS[name].msg_type) for _, data in got[name]]
-        # how many arrive is the probe's discovery, not the publisher's schedule: best-effort
-        # samples sent before the probe's reader matched the writer are gone (28 of 60 once, on a
-        # quiet machine), so only the samples that came are judged, from the first one on
+        # how many arrive is the transport's, not the publisher's schedule: best-effort samples
+        # sent before the probe's reader matched the writer are gone (28 of 60 once, on a quiet
+        # machine), and so, once, were 6 of 20 right after the first (a loaded CI run), so the
+        # samples that came are judged: each on its tick, in order, the last tick's among them
         sent = summary['sent'][TOPICS[name].full_name]
-        assert len(msgs) >= 5, (name, len(msgs), sent)
         offsets = [stamp_to_ns(m.header.stamp) - summary['start_ns'] for m in msgs]
+        print(name, f'{len(msgs)} of {sent} received, offsets [ms]', [o / 1e6 for o in offsets])
+        assert len(msgs) >= 5, (name, len(msgs), sent)
         assert all(o % every_ns == 0 and 0 <= o < 300_000_000 for o in offsets), offsets[:5]
         assert offsets == sorted(set(offsets))
-        # from the first sample received on, every scheduled one came, up to the last tick
-        assert offsets == list(range(offsets[0], sent * every_ns, every_ns)), (name, offsets)
+        assert offsets[-1] == (sent - 1) * every_ns, (name, offsets)
         ref = templates[name]
         for m in msgs:
             m.header.stamp = ref.header.stamp
