@@ -353,6 +353,28 @@ class HostileRig:
             time.sleep(0.0005)
         return sent, t0, time.time_ns()
 
+    def drain(self, prepared: 'Prepared', after_ns: int, timeout_s: float = 60.0) -> float | None:
+        """Wait until the fed node has taken every hostile message still queued for it: two
+        consecutive statuses of its part, received after ``after_ns`` [ns, wall clock], hold the
+        same count.  Returns the wall time waited from ``after_ns`` [s], None after
+        ``timeout_s`` (or when the kind has no count).
+
+        A burst beyond the reader's history leaves the node thousands of messages to reject
+        after the injection ends (20 000 NaN joint_states: the controller took 6.5 s on a
+        loaded host, and the plant, waiting for a torque, timed out during the next kind).  Each
+        kind starts from a rig that keeps up.
+        """
+        if prepared.counter is None:
+            return None
+        mon, name = self.monitor, prepared.counter
+
+        def done():
+            found = mon.statuses(prepared.node, prepared.part, after_ns)
+            return len(found) >= 2 and num(found[-1].values, name, 0.0) == num(found[-2].values, name, 0.0)
+        if not mon.until(done, timeout_s):
+            return None
+        return (mon.statuses(prepared.node, prepared.part, after_ns)[-1].rx_ns - after_ns) * 1e-9
+
     def start(self) -> None:
         """Start the graph and wait until it runs, every hostile publisher is matched and (in
         lockstep) ``/clock`` is received."""

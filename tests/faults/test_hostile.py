@@ -15,7 +15,11 @@ stamped with the graph's simulated time, then checks from ``/diagnostics``:
   never tripped; the tracker kept answering.  A burst larger than the reader's keep-last
   history can evict the rig's own sample with the hostile ones (2000 images at 2 kHz against
   the tracker's 100: once the plant waited for a pixel until its 5 s timeout): for those kinds
-  only the going on and the mode are asserted, the counters moved are printed.
+  only the going on and the mode are asserted, the counters moved are printed, and the test
+  waits until the node has worked through its backlog (its count steady over two statuses:
+  20 000 NaN joint_states once kept the controller busy for more than 5 s on a loaded host, and the plant timed
+  out waiting for a torque during the next kind), so that every kind starts from a rig that
+  keeps up.
 
 In lockstep these are exact, whatever the host does: no figure here depends on timing
 (test_hostile_real_time.py covers the real-time input paths; rates under load are
@@ -82,7 +86,8 @@ def _snapshot(mon: Monitor, after_ns: int | None = None) -> dict:
 def test_given_a_hostile_publisher_then_every_message_is_counted_and_the_loop_does_not_notice(
         hostile, name):
     mon, graph = hostile.monitor, hostile.graph
-    kind, node, part, counted, counted0, restarted = hostile.prepare(name)
+    prepared = hostile.prepare(name)
+    kind, node, part, counted, counted0, restarted = prepared
     before = _snapshot(mon)
 
     sent, t0, t1 = hostile.inject(kind)
@@ -94,6 +99,8 @@ def test_given_a_hostile_publisher_then_every_message_is_counted_and_the_loop_do
     assert all(graph.alive().values()), graph.logs()
     assert all(v is not None for v in after.values()), (after, graph.logs())
     fed = mon.status(node, part)
+    # a burst beyond the history: the node may still be rejecting it; the next kind starts drained
+    drain_s = None if _all_arrive(kind) else hostile.drain(prepared, t1)
 
     figures = {
         'sent': sent,
@@ -107,6 +114,7 @@ def test_given_a_hostile_publisher_then_every_message_is_counted_and_the_loop_do
         'mode': after['controller', 'control'].get('mode'),
         'simulated_s': num(after['plant', 'loop'], 'sim_time_s') - num(before['plant', 'loop'], 'sim_time_s'),
         'wall_s': (t1 - t0) * 1e-9,
+        'drain_s': drain_s,
     }
     print(f'{name}: {figures}')
     if counted:
@@ -118,3 +126,5 @@ def test_given_a_hostile_publisher_then_every_message_is_counted_and_the_loop_do
         assert figures['moved'] == {}, f'{figures}\n{graph.logs()}'
     assert all(d > 0 for d in figures['advanced'].values()), f'{figures}\n{after}'
     assert figures['mode'] == 'running', f'{figures}\n{graph.logs()}'
+    if counted and not _all_arrive(kind):
+        assert drain_s is not None, f'{figures}: the node still rejecting 60 s after the burst\n{graph.logs()}'
