@@ -23,11 +23,11 @@ import math
 import time
 
 from geometry_msgs.msg import PointStamped
-from rclpy.duration import Duration
 
 from pprobot_interfaces.cdr import header_stamp_ns
 from pprobot_interfaces.contract import CAMERA_IMAGE, END_EFFECTOR_PX, JOINT_STATES, MOTOR_TORQUES, \
     SIM_EPOCH_NS
+from pprobot_interfaces.node_main import flush_publishers
 from pprobot_model.schedule import DELIVERY, DIAGNOSTICS
 
 __all__ = ['LockstepGate', 'OK', 'TIMEOUT', 'LATE', 'STOP']
@@ -205,8 +205,10 @@ class LockstepGate:
             node.waiter.wait(min(resend_at, give_up) - now)
 
     def drain(self) -> None:
-        """End of a run: wait for the tracker's answers to the frames already published and for
-        every subscriber to acknowledge every sample (each wait bounded by ``lockstep_timeout_s``)."""
+        """End of a run: wait for the tracker's answers to the frames already published, then for
+        every subscriber of the node's reliable publishers to acknowledge every sample
+        (:func:`~pprobot_interfaces.node_main.flush_publishers`; each wait bounded by
+        ``lockstep_timeout_s``)."""
         node = self.node
         schedule, k = node.clock.schedule, node.clock.k
         T_ns = schedule.period_ns
@@ -220,6 +222,7 @@ class LockstepGate:
         if wanted - self.answered:
             node.get_logger().warning(f'lockstep: {len(wanted - self.answered)} frame(s) of the '
                                       'end of the run not answered by the tracker')
-        timeout = Duration(seconds=node.config.lockstep_timeout_s)
-        for pub in node.sample_publishers():
-            pub.wait_for_all_acked(timeout)
+        if not flush_publishers(node, node.config.lockstep_timeout_s):
+            node.get_logger().warning(
+                f'lockstep: a subscriber did not acknowledge every sample within '
+                f'{node.config.lockstep_timeout_s:g} s of the end of the run')

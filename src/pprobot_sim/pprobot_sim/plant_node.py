@@ -202,11 +202,6 @@ class PlantNode(PolledNode):
             clock.recycle(frame)
         return out
 
-    def sample_publishers(self) -> list:
-        """The publishers of the rig's samples (and ``/clock``), for the end-of-run drain."""
-        return [p for p in (self.pub_joints, self._pub_absolute, self.pub_image, self._pub_truth,
-                            self._pub_clock) if p is not None]
-
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
         """Run the master clock until :meth:`stop`, the context's shutdown or ``stop_after_s``."""
