@@ -31,7 +31,7 @@ READER_SETTLE_S = 0.5
 """Then: time for the matches to complete on the subscribers' side too [s] (a reader that learns
 of the writer after its first samples misses them, best-effort or volatile)."""
 FLUSH_TIMEOUT_S = 5.0
-"""At the end of a play: the longest wait for the subscribers' acknowledgements [s]."""
+"""At the end of a play: the longest wait for the subscribers' acknowledgements, all publishers [s]."""
 
 
 @dataclass
@@ -178,11 +178,12 @@ class Player:
 
     def _flush(self) -> None:
         """Before the node goes: let every reliable subscriber acknowledge the last messages
-        (the middleware sends asynchronously; a writer destroyed at once can lose them)."""
-        from rclpy.duration import Duration
-        for pub in self.publishers.values():
-            if pub.get_subscription_count():
-                pub.wait_for_all_acked(Duration(seconds=FLUSH_TIMEOUT_S))
+        (the middleware sends asynchronously; a writer destroyed at once can lose them), at most
+        ``FLUSH_TIMEOUT_S`` in all, with a warning when that runs out."""
+        from pprobot_interfaces.node_main import flush_publishers
+        if not flush_publishers(self.node, FLUSH_TIMEOUT_S):
+            print(f'play: a subscriber did not acknowledge every message within '
+                  f'{FLUSH_TIMEOUT_S:g} s (it may miss the end of the bag)', file=sys.stderr)
 
     def _sleep_until(self, deadline_ns: int) -> None:
         """Wait for monotonic ``deadline_ns`` [ns], or until :meth:`stop`."""
