@@ -3,11 +3,13 @@ SCHED_FIFO with its refusal, and the deadline wait."""
 
 import os
 import sys
+import threading
 
 import pytest
 
-from pprobot_interfaces.realtime import (apply_realtime_priority, set_realtime_priority, set_timer_slack_ns,
-                                         sleep_until)
+from pprobot_interfaces.realtime import (apply_realtime_priority, middleware_thread_ids, set_realtime_priority,
+                                         set_timer_slack_ns, sleep_until)
+from pprobot_interfaces.realtime.scheduling import MIDDLEWARE_PRIORITY_BELOW
 
 from wirelib import FakeClock, in_thread
 
@@ -79,6 +81,56 @@ def test_a_refused_realtime_priority_is_a_warning_and_the_loop_keeps_its_schedul
     assert in_thread(lambda: (apply_realtime_priority(logger, 0), os.sched_getscheduler(0))) \
         == (None, os.SCHED_OTHER)
     assert logger.warnings == []
+
+
+class NamedThread:
+    """A thread that names itself ``name`` (prctl PR_SET_NAME, as Fast DDS names its own) and
+    waits until closed; ``tid`` is its Linux thread id."""
+
+    def __init__(self, name: str):
+        self.name, self.tid = name.encode(), None
+        self._ready, self._done = threading.Event(), threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        assert self._ready.wait(5.0)
+
+    def _run(self):
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(15, ctypes.c_char_p(self.name), 0, 0, 0)  # PR_SET_NAME
+        self.tid = threading.get_native_id()
+        self._ready.set()
+        self._done.wait(30.0)
+
+    def scheduling(self):
+        return os.sched_getscheduler(self.tid), os.sched_getparam(self.tid).sched_priority
+
+    def close(self):
+        self._done.set()
+        self._thread.join(5.0)
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc/self/task is Linux-only')
+def test_given_a_realtime_loop_then_the_middleware_threads_run_just_below_it(sched_fifo_refusal):
+    dds, other = NamedThread('dds.test.1'), NamedThread('pytest.other')
+    try:
+        ids = middleware_thread_ids()
+        assert dds.tid in ids and other.tid not in ids
+        logger = FakeLogger()
+        if sched_fifo_refusal:          # the loop's priority refused: nothing else changes
+            assert in_thread(lambda: apply_realtime_priority(logger, 20))
+            assert dds.scheduling() == (os.SCHED_OTHER, 0)
+            return
+        policy = in_thread(lambda: (apply_realtime_priority(logger, 20), os.sched_getscheduler(0)))
+        assert policy == (None, os.SCHED_FIFO) and logger.warnings == []
+        assert dds.scheduling() == (os.SCHED_FIFO, 20 - MIDDLEWARE_PRIORITY_BELOW)
+        assert other.scheduling() == (os.SCHED_OTHER, 0)
+        assert in_thread(lambda: apply_realtime_priority(logger, 3)) is None
+        assert dds.scheduling() == (os.SCHED_FIFO, 1)       # never below 1 while the loop is real time
+        assert in_thread(lambda: apply_realtime_priority(logger, 0)) is None
+        assert dds.scheduling() == (os.SCHED_OTHER, 0) and logger.warnings == []
+    finally:
+        dds.close()
+        other.close()
 
 
 # --- sleep_until ---------------------------------------------------------------------------------

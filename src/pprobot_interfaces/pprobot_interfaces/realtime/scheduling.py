@@ -3,7 +3,8 @@
 Every loop of the project that keeps a deadline (the plant's and the controller's pacers, the
 recorder, the player, the benches) waits with :func:`sleep_until`; the nodes' loop threads set
 their timer slack with :func:`set_timer_slack_ns` and ask for SCHED_FIFO with
-:func:`set_realtime_priority` (:func:`apply_realtime_priority` logs a refusal).
+:func:`set_realtime_priority`; :func:`apply_realtime_priority` does it for a node's loop thread
+and its middleware threads, and logs a refusal.
 """
 from __future__ import annotations
 
@@ -13,9 +14,16 @@ import os
 import time
 from typing import Callable
 
-__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'apply_realtime_priority', 'sleep_until']
+__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids', 'apply_realtime_priority',
+           'sleep_until', 'MIDDLEWARE_THREAD_PREFIX', 'MIDDLEWARE_PRIORITY_BELOW']
 
 _PR_SET_TIMERSLACK = 29
+
+MIDDLEWARE_THREAD_PREFIX = 'dds.'
+"""How Fast DDS (2.13 on) names its threads: reception ``dds.shm.<port>`` / ``dds.udp.<port>``,
+timed events ``dds.ev.<n>``, asynchronous writers ``dds.asyn.<n>.<m>``, ``dds.shm.wdog``."""
+MIDDLEWARE_PRIORITY_BELOW = 5
+"""A real-time node's middleware threads run at SCHED_FIFO this much below its loop [-]."""
 
 
 def set_timer_slack_ns(slack_ns: int) -> bool:
@@ -35,21 +43,39 @@ def set_timer_slack_ns(slack_ns: int) -> bool:
         return False
 
 
-def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` for the calling thread (0: back to normal scheduling).
+def set_realtime_priority(priority: int, thread_id: int = 0) -> str | None:
+    """SCHED_FIFO at ``priority`` for the thread ``thread_id`` (0: the calling thread; a Linux
+    thread id, e.g. from :func:`middleware_thread_ids`), 0: back to normal scheduling.
 
-    Returns None on success, else why not (e.g. no CAP_SYS_NICE).  Only the calling thread
-    changes, and the threads it starts later inherit it: call it from the loop thread once the
-    others (the parameter services) exist, so they keep normal scheduling.
+    Returns None on success, else why not (e.g. no CAP_SYS_NICE).  Only that thread changes, and
+    the threads it starts later inherit it: call it from the loop thread once the others (the
+    parameter services) exist, so they keep normal scheduling.
     """
     try:
         if priority > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
         else:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(thread_id, os.SCHED_OTHER, os.sched_param(0))
     except (OSError, AttributeError) as exc:
         return str(exc)
     return None
+
+
+def middleware_thread_ids(prefix: str = MIDDLEWARE_THREAD_PREFIX) -> list[int]:
+    """Linux thread ids of this process whose name starts with ``prefix`` (empty off Linux)."""
+    ids = []
+    try:
+        tasks = os.listdir('/proc/self/task')
+    except OSError:
+        return ids
+    for tid in tasks:
+        try:
+            with open(f'/proc/self/task/{tid}/comm') as f:
+                if f.read().startswith(prefix):
+                    ids.append(int(tid))
+        except OSError:                         # the thread ended meanwhile
+            continue
+    return ids
 
 
 def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
@@ -76,8 +102,16 @@ def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
 
 
 def apply_realtime_priority(logger, priority: int) -> str | None:
-    """:func:`set_realtime_priority`, a refusal logged as a warning.
+    """:func:`set_realtime_priority` for the calling (loop) thread, then for the process's
+    middleware threads at ``priority - MIDDLEWARE_PRIORITY_BELOW`` (at least 1; normal
+    scheduling with the loop's); a refusal logged as a warning.
 
+    The loop's samples come in and go out through those threads (reception, acknowledgements,
+    heartbeats).  At normal scheduling, next to the recorder and the tracker on two cores, the
+    controller's worst tick of a 20 s run took 2-6 ms and it overran five times as often
+    (median 152 against 28 per 10^5 ticks; bench/README.md, "Middleware threads").  Call this
+    once the node's publishers and subscriptions exist (their threads start with its
+    participant).
     ``logger`` is a node's ``get_logger()``.  Returns None on success, else the reason of the
     refusal (the loop then keeps its scheduling).
     """
@@ -85,4 +119,14 @@ def apply_realtime_priority(logger, priority: int) -> str | None:
     if error is not None:
         logger.warning(f'realtime_priority {priority} refused ({error}): '
                        'the loop keeps its scheduling')
-    return error
+        return error
+    below = max(1, priority - MIDDLEWARE_PRIORITY_BELOW) if priority > 0 else 0
+    refused = {}
+    for tid in middleware_thread_ids():
+        why = set_realtime_priority(below, tid)
+        if why is not None:
+            refused[tid] = why
+    if refused:
+        logger.warning(f'SCHED_FIFO {below} refused for middleware threads {sorted(refused)} '
+                       f'({next(iter(refused.values()))}): they keep their scheduling')
+    return None
