@@ -46,3 +46,8 @@
     # [-] SCHED_FIFO priority of the 2 kHz loop (as the plant's; refused with a warning without
     # CAP_SYS_NICE): measured 1998.7 Hz with it against 1938 Hz without, the graph on 2 cores
     realtime_priority: 50
+    # [-] SCHED_FIFO priority of this node's Fast DDS threads (dds.*) while the loop runs at
+    # realtime_priority, 0 = normal scheduling.  At 45 the controller overran 5x less often, but
+    # the recorder (normal scheduling) dropped samples more often (bench/README.md, "Middleware
+    # threads"): for timing studies, off by default
+    middleware_priority: 0

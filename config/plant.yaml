@@ -28,6 +28,11 @@
     # loop on time when the rest of the graph loads both cores: on the project's machine under a
     # load average of ~3, node tick period p99 ~550 us with it against 2-4 ms without
     realtime_priority: 50
+    # [-] SCHED_FIFO priority of this node's Fast DDS threads (dds.*) while the loop runs at
+    # realtime_priority, 0 = normal scheduling.  At 45 the controller overran 5x less often, but
+    # the recorder (normal scheduling) dropped samples more often (bench/README.md, "Middleware
+    # threads"): for timing studies, off by default
+    middleware_priority: 0
     # [-] hold the end effector at rest until the first valid motor_torques, like a rig powered on
     # with its brakes engaged (the load torque would otherwise push it to a mechanical stop before
     # the controller starts); a later watchdog trip only zeroes the torque

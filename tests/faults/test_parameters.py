@@ -69,6 +69,7 @@ RUNTIME_REFUSED = [
     ('plant', 'camera_latency_s', 'soon'),
     ('plant', 'geometry.link_length_m', 0.16),
     ('plant', 'realtime_priority', 150),
+    ('controller', 'middleware_priority', 100),
     ('tracker', 'threshold_fraction', 1.5),
     ('tracker', 'executor', 'single_threaded'),
     ('tracker', 'min_area_px', 'four'),

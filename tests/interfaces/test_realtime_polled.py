@@ -124,7 +124,7 @@ def test_given_stop_then_the_loop_is_no_longer_running_and_a_waiter_is_woken(loo
 def test_given_lockstep_then_the_loop_keeps_normal_scheduling(loop, monkeypatch):
     import pprobot_interfaces.realtime.polled as polled
     calls = []
-    monkeypatch.setattr(polled, 'apply_realtime_priority', lambda logger, p: calls.append(p))
+    monkeypatch.setattr(polled, 'apply_realtime_priority', lambda logger, p, m: calls.append((p, m)))
     monkeypatch.setattr(polled, 'set_timer_slack_ns', lambda ns: calls.append(('slack', ns)))
     loop.lockstep = True
     loop.prepare_loop(1, 50)
@@ -132,4 +132,5 @@ def test_given_lockstep_then_the_loop_keeps_normal_scheduling(loop, monkeypatch)
     assert calls == []
     loop.lockstep = False
     loop.prepare_loop(1, 50)
-    assert calls == [('slack', 1), 50]
+    loop.apply_realtime(50, 40)
+    assert calls == [('slack', 1), (50, 0), (50, 40)]

@@ -9,7 +9,6 @@ import pytest
 
 from pprobot_interfaces.realtime import (apply_realtime_priority, middleware_thread_ids, set_realtime_priority,
                                          set_timer_slack_ns, sleep_until)
-from pprobot_interfaces.realtime.scheduling import MIDDLEWARE_PRIORITY_BELOW
 
 from wirelib import FakeClock, in_thread
 
@@ -110,23 +109,24 @@ class NamedThread:
 
 
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc/self/task is Linux-only')
-def test_given_a_realtime_loop_then_the_middleware_threads_run_just_below_it(sched_fifo_refusal):
+def test_given_a_middleware_priority_then_the_middleware_threads_run_at_it(sched_fifo_refusal):
     dds, other = NamedThread('dds.test.1'), NamedThread('pytest.other')
     try:
         ids = middleware_thread_ids()
         assert dds.tid in ids and other.tid not in ids
         logger = FakeLogger()
         if sched_fifo_refusal:          # the loop's priority refused: nothing else changes
-            assert in_thread(lambda: apply_realtime_priority(logger, 20))
+            assert in_thread(lambda: apply_realtime_priority(logger, 20, 15))
             assert dds.scheduling() == (os.SCHED_OTHER, 0)
             return
-        policy = in_thread(lambda: (apply_realtime_priority(logger, 20), os.sched_getscheduler(0)))
+        policy = in_thread(lambda: (apply_realtime_priority(logger, 20, 15), os.sched_getscheduler(0)))
         assert policy == (None, os.SCHED_FIFO) and logger.warnings == []
-        assert dds.scheduling() == (os.SCHED_FIFO, 20 - MIDDLEWARE_PRIORITY_BELOW)
+        assert dds.scheduling() == (os.SCHED_FIFO, 15)
         assert other.scheduling() == (os.SCHED_OTHER, 0)
-        assert in_thread(lambda: apply_realtime_priority(logger, 3)) is None
-        assert dds.scheduling() == (os.SCHED_FIFO, 1)       # never below 1 while the loop is real time
-        assert in_thread(lambda: apply_realtime_priority(logger, 0)) is None
+        assert in_thread(lambda: apply_realtime_priority(logger, 20)) is None      # the default: off
+        assert dds.scheduling() == (os.SCHED_OTHER, 0)
+        in_thread(lambda: apply_realtime_priority(logger, 20, 15))
+        assert in_thread(lambda: apply_realtime_priority(logger, 0, 15)) is None   # a normal loop
         assert dds.scheduling() == (os.SCHED_OTHER, 0) and logger.warnings == []
     finally:
         dds.close()

@@ -38,6 +38,9 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _P('realtime_priority', 'int',
        'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
        0, 99),
+    _P('middleware_priority', 'int',
+       'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
+       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
     _P('brake_until_first_command', 'bool',
        'hold the end effector at rest until the first valid motor_torques (power-on brake) [-]'),
     _P('lockstep', 'bool',
@@ -72,6 +75,8 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'reject_warn_throttle_s': 5.0,
     # as ros2_control's controller_manager does: try SCHED_FIFO 50, warn when it is refused
     'realtime_priority': 50,
+    # off: at SCHED_FIFO they keep the loop on time but starve the recorder (bench/README.md)
+    'middleware_priority': 0,
     # like a rig powered on with its brakes engaged: the load torque does not move it before the
     # controller's first command (afterwards a watchdog trip only zeroes the torque)
     'brake_until_first_command': True,
@@ -96,6 +101,7 @@ class PlantConfig:
     busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s']
     reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']
     realtime_priority: int = PLANT_DEFAULTS['realtime_priority']
+    middleware_priority: int = PLANT_DEFAULTS['middleware_priority']
     brake_until_first_command: bool = PLANT_DEFAULTS['brake_until_first_command']
     lockstep: bool = PLANT_DEFAULTS['lockstep']
     lockstep_timeout_s: float = PLANT_DEFAULTS['lockstep_timeout_s']

@@ -77,6 +77,9 @@ CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _P('realtime_priority', 'int',
        'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
        0, 99),
+    _P('middleware_priority', 'int',
+       'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
+       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
     _P('check_gains_at_start', 'bool',
        'evaluate and log Proposition 2 (eq. 47-48) before the loop starts (a workspace scan) [-]'),
     _P('lockstep', 'bool',

@@ -153,8 +153,9 @@ class PlantNode(PolledNode):
         self._quiet_exists = self.clock.schedule.has_quiet_ticks()
         self.pacer.set_policy(new.max_catchup_s, new.busy_wait_s)
         self.rejects.throttle_s = new.reject_warn_throttle_s
-        if new.realtime_priority != old.realtime_priority:
-            self.apply_realtime(new.realtime_priority)
+        if (new.realtime_priority, new.middleware_priority) != \
+                (old.realtime_priority, old.middleware_priority):
+            self.apply_realtime(new.realtime_priority, new.middleware_priority)
         self.get_logger().info(f'node parameters changed: {new}')
 
     # --- commands in, samples out ---------------------------------------------------------------
@@ -205,7 +206,7 @@ class PlantNode(PolledNode):
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
         """Run the master clock until :meth:`stop`, the context's shutdown or ``stop_after_s``."""
-        self.prepare_loop(1, self.config.realtime_priority)
+        self.prepare_loop(1, self.config.realtime_priority, self.config.middleware_priority)
         if self.lockstep:
             self.gate.run()
         else:

@@ -112,20 +112,23 @@ class PolledNode(Node):
         self._diag_job: Iterator | None = None
 
     # --- the loop's set-up and end --------------------------------------------------------------
-    def prepare_loop(self, timer_slack_ns: int, priority: int) -> None:
+    def prepare_loop(self, timer_slack_ns: int, priority: int, middleware_priority: int = 0) -> None:
         """Call in the loop thread before the first tick: freeze the start-up heap (no long
-        collection later), and in real time set the timer slack [ns] and ``priority``."""
+        collection later), and in real time set the timer slack [ns] and the priorities
+        (:meth:`apply_realtime`)."""
         if not self.lockstep:
             set_timer_slack_ns(timer_slack_ns)
             if priority > 0:
-                self.apply_realtime(priority)
+                self.apply_realtime(priority, middleware_priority)
         gc.collect()
         gc.freeze()
 
-    def apply_realtime(self, priority: int) -> None:
-        """SCHED_FIFO at ``priority`` for the calling thread (0: normal); nothing in lockstep."""
+    def apply_realtime(self, priority: int, middleware_priority: int = 0) -> None:
+        """SCHED_FIFO at ``priority`` for the calling thread (0: normal) and at
+        ``middleware_priority`` for the process's Fast DDS threads (0: normal,
+        :func:`~.scheduling.apply_realtime_priority`); nothing in lockstep."""
         if not self.lockstep:
-            apply_realtime_priority(self.get_logger(), priority)
+            apply_realtime_priority(self.get_logger(), priority, middleware_priority)
 
     def make_waiter(self, subscriptions: Sequence[Any]) -> Waiter:
         """The :class:`Waiter` of ``subscriptions``, woken by :meth:`stop`."""

@@ -15,15 +15,13 @@ import time
 from typing import Callable
 
 __all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids', 'apply_realtime_priority',
-           'sleep_until', 'MIDDLEWARE_THREAD_PREFIX', 'MIDDLEWARE_PRIORITY_BELOW']
+           'sleep_until', 'MIDDLEWARE_THREAD_PREFIX']
 
 _PR_SET_TIMERSLACK = 29
 
 MIDDLEWARE_THREAD_PREFIX = 'dds.'
 """How Fast DDS (2.13 on) names its threads: reception ``dds.shm.<port>`` / ``dds.udp.<port>``,
 timed events ``dds.ev.<n>``, asynchronous writers ``dds.asyn.<n>.<m>``, ``dds.shm.wdog``."""
-MIDDLEWARE_PRIORITY_BELOW = 5
-"""A real-time node's middleware threads run at SCHED_FIFO this much below its loop [-]."""
 
 
 def set_timer_slack_ns(slack_ns: int) -> bool:
@@ -101,32 +99,34 @@ def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
     return now
 
 
-def apply_realtime_priority(logger, priority: int) -> str | None:
-    """:func:`set_realtime_priority` for the calling (loop) thread, then for the process's
-    middleware threads at ``priority - MIDDLEWARE_PRIORITY_BELOW`` (at least 1; normal
-    scheduling with the loop's); a refusal logged as a warning.
+def apply_realtime_priority(logger, priority: int, middleware_priority: int = 0) -> str | None:
+    """:func:`set_realtime_priority` for the calling (loop) thread, then, once that is granted,
+    for the process's middleware threads (:func:`middleware_thread_ids`) at
+    ``middleware_priority`` (0: normal scheduling, as for a loop at ``priority`` 0); a refusal
+    logged as a warning.
 
     The loop's samples come in and go out through those threads (reception, acknowledgements,
-    heartbeats).  At normal scheduling, next to the recorder and the tracker on two cores, the
-    controller's worst tick of a 20 s run took 2-6 ms and it overran five times as often
-    (median 152 against 28 per 10^5 ticks; bench/README.md, "Middleware threads").  Call this
-    once the node's publishers and subscriptions exist (their threads start with its
-    participant).
-    ``logger`` is a node's ``get_logger()``.  Returns None on success, else the reason of the
-    refusal (the loop then keeps its scheduling).
+    heartbeats).  At SCHED_FIFO 45 beside loops at 50, on two cores with the recorder and the
+    tracker, the controller overran five times less often (median 28 against 152 per 10^5
+    ticks), but the recorder, at normal scheduling, dropped samples in 4 runs of 9 against 2
+    (up to 19 000 against 690; bench/README.md, "Middleware threads"): off by default.
+    Call this once the node's publishers and subscriptions exist (their threads start with its
+    participant).  ``logger`` is a node's ``get_logger()``.  Returns None on success, else the
+    reason of the loop's refusal (the loop and the middleware threads then keep their
+    scheduling).
     """
     error = set_realtime_priority(priority)
     if error is not None:
         logger.warning(f'realtime_priority {priority} refused ({error}): '
                        'the loop keeps its scheduling')
         return error
-    below = max(1, priority - MIDDLEWARE_PRIORITY_BELOW) if priority > 0 else 0
+    below = middleware_priority if priority > 0 else 0
     refused = {}
     for tid in middleware_thread_ids():
         why = set_realtime_priority(below, tid)
         if why is not None:
             refused[tid] = why
     if refused:
-        logger.warning(f'SCHED_FIFO {below} refused for middleware threads {sorted(refused)} '
+        logger.warning(f'middleware_priority {below} refused for threads {sorted(refused)} '
                        f'({next(iter(refused.values()))}): they keep their scheduling')
     return None
