@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
-from pprobot_interfaces.realtime import (apply_realtime_priority, middleware_thread_ids, set_realtime_priority,
-                                         set_timer_slack_ns, sleep_until)
+from pprobot_interfaces.realtime import (apply_realtime_priority, middleware_thread_ids,
+                                         set_realtime_priority, set_timer_slack_ns, sleep_until)
 
 from wirelib import FakeClock, in_thread
 

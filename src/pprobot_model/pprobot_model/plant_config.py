@@ -75,7 +75,8 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'reject_warn_throttle_s': 5.0,
     # as ros2_control's controller_manager does: try SCHED_FIFO 50, warn when it is refused
     'realtime_priority': 50,
-    # off: at SCHED_FIFO they keep the loop on time but starve the recorder (bench/README.md)
+    # off: at SCHED_FIFO they keep the loop on time, but the recorder beside them dropped more
+    # samples (bench/README.md, "Middleware threads")
     'middleware_priority': 0,
     # like a rig powered on with its brakes engaged: the load torque does not move it before the
     # controller's first command (afterwards a watchdog trip only zeroes the torque)

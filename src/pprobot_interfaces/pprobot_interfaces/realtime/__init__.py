@@ -16,5 +16,5 @@ from .scheduling import (apply_realtime_priority, middleware_thread_ids, set_rea
 from .stats import LoopStats, percentile
 
 __all__ = ['DeadlineClock', 'Pacer', 'PolledCallbackGroup', 'PolledNode', 'Waiter',
-           'apply_realtime_priority', 'middleware_thread_ids', 'set_realtime_priority', 'set_timer_slack_ns', 'sleep_until',
-           'LoopStats', 'percentile']
+           'apply_realtime_priority', 'middleware_thread_ids', 'set_realtime_priority',
+           'set_timer_slack_ns', 'sleep_until', 'LoopStats', 'percentile']

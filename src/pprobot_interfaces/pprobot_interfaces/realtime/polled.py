@@ -112,7 +112,8 @@ class PolledNode(Node):
         self._diag_job: Iterator | None = None
 
     # --- the loop's set-up and end --------------------------------------------------------------
-    def prepare_loop(self, timer_slack_ns: int, priority: int, middleware_priority: int = 0) -> None:
+    def prepare_loop(self, timer_slack_ns: int, priority: int,
+                     middleware_priority: int = 0) -> None:
         """Call in the loop thread before the first tick: freeze the start-up heap (no long
         collection later), and in real time set the timer slack [ns] and the priorities
         (:meth:`apply_realtime`)."""

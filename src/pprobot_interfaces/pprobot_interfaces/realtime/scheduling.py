@@ -14,8 +14,8 @@ import os
 import time
 from typing import Callable
 
-__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids', 'apply_realtime_priority',
-           'sleep_until', 'MIDDLEWARE_THREAD_PREFIX']
+__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids',
+           'apply_realtime_priority', 'sleep_until', 'MIDDLEWARE_THREAD_PREFIX']
 
 _PR_SET_TIMERSLACK = 29
 
@@ -107,7 +107,7 @@ def apply_realtime_priority(logger, priority: int, middleware_priority: int = 0)
 
     The loop's samples come in and go out through those threads (reception, acknowledgements,
     heartbeats).  At SCHED_FIFO 45 beside loops at 50, on two cores with the recorder and the
-    tracker, the controller overran five times less often (median 28 against 152 per 10^5
+    tracker, the controller overran four times less often (median 42 against 167 per 10^5
     ticks), but the recorder, at normal scheduling, dropped samples in 4 runs of 9 against 2
     (up to 19 000 against 690; bench/README.md, "Middleware threads"): off by default.
     Call this once the node's publishers and subscriptions exist (their threads start with its
@@ -120,13 +120,14 @@ def apply_realtime_priority(logger, priority: int, middleware_priority: int = 0)
         logger.warning(f'realtime_priority {priority} refused ({error}): '
                        'the loop keeps its scheduling')
         return error
-    below = middleware_priority if priority > 0 else 0
+    threads_priority = middleware_priority if priority > 0 else 0
     refused = {}
     for tid in middleware_thread_ids():
-        why = set_realtime_priority(below, tid)
+        why = set_realtime_priority(threads_priority, tid)
         if why is not None:
             refused[tid] = why
     if refused:
-        logger.warning(f'middleware_priority {below} refused for threads {sorted(refused)} '
-                       f'({next(iter(refused.values()))}): they keep their scheduling')
+        logger.warning(f'middleware_priority {threads_priority} refused for threads '
+                       f'{sorted(refused)} ({next(iter(refused.values()))}): they keep their '
+                       'scheduling')
     return None
