@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .params import ParamSpec, validate_params
+from .registry import LOOP_PRIORITY_PARAMS
 
 __all__ = ['PLANT_PARAMS', 'PLANT_DEFAULTS', 'PlantConfig', 'LOCKSTEP_ON_TIMEOUT']
 
@@ -35,12 +36,7 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
     _P('reject_warn_throttle_s', 'float',
        'smallest interval between two warnings about rejected motor_torques of one reason [s]',
        0.0, 3600.0),
-    _P('realtime_priority', 'int',
-       'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
-       0, 99),
-    _P('middleware_priority', 'int',
-       'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
-       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
+    *LOOP_PRIORITY_PARAMS,
     _P('brake_until_first_command', 'bool',
        'hold the end effector at rest until the first valid motor_torques (power-on brake) [-]'),
     _P('lockstep', 'bool',

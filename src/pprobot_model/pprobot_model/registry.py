@@ -44,7 +44,7 @@ from typing import Iterable, Sequence
 from .params import ParameterError, ParamSpec, iter_sections, node_key_matches, read_params_tree
 
 __all__ = ['NAMESPACE', 'MARKERS_NODE', 'RECORDER_NODE', 'PLAYER_NODE', 'TRACKER_EXECUTORS',
-           'ROS_BUILTIN_NAMES', 'CONTROLLER_NODE_OWN', 'REFERENCE_NODE_OWN', 'TRACKER_NODE_OWN',
+           'ROS_BUILTIN_NAMES', 'LOOP_PRIORITY_PARAMS', 'CONTROLLER_NODE_OWN', 'REFERENCE_NODE_OWN', 'TRACKER_NODE_OWN',
            'MARKERS_NODE_OWN', 'graph_nodes', 'controller_rig_rest', 'node_params', 'declared_names', 'is_builtin',
            'section_nodes', 'Problem', 'UnknownParameterError', 'check_section',
            'check_params_files', 'refuse_unknown', 'RosArguments', 'ros_arguments',
@@ -65,6 +65,16 @@ _ROS_BUILTIN_PREFIXES = ('qos_overrides.',)
 _P = ParamSpec
 _DIAGNOSTICS = _P('diagnostics_period_s', 'float', '/diagnostics publication period [s]',
                   0.0, 3600.0, True)
+LOOP_PRIORITY_PARAMS: tuple[ParamSpec, ...] = (
+    _P('realtime_priority', 'int',
+       'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
+       0, 99),
+    _P('middleware_priority', 'int',
+       'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
+       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
+)
+"""The scheduling of a 2 kHz loop node (plant, controller): its loop thread and its middleware
+threads."""
 
 CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _DIAGNOSTICS,
@@ -74,12 +84,7 @@ CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _P('busy_wait_s', 'float',
        'last part of the wait for each tick deadline spent spinning instead of sleeping [s]',
        0.0, 0.0004),
-    _P('realtime_priority', 'int',
-       'SCHED_FIFO priority of the loop thread, 0 = normal scheduling (needs CAP_SYS_NICE) [-]',
-       0, 99),
-    _P('middleware_priority', 'int',
-       'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
-       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
+    *LOOP_PRIORITY_PARAMS,
     _P('check_gains_at_start', 'bool',
        'evaluate and log Proposition 2 (eq. 47-48) before the loop starts (a workspace scan) [-]'),
     _P('lockstep', 'bool',
