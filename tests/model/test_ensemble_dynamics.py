@@ -2,11 +2,16 @@
 
 The scalar :class:`~pprobot_model.plant.Plant` is the reference: different rigs (masses,
 friction, load, Coulomb friction) in one array, random held torques, the same RK4 steps through
-the same compiled kernel; every run must be its scalar plant exactly, stops included.
+the same compiled kernel; every run must be its scalar plant exactly, stops included, both
+when the kernel steps the runs one by one (fewer than ``kernel.VECTOR_MIN_RUNS``) and when it
+steps them in vectorised passes.
 """
 import random
 
 import numpy as np
+import pytest
+
+from pprobot_model import kernel
 
 from pprobot_model.ensemble_dynamics import (PlantArrays, plant_geometry, quantise_array, step_plants,
                                              wrap_array)
@@ -36,8 +41,10 @@ def _arrays(plants):
     return x, y, vx, vy, theta, plant_geometry(plants)
 
 
-def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant():
-    rigs = _rigs()
+@pytest.mark.parametrize('copies', [1, 4], ids=['run_by_run', 'vectorised'])
+def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant(copies):
+    rigs = _rigs() * copies
+    assert (len(rigs) >= kernel.VECTOR_MIN_RUNS) == (copies > 1)
     P = PlantArrays.from_rigs(rigs)
     plants = [Plant(r) for r in rigs]
     x, y, vx, vy, theta, G = _arrays(plants)
@@ -53,12 +60,13 @@ def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant()
             assert pl.theta() == tuple(theta[:, j]) and pl.alpha() == tuple(np.arctan2(G[6:9, j], G[9:12, j]))
 
 
-def test_given_a_run_driven_into_a_stop_then_it_is_held_as_the_scalar_plant_holds_it():
-    rigs = _rigs()[:2]
+@pytest.mark.parametrize('copies', [1, 4], ids=['run_by_run', 'vectorised'])
+def test_given_a_run_driven_into_a_stop_then_it_is_held_as_the_scalar_plant_holds_it(copies):
+    rigs = _rigs()[:2] * copies
     P = PlantArrays.from_rigs(rigs)
     plants = [Plant(r) for r in rigs]
     x, y, vx, vy, theta, G = _arrays(plants)
-    tau = [(1.2, -1.2, 1.2), (0.0, 0.0, 0.0)]
+    tau = [(1.2, -1.2, 1.2), (0.0, 0.0, 0.0)] * copies
     stops = 0
     for _ in range(400):
         infos = [pl.step(t) for pl, t in zip(plants, tau)]
@@ -74,7 +82,8 @@ def test_taking_a_subset_of_the_runs_keeps_their_constants():
     rigs = _rigs()
     P = PlantArrays.from_rigs(rigs)
     sub = P.take(np.array([False, True, True]))
-    np.testing.assert_array_equal(sub.C, P.C[1:])
+    np.testing.assert_array_equal(sub.C, P.C[:, 1:])      # (N_CONSTANTS, N): a column a run
+    assert sub.C.flags.c_contiguous                        # the layout the kernel is compiled for
     np.testing.assert_array_equal(sub.bx, P.bx[:, 1:])
 
 

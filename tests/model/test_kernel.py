@@ -1,14 +1,17 @@
 """pprobot_model.kernel: the compiled plant and ensemble tick are the Python arithmetic, bit for bit.
 
-The kernel's functions run compiled (numba) and as the Python they are written in (``py_func``);
-both must give the same floats, and the geometry the same floats as
-:func:`pprobot_model.kinematics.leg_geometry`.  No fast-math: no fused multiply-add in the code.
+The kernel's functions run compiled (numba) and as the Python they are written in
+(``NUMBA_DISABLE_JIT=1``, or ``py_func``); both must give the same floats, and the geometry the
+same floats as :func:`pprobot_model.kinematics.leg_geometry`.  The plant's vectorised passes over
+many runs give what it gives one run at a time.  No fast-math: no fused multiply-add in the code.
 The ensemble's tick (:func:`~pprobot_model.kernel.tick_runs`) is the scalar
 :class:`VelocityEstimator`, :class:`VisualPID`, :class:`JointPID` and :class:`Plant`, tick by
 tick (the whole-run equality is tests/model/test_ensemble.py's).
 """
 import dataclasses
+import json
 import math
+import os
 import random
 import subprocess
 import sys
@@ -19,7 +22,7 @@ import pytest
 
 from pprobot_model import kernel
 from pprobot_model.control_law import PseudoInverses, VelocityEstimator, VisualPID, jacobian_from_angles, rotated_error
-from pprobot_model.ensemble_dynamics import PlantArrays, plant_geometry
+from pprobot_model.ensemble_dynamics import PlantArrays
 from pprobot_model.experiment import load_experiment
 from pprobot_model.joint_law import JointPID
 from pprobot_model.kernel import N_LAW, law_constants, tick_runs
@@ -42,18 +45,88 @@ def _states(n, seed=3):
     return out
 
 
-def test_compiled_accel_and_rk4_equal_their_python_bit_for_bit():
-    for s in _states(400):
-        assert kernel.accel(C, *s) == kernel.accel.py_func(C, *s)
-        assert kernel.rk4(C, *s, 5e-4) == kernel.rk4.py_func(C, *s, 5e-4)
+# The kernel computed by the same script compiled (here) and as Python (NUMBA_DISABLE_JIT=1 in a
+# subprocess): single runs (accel, rk4, plant_tick) and an ensemble stepped in vectorised passes.
+_BOTH_WAYS = r"""
+import json, random
+import numpy as np
+from pprobot_model import kernel
+from pprobot_model.plant import Plant
+from pprobot_model.rig import Rig
+
+def compute():
+    out = []
+    rig = Rig.default()
+    p = dict(rig.params)
+    p['friction.active_coulomb_nm'] = 0.05
+    coulomb = Rig.from_params(p)
+    rnd = random.Random(3)
+    for c in (kernel.constants(rig), kernel.constants(coulomb)):
+        for _ in range(60):
+            s = (rnd.uniform(-0.08, 0.08), rnd.uniform(-0.08, 0.08), rnd.gauss(0, 0.3), rnd.gauss(0, 0.3),
+                 rnd.uniform(-1.5, 1.5), rnd.uniform(-1.5, 1.5), rnd.uniform(-1.5, 1.5))
+            out += list(kernel.accel(c, *s)) + list(kernel.rk4(c, *s, 5e-4)) + list(kernel.geometry(c, s[0], s[1])[1])
+    plants = [Plant(r) for r in [rig, coulomb] * 5]
+    C = np.array([kernel.constants(pl.rig) for pl in plants]).T.copy()
+    Z = np.array([pl._S for pl in plants]).T.copy()
+    one = Plant(coulomb)
+    for _ in range(30):
+        tau = np.array([[rnd.uniform(-0.6, 0.6) for _ in plants] for _ in range(3)])
+        out += [float(s) for s in kernel.step_runs(C, Z, tau, 5e-4, 1)] + Z.ravel().tolist()
+        out += [float(v) for v in kernel.plant_tick(one._C, one._S, tau[0, 0], tau[1, 0], tau[2, 0])]
+    return [float(v).hex() for v in out]
+"""
 
 
-def test_coulomb_friction_uses_the_c_librarys_tanh():
+def test_the_compiled_kernel_is_its_python_bit_for_bit():
+    scope = {}
+    exec(_BOTH_WAYS, scope)
+    compiled = scope['compute']()
+    code = _BOTH_WAYS + '\nprint(json.dumps(compute()))\n'
+    env = dict(os.environ, NUMBA_DISABLE_JIT='1')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    python = json.loads(proc.stdout)
+    assert len(python) == len(compiled) > 2000
+    assert python == compiled
+
+
+def _batch(n, seed):
+    """``n`` random states and torques as columns, and the per-run constants (some with Coulomb
+    friction), with unreachable points and a base joint among them."""
+    rnd = random.Random(seed)
     p = dict(RIG.params)
     p['friction.active_coulomb_nm'] = 0.05
-    c = kernel.constants(Rig.from_params(p))
-    for s in _states(200, seed=5):
-        assert kernel.accel(c, *s) == kernel.accel.py_func(c, *s)
+    cs = (C, kernel.constants(Rig.from_params(p)))
+    Cn = np.array([cs[j % 2] for j in range(n)]).T.copy()
+    X = np.array([[rnd.uniform(-0.08, 0.08) for _ in range(n)], [rnd.uniform(-0.08, 0.08) for _ in range(n)],
+                  [rnd.gauss(0, 0.3) for _ in range(n)], [rnd.gauss(0, 0.3) for _ in range(n)]])
+    X[0:2, 3] = 5.0                       # unreachable
+    X[0:2, 7] = RIG.base_xy[1]            # on a base joint: |X - A_i| = 0
+    tau = np.array([[rnd.uniform(-1.5, 1.5) for _ in range(n)] for _ in range(3)])
+    return Cn, X, tau
+
+
+def test_the_vectorised_passes_are_one_run_at_a_time():
+    n = 203                               # a remainder past the vector width
+    Cn, X, tau = _batch(n, 11)
+    A = np.empty((3, n))
+    kernel.accel_runs(Cn, X, tau, np.empty((3, n)), A)
+    Xr = X.copy()
+    st = np.empty(n)
+    kernel.rk4_runs(Cn, Xr, tau, 5e-4, np.empty((4, n)), *(np.empty((3, n)) for _ in range(5)), st)
+    G, ok = np.empty((12, n)), np.empty(n)
+    kernel.geometry_runs(Cn, X, G, ok)
+    for j in range(n):
+        s = tuple(X[:, j]) + tuple(tau[:, j])
+        ax, ay, status = kernel.accel(Cn[:, j].copy(), *s)
+        assert int(A[2, j]) == status
+        if status == 0:
+            assert (A[0, j], A[1, j]) == (ax, ay)
+        assert tuple(Xr[:, j]) + (int(st[j]),) == kernel.rk4(Cn[:, j].copy(), *s, 5e-4)
+        status, g = kernel.geometry(Cn[:, j].copy(), X[0, j], X[1, j])
+        assert (ok[j] == 1.0) == (status == 0) and tuple(G[:, j]) == g
+    assert int(A[2, 3]) == kernel.UNREACHABLE == int(A[2, 7]) and ok[3] == 0.0
 
 
 def test_geometry_equals_kinematics_leg_geometry_bit_for_bit():
@@ -79,48 +152,73 @@ def test_unreachable_and_singular_points_give_a_status_not_an_exception():
     assert kernel.accel(C, bx, by, 0.0, 0.0, 0.0, 0.0, 0.0)[2] == kernel.UNREACHABLE
 
 
-def test_plant_step_at_a_stop_holds_the_position_at_rest():
+@pytest.mark.parametrize('n', [1, kernel.VECTOR_MIN_RUNS])
+def test_a_plant_at_a_stop_holds_the_position_at_rest(n):
     plant = Plant(RIG)
-    x, y, _, _ = plant.state
-    g = plant._g
-    th = plant.theta()
-    stop, nx, ny, vx, vy, t0, t1, t2, gn = kernel.plant_step(C, x, y, 500.0, 0.0, 0.0, 0.0, 0.0, 5e-4, 1, *th, g)
-    assert stop and (nx, ny, vx, vy) == (x, y, 0.0, 0.0) and gn == g and (t0, t1, t2) == th
+    S = plant._S.copy()
+    S[kernel.S_VX] = 500.0                # flung out of the workspace within the tick
+    Z = np.tile(S[:, None], (1, n)).copy()
+    Cn = np.tile(C[:, None], (1, n)).copy()
+    stop = kernel.step_runs(Cn, Z, np.zeros((3, n)), 5e-4, 1)
+    assert stop.all()
+    held = plant._S.copy()
+    for j in range(n):
+        assert tuple(Z[:, j]) == tuple(held)          # where it was, at rest, same geometry and angles
+    assert kernel.plant_tick(C, S, 0.0, 0.0, 0.0)[0] and tuple(S) == tuple(held)
 
 
-def test_step_runs_is_plant_step_per_run():
+def test_step_runs_is_the_scalar_plant_per_run():
     rnd = random.Random(2)
-    n = 5
+    n = 2 * kernel.VECTOR_MIN_RUNS + 3
     plants = [Plant(RIG) for _ in range(n)]
-    Cs = np.tile(C, (n, 1))
-    x = np.array([p.state[0] for p in plants])
-    y = np.array([p.state[1] for p in plants])
-    vx, vy = np.zeros(n), np.zeros(n)
-    theta = np.array([p.theta() for p in plants]).T.copy()
-    G = np.array([p._g for p in plants]).T.copy()
+    Cn = np.tile(C[:, None], (1, n)).copy()
+    Z = np.array([p._S for p in plants]).T.copy()
     for _ in range(100):
         tau = np.array([[rnd.uniform(-0.5, 0.5) for _ in range(n)] for _ in range(3)])
-        stop = kernel.step_runs(Cs, x, y, vx, vy, tau, 5e-4, 1, theta, G)
+        stop = kernel.step_runs(Cn, Z, tau, 5e-4, 1)
         for j, p in enumerate(plants):
             info = p.step(tuple(tau[:, j]))
             assert info.at_stop == stop[j]
-            assert p.state == (x[j], y[j], vx[j], vy[j]) and p.theta() == tuple(theta[:, j])
+            assert tuple(p._S) == tuple(Z[:, j])
 
 
 def test_no_fast_math_and_no_fused_multiply_add():
-    for f in (kernel.accel, kernel.rk4, kernel.plant_step, kernel.step_runs):
+    for f in (kernel.accel, kernel.rk4, kernel.plant_tick, kernel.step_runs, kernel.accel_runs, kernel.rk4_runs,
+              kernel.plant_runs, kernel.geometry_runs, kernel._accelerations, kernel._leg_terms, kernel.tick_runs):
         assert not f.targetoptions.get('fastmath')
         assert type(f._cache).__name__ == 'FunctionCache'    # cache=True
-    # the cached machine code cannot be inspected: compile the same function with the same options
-    from numba import njit
-    fresh = njit(**dict(kernel._JIT, cache=False))(kernel.accel.py_func)
     assert kernel._JIT == dict(cache=True, error_model='numpy', nogil=True)
-    fresh(C, *_states(1)[0])
-    sig = fresh.signatures[0]
-    ir = fresh.inspect_llvm(sig)
-    assert ' fast ' not in ir and ' contract ' not in ir and 'fmuladd' not in ir
-    asm = fresh.inspect_asm(sig).lower()
-    assert 'vfmadd' not in asm and 'vfmsub' not in asm and 'vfnmadd' not in asm
+    # the cached machine code cannot be inspected: compile the same functions with the same options
+    from numba import njit
+    n = 16
+    Cn, X, tau = _batch(n, 5)
+    for fn, args in ((kernel.accel.py_func, (C, *_states(1)[0])),
+                     (kernel._accelerations.py_func, (Cn, X, tau, np.zeros((3, n)), np.empty((3, n))))):
+        fresh = njit(**dict(kernel._JIT, cache=False))(fn)
+        fresh(*args)
+        sig = fresh.signatures[0]
+        ir = fresh.inspect_llvm(sig)
+        assert ' fast ' not in ir and ' contract ' not in ir and 'fmuladd' not in ir
+        asm = fresh.inspect_asm(sig).lower()
+        assert 'vfmadd' not in asm and 'vfmsub' not in asm and 'vfnmadd' not in asm
+
+
+def test_the_passes_over_the_runs_are_vectorised():
+    """Compiled for AVX2 where the CPU has it: eq. 28 divides four runs an instruction.  (A
+    branch in a pass, e.g. a short-circuit ``or``, silently turns this off: the floats stay the
+    same, the ensemble gets twice slower.)"""
+    from numba import njit
+    flags = Path('/proc/cpuinfo').read_text() if Path('/proc/cpuinfo').exists() else ''
+    if ' avx2' not in flags:
+        pytest.skip('no AVX2 on this CPU')
+    n = 16
+    Cn, X, tau = _batch(n, 6)
+    for fn, args in ((kernel._accelerations.py_func, (Cn, X, tau, np.zeros((3, n)), np.empty((3, n)))),
+                     (kernel._coulomb_arguments.py_func, (Cn, X, np.empty((3, n))))):
+        fresh = njit(**dict(kernel._JIT, cache=False))(fn)
+        fresh(*args)
+        asm = fresh.inspect_asm(fresh.signatures[0]).lower()
+        assert 'vdivpd' in asm and 'ymm' in asm, fn.__name__
 
 
 def test_a_process_that_does_not_simulate_never_imports_numba():
@@ -168,22 +266,19 @@ def _configs(base):
             c.replace(limits__torque_limit_nm=0.01)]
 
 
-def _state(n, plants):
-    x = np.array([p.state[0] for p in plants])
-    y = np.array([p.state[1] for p in plants])
-    theta = np.array([p.theta() for p in plants]).T.copy()
-    return x, y, np.zeros(n), np.zeros(n), theta, plant_geometry(plants)
 
 
 def _run(fn, base, ticks=60):
-    """Runs tick_runs (``fn``) beside the scalar classes; asserts equality every tick."""
-    cfgs = _configs(base)
+    """Runs tick_runs (``fn``) beside the scalar classes; asserts equality every tick (twice the
+    configurations: enough runs for the plant's vectorised passes)."""
+    cfgs = _configs(base) * 2
+    assert len(cfgs) >= kernel.VECTOR_MIN_RUNS
     n = len(cfgs)
     rig = base.rig
     plants = [Plant(rig) for _ in cfgs]
     P = PlantArrays.from_rigs([rig] * n)
     K = law_constants(cfgs, T)
-    x, y, vx, vy, theta, G = _state(n, plants)
+    Z = np.array([p._S for p in plants]).T.copy()
     last_q, theta_dot, z, zj = np.zeros((3, n)), np.zeros((3, n)), np.zeros((2, n)), np.zeros((3, n))
     vel = [VelocityEstimator(c.filter_cutoff_hz) for c in cfgs]
     pid = [VisualPID(c) for c in cfgs]
@@ -204,7 +299,7 @@ def _run(fn, base, ticks=60):
                            [p.image_px()[1] + rnd.gauss(0, 0.5) for p in plants]])
         enc = [p.incremental_encoders() for p in plants]
         fn(k == 0, T, K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, np.ones(n, dtype=bool), latest, Sp, STp,
-           theta, last_q, theta_dot, z, zj, P.C, x, y, vx, vy, G, T, 1, tau, seen, peak, stops, tail, True, X_row)
+           Z, last_q, theta_dot, z, zj, P.C, T, 1, tau, seen, peak, stops, tail, True, X_row)
         for j, c in enumerate(cfgs):
             td = vel[j].update(enc[j], T)
             if c.law == 'joint_pid':
@@ -217,8 +312,8 @@ def _run(fn, base, ticks=60):
             assert tuple(theta_dot[:, j]) == td
             info = plants[j].step(want)
             assert tuple(tau[:, j]) == info.tau_applied, (k, j)
-            assert plants[j].state == (x[j], y[j], vx[j], vy[j]) and plants[j].theta() == tuple(theta[:, j])
-            assert (X_row[0, j], X_row[1, j]) == (x[j], y[j])
+            assert tuple(plants[j]._S) == tuple(Z[:, j])
+            assert (X_row[0, j], X_row[1, j]) == plants[j].state[:2]
     assert seen.all() and (peak > 0).all()
 
 

@@ -15,9 +15,9 @@ mechanical stops).  Each run has its own belief (the controller's model of the r
 ``ControllerConfig``) and its own truth (its ``Rig``): runs with different calibration errors
 share a batch.
 
-The tick between sensor events is compiled, run by run
-(:func:`pprobot_model.kernel.tick_runs`: encoders, velocity, the law, the actuator
-limits and the scalar plant's own :func:`pprobot_model.kernel.plant_step`); the absolute samples
+The tick between sensor events is compiled (:func:`pprobot_model.kernel.tick_runs`: run by run
+the encoders, velocity, the law and the actuator limits, then the scalar plant's own
+:func:`pprobot_model.kernel.plant_runs` for all the runs at once, vectorised); the absolute samples
 (S and its pseudo-inverses) and the exposures are formed in numpy arrays, on the ticks that
 have them.  Run by run the result equals ``run_experiment`` of the same setup (the tests check
 1e-9 px on the trajectory and 1e-9 on every metric; on the project's machine it is equal to the
@@ -37,8 +37,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, plant_geometry, quantise_array,
+from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, quantise_array,
                                 wrap_array)
+from . import kernel
 from .kernel import law_constants, tick_runs
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
@@ -154,12 +155,8 @@ class _Runs:
         self.tau_tail = np.zeros((3, len(setups)))
         self.noise = np.array([s.vision_noise_px for s in setups], dtype=float)
         plants = [Plant(s.rig) for s in setups]
-        self.x = np.array([p.state[0] for p in plants])
-        self.y = np.array([p.state[1] for p in plants])
-        self.vx = np.zeros(len(setups))
-        self.vy = np.zeros(len(setups))
-        self.theta = np.array([p.theta() for p in plants]).T.copy()  # (3, N)
-        self.G = plant_geometry(plants)                              # (12, N) the kernel's geometry
+        # (N_STATE, N) the plants' states (kernel.plant_runs): x, y, vx, vy, theta (3), geometry (12)
+        self.Z = np.ascontiguousarray(np.array([p._S for p in plants], dtype=float).reshape(len(setups), -1).T)
         self.last_q = np.zeros((3, len(setups)))                     # velocity estimator
         self.theta_dot = np.zeros((3, len(setups)))
         self.z = np.zeros((2, len(setups)))                          # integral of f(Y)
@@ -173,8 +170,28 @@ class _Runs:
         self.faults = np.zeros(len(setups), dtype=np.int64)
         self.noise_draws = None                                      # (m, 2, N), set by the caller
 
-    _PER_RUN = ('K', 'Lc', 'zj', 'tau_tail', 'min_cond', 'noise', 'x', 'y', 'vx', 'vy', 'theta', 'G', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
+    _PER_RUN = ('K', 'Lc', 'zj', 'tau_tail', 'min_cond', 'noise', 'Z', 'last_q', 'theta_dot', 'z', 'S_ok', 'Sp',
                 'STp', 'latest', 'tau_peak', 'min_sin', 'stops', 'faults', 'noise_draws')
+
+    @property
+    def x(self) -> np.ndarray:
+        """(N,) end-effector x [m] (a view of Z)."""
+        return self.Z[kernel.S_X]
+
+    @property
+    def y(self) -> np.ndarray:
+        """(N,) end-effector y [m] (a view of Z)."""
+        return self.Z[kernel.S_Y]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """(3, N) continuous active joint angles [rad] (a view of Z)."""
+        return self.Z[kernel.S_TH:kernel.S_TH + 3]
+
+    @property
+    def G(self) -> np.ndarray:
+        """(12, N) leg geometry, :func:`pprobot_model.kernel.geometry_runs`' rows (a view of Z)."""
+        return self.Z[kernel.S_G:]
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the runs where ``mask`` is false (masked out of further stepping)."""
@@ -290,7 +307,6 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     end_tick = np.full(N, n, dtype=np.int64)   # ticks simulated per run
     reason = [None] * N
     final = {}                               # counters of runs that left the active set
-    two_pi = 2.0 * math.pi
 
     def retire(mask_out: np.ndarray, k: int, why: np.ndarray) -> None:
         nonlocal ids
@@ -352,8 +368,8 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             if tau_s.shape[1] != len(ids):
                 tau_s, seen = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool)
             stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok, R.latest,
-                             R.Sp, R.STp, R.theta, R.last_q, R.theta_dot, R.z, R.zj, P.C, R.x, R.y, R.vx,
-                             R.vy, R.G, h_step, substeps, tau_s, seen, R.tau_peak, R.stops, R.tau_tail,
+                             R.Sp, R.STp, R.Z, R.last_q, R.theta_dot, R.z, R.zj, P.C, h_step, substeps,
+                             tau_s, seen, R.tau_peak, R.stops, R.tau_tail,
                              k >= tail_from, X_log[k])
             if options.record:
                 used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)

@@ -1,14 +1,14 @@
-"""The rig's plant for N runs at once: constants in arrays, the compiled kernel per run.
+"""The rig's plant for N runs at once: constants in arrays, the compiled kernel for all runs.
 
 The ensemble's plant is the scalar plant's code: :func:`step_plants` runs
-:func:`pprobot_model.kernel.plant_step` (RK4 of eq. 24-28, actuator torque held, mechanical
+:func:`pprobot_model.kernel.plant_runs` (RK4 of eq. 24-28, actuator torque held, mechanical
 stop, unwrapped active angles) for every run, through :func:`pprobot_model.kernel.step_runs`,
 so a run follows its :class:`~pprobot_model.plant.Plant` bit for bit.  The encoders' quantisation
 and wrap are in arrays here, with the plant's operations.
 
 Array conventions: per-run scalars have shape ``(N,)``, per-leg quantities ``(3, N)`` (leg
 first, run last), so that taking a subset of the runs is ``a[..., idx]`` everywhere; the
-kernel's constants are ``(N, N_CONSTANTS)`` (one row a run) and the geometry ``(12, N)``.
+kernel's constants are ``(N_CONSTANTS, N)`` (one column a run) and the geometry ``(12, N)``.
 """
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ class PlantArrays:
     cam_oy: np.ndarray
     cam_cx: np.ndarray     # image centre [px]
     cam_cy: np.ndarray
-    C: np.ndarray = None           # (N, kernel.N_CONSTANTS) the kernel's constants, one row a run
+    C: np.ndarray = None           # (kernel.N_CONSTANTS, N) the kernel's constants, one column a run
 
     @classmethod
     def from_rigs(cls, rigs: Sequence[Rig]) -> 'PlantArrays':
@@ -93,13 +93,12 @@ class PlantArrays:
                 continue
             a = np.array([c[f.name] for c in cols], dtype=float)
             out[f.name] = a.T.copy() if a.ndim == 2 else a
-        out['C'] = np.array([kernel.constants(rig) for rig in rigs]).reshape(len(rigs), kernel.N_CONSTANTS)
+        out['C'] = np.array([kernel.constants(rig) for rig in rigs]).reshape(len(rigs), kernel.N_CONSTANTS).T.copy()
         return cls(**out)
 
     def take(self, idx) -> 'PlantArrays':
         """The constants of a subset of the runs (``idx`` indexes the run axis)."""
-        return PlantArrays(**{f.name: (getattr(self, f.name)[idx] if f.name == 'C' else
-                                       getattr(self, f.name)[..., idx]) for f in fields(self)})
+        return PlantArrays(**{f.name: np.ascontiguousarray(getattr(self, f.name)[..., idx]) for f in fields(self)})
 
     @property
     def uses_coulomb(self) -> bool:
@@ -118,15 +117,18 @@ def plant_geometry(plants: Sequence[Plant]) -> np.ndarray:
 
 
 def step_plants(P: PlantArrays, x, y, vx, vy, tau, dt_s: float, substeps: int, theta, G) -> np.ndarray:
-    """One control period of every run's plant (:func:`pprobot_model.kernel.plant_step`), in place.
+    """One control period of every run's plant (:func:`pprobot_model.kernel.plant_runs`), in place.
 
     ``x, y, vx, vy`` (N,) [m, m/s], ``theta`` (3, N) continuous active angles [rad] and ``G``
     (12, N) the geometry (:func:`plant_geometry`) are updated; ``tau`` (3, N) are the saturated
     torques [N m] held.  Returns (N,) bool: the runs at a mechanical stop this tick (held at
     rest where they were, as :meth:`Plant.step` holds them).
     """
-    return kernel.step_runs(P.C, x, y, vx, vy, np.ascontiguousarray(tau, dtype=float), dt_s / substeps,
-                            substeps, theta, G)
+    Z = np.vstack([x, y, vx, vy, theta, G])
+    stop = kernel.step_runs(P.C, Z, np.ascontiguousarray(tau, dtype=float), dt_s / substeps, substeps)
+    x[:], y[:], vx[:], vy[:] = Z[kernel.S_X], Z[kernel.S_Y], Z[kernel.S_VX], Z[kernel.S_VY]
+    theta[:], G[:] = Z[kernel.S_TH:kernel.S_TH + 3], Z[kernel.S_G:]
+    return stop
 
 
 def quantise_array(value: np.ndarray, quantum: np.ndarray) -> np.ndarray:

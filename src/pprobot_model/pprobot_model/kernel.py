@@ -1,11 +1,16 @@
 """The compiled kernel: the plant (eq. 24-28, RK4, leg geometry, stops) and the ensemble's tick.
 
-One source for every driver of the plant: :class:`~pprobot_model.dynamics.Dynamics` and
-:class:`~pprobot_model.plant.Plant` (so the offline experiment and both modes of the plant
-node) call :func:`accel`, :func:`rk4` and :func:`plant_tick` for one run; the ensemble
-(:mod:`pprobot_model.ensemble`) calls :func:`tick_runs`, its compiled tick per run (encoders,
-velocity, the law, the actuator limits) ending in the same :func:`plant_step`
-(:func:`step_runs`: the plant alone, :mod:`pprobot_model.ensemble_dynamics`).
+One source for every driver of the plant: :func:`plant_runs` steps ``n`` plants, runs as
+columns.  :class:`~pprobot_model.plant.Plant` (so the offline experiment and both modes of the
+plant node) calls it through :func:`plant_tick` with one run, and
+:class:`~pprobot_model.dynamics.Dynamics` uses :func:`accel` and :func:`rk4`; the ensemble
+(:mod:`pprobot_model.ensemble`) calls :func:`tick_runs`, its compiled tick (per run the
+encoders, velocity, the law, the actuator limits; then :func:`plant_runs` for all of them;
+:func:`step_runs`: the plant alone, :mod:`pprobot_model.ensemble_dynamics`).  Eq. 28 is written
+once, per leg (``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inlined where they are used): from
+:data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over the runs that
+the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`, :func:`rk4_runs`),
+below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the floats are the same.
 
 Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add,
 so every operation is the IEEE double operation Python's floats do, in the same order;
@@ -24,7 +29,7 @@ package's folder is not writable numba uses its user-wide cache (``NUMBA_CACHE_D
 module is imported only by what simulates the plant (:class:`~pprobot_model.dynamics.Dynamics`),
 so the controller, tracker and reference nodes never import numba.
 
-Constants: one float64 row per run, :func:`constants` (indices ``C_*``).  Status codes of
+Constants: one float64 column per run, :func:`constants` (indices ``C_*``).  Status codes of
 :func:`accel`: 0 ok, :data:`UNREACHABLE` (a leg cannot reach the point: the scalar
 ``WorkspaceError``), :data:`SINGULAR` (a division by zero: ``ZeroDivisionError``).
 """
@@ -35,9 +40,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ['constants', 'accel', 'rk4', 'geometry', 'plant_step', 'plant_tick', 'step_runs',
-           'law_constants', 'tick_runs', 'N_CONSTANTS', 'N_STATE', 'N_LAW', 'SAT_CODES', 'UNREACHABLE',
-           'SINGULAR']
+__all__ = ['constants', 'accel_runs', 'rk4_runs', 'geometry_runs', 'plant_runs', 'accel', 'rk4', 'geometry',
+           'plant_tick', 'step_runs', 'law_constants', 'tick_runs', 'N_CONSTANTS', 'N_STATE', 'N_LAW',
+           'SAT_CODES', 'UNREACHABLE', 'SINGULAR']
 
 C_L, C_IL, C_L2, C_LAM, C_BETA, C_GAM, C_MEE, C_BA, C_BP, C_CA, C_VC, C_MINSIN, C_H, C_SUBSTEPS = range(14)
 C_LEG = 14          # leg i: bx, by, sign, n_bar at C_LEG + 4 i
@@ -89,137 +94,330 @@ def constants(rig, mode=None) -> np.ndarray:
     return c
 
 
-@jit
-def accel(C, x, y, vx, vy, t0, t1, t2):
-    """End-effector acceleration ``(ax, ay, status)`` [m/s^2] under active torques (t0, t1, t2).
-
-    Eq. 28 with the reflected rotor inertia, viscous and smoothed Coulomb friction and the load,
-    fused into one scalar loop over the legs (summed in order 1, 2, 3).
-    """
-    L, iL, lam, beta, gam = C[C_L], C[C_IL], C[C_LAM], C[C_BETA], C[C_GAM]
-    b_a, b_p, c_a, v_c = C[C_BA], C[C_BP], C[C_CA], C[C_VC]
-    m11 = C[C_MEE]
-    m22 = m11
-    m12 = 0.0
-    fx = 0.0
-    fy = 0.0
-    L2 = L * L
-    for i in range(3):
-        o = C_LEG + 4 * i
-        bx, by, sign, nb = C[o], C[o + 1], C[o + 2], C[o + 3]
-        tau = t0 if i == 0 else (t1 if i == 1 else t2)
-        dx = x - bx
-        dy = y - by
-        xi2 = dx * dx + dy * dy
-        h2 = L2 - 0.25 * xi2
-        if h2 <= 0.0 or xi2 == 0.0:
-            return 0.0, 0.0, UNREACHABLE
-        sg = sign * math.sqrt(h2 / xi2)
-        px = 0.5 * dx - sg * dy
-        py = 0.5 * dy + sg * dx
-        utx = px * iL
-        uty = py * iL
-        upx = (dx - px) * iL
-        upy = (dy - py) * iL
-        sa = utx * upy - uty * upx
-        ca = utx * upx + uty * upy
-        if sa == 0.0:
-            return 0.0, 0.0, SINGULAR
-        k = iL / sa
-        s1 = upx * k
-        s2 = upy * k
-        wx = utx + upx
-        wy = uty + upy
-        h1 = -wx * k
-        h2_ = -wy * k
-        theta_dot = s1 * vx + s2 * vy
-        alpha_dot = h1 * vx + h2_ * vy
-        psi_dot = theta_dot + alpha_dot
-        q = ca * alpha_dot * k / sa
-        pk = psi_dot * k
-        theta_ddot_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
-        tk = theta_dot * k
-        alpha_ddot_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
-        a11 = lam + 2.0 * beta * ca
-        a12 = gam + beta * ca
-        bs = beta * sa
-        # applied minus velocity-dependent forces in the leg's joint space
-        # (tau - Mbar Wdot Xdot - Cbar theta_dot)
-        ta = tau - b_a * theta_dot - nb - (a11 * theta_ddot_v + a12 * alpha_ddot_v - bs * alpha_dot * (theta_dot + psi_dot))
-        if c_a != 0.0:
-            if v_c == 0.0:
-                return 0.0, 0.0, SINGULAR
-            ta -= c_a * math.tanh(theta_dot / v_c)
-        tp = -b_p * alpha_dot - (a12 * theta_ddot_v + gam * alpha_ddot_v + bs * theta_dot * theta_dot)
-        fx += s1 * ta + h1 * tp
-        fy += s2 * ta + h2_ * tp
-        u1 = a11 * s1 + a12 * h1
-        u2 = a12 * s1 + gam * h1
-        m11 += s1 * u1 + h1 * u2
-        m12 += s2 * u1 + h2_ * u2
-        m22 += s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_)
-    det = m11 * m22 - m12 * m12
-    if det == 0.0:
-        return 0.0, 0.0, SINGULAR
-    return (m22 * fx - m12 * fy) / det, (m11 * fy - m12 * fx) / det, 0
+# --- the plant, every run at once ------------------------------------------------------------
+# Runs are columns: C (N_CONSTANTS, n), the state Z (N_STATE, n), torques (3, n).  Each pass is a
+# loop over the runs whose body is straight-line arithmetic with selects instead of branches, so
+# the compiler vectorises it (AVX2: four runs an instruction) without changing a bit: IEEE
+# division and square root are exact in every lane, nothing is reassociated.  The C library's
+# tanh and atan2 are called run by run in passes of their own.  No short-circuit ``and``/``or`` in
+# a pass or in what it inlines (``&``/``|`` instead): the branch it makes stops the vectoriser
+# (the floats stay the same, the ensemble gets twice slower; tests/model/test_kernel.py checks).
+# Every quantity a failed run (a leg that cannot reach, a zero divisor) would divide by is
+# replaced by 1.0 first, so no lane raises when these functions run as Python
+# (NUMBA_DISABLE_JIT=1); the status says the result is not to be used.
 
 
-@jit
-def rk4(C, x, y, vx, vy, t0, t1, t2, dt_s):
-    """One classical Runge-Kutta step of ``(x, y, vx, vy)`` with the torque held; the new state
-    and a status (the first non-zero one of :func:`accel`)."""
-    a1x, a1y, st = accel(C, x, y, vx, vy, t0, t1, t2)
-    if st:
-        return x, y, vx, vy, st
-    h = 0.5 * dt_s
-    x2, y2, vx2, vy2 = x + h * vx, y + h * vy, vx + h * a1x, vy + h * a1y
-    a2x, a2y, st = accel(C, x2, y2, vx2, vy2, t0, t1, t2)
-    if st:
-        return x, y, vx, vy, st
-    x3, y3, vx3, vy3 = x + h * vx2, y + h * vy2, vx + h * a2x, vy + h * a2y
-    a3x, a3y, st = accel(C, x3, y3, vx3, vy3, t0, t1, t2)
-    if st:
-        return x, y, vx, vy, st
-    x4, y4, vx4, vy4 = x + dt_s * vx3, y + dt_s * vy3, vx + dt_s * a3x, vy + dt_s * a3y
-    a4x, a4y, st = accel(C, x4, y4, vx4, vy4, t0, t1, t2)
-    if st:
-        return x, y, vx, vy, st
-    k = dt_s / 6.0
-    return (x + k * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4),
-            y + k * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4),
-            vx + k * (a1x + 2.0 * a2x + 2.0 * a3x + a4x),
-            vy + k * (a1y + 2.0 * a2y + 2.0 * a3y + a4y), 0)
+def _inline(fn):
+    """:func:`jit`, inlined into its callers (their loops stay straight-line, vectorisable)."""
+    try:
+        return njit(inline='always', **_JIT)(fn)
+    except RuntimeError:            # no cache locator (see jit)
+        return njit(inline='always', **dict(_JIT, cache=False))(fn)
 
 
-@jit
-def _leg(C, i, x, y):
-    """Leg ``i``'s ``(ok, cos theta, sin theta, sin alpha, cos alpha)`` at ``(x, y)``."""
-    L = C[C_L]
-    o = C_LEG + 4 * i
-    dx = x - C[o]
-    dy = y - C[o + 1]
+@_inline
+def _leg_rate(C, o, j, x, y, vx, vy):
+    """Leg at ``C[o:o+4, j]``: ``theta_dot / v_c`` at the state, the argument of the Coulomb tanh."""
+    L = C[C_L, j]
+    iL = C[C_IL, j]
+    dx = x - C[o, j]
+    dy = y - C[o + 1, j]
     xi2 = dx * dx + dy * dy
     h2 = L * L - 0.25 * xi2
-    if h2 <= 0.0 or xi2 == 0.0:
-        return False, 0.0, 0.0, 0.0, 0.0
-    dist = math.sqrt(xi2)
-    s = C[o + 2] * math.sqrt(h2) / dist
-    px, py = 0.5 * dx - s * dy, 0.5 * dy + s * dx
-    utx, uty = px / L, py / L
-    upx, upy = (dx - px) / L, (dy - py) / L
-    return True, utx, uty, utx * upy - uty * upx, utx * upx + uty * upy
+    ok = not ((h2 <= 0.0) | (xi2 == 0.0))     # no short-circuit: the passes stay branch-free
+    sg = C[o + 2, j] * math.sqrt((h2 if ok else 1.0) / (xi2 if ok else 1.0))
+    px = 0.5 * dx - sg * dy
+    py = 0.5 * dy + sg * dx
+    utx = px * iL
+    uty = py * iL
+    upx = (dx - px) * iL
+    upy = (dy - py) * iL
+    sa = utx * upy - uty * upx
+    k = iL / (sa if sa != 0.0 else 1.0)
+    v_c = C[C_VC, j]
+    return ((upx * k) * vx + (upy * k) * vy) / (v_c if v_c != 0.0 else 1.0)
+
+
+@_inline
+def _leg_terms(C, o, j, x, y, vx, vy, tau, coulomb):
+    """Leg at ``C[o:o+4, j]`` under its torque ``tau``: its terms of eq. 28 and its status.
+
+    ``(fx, fy, m11, m12, m22, unreachable, singular)``: the leg's share of the task-space force
+    and mass matrix; ``coulomb`` is ``tanh(theta_dot / v_c)``.
+    """
+    L = C[C_L, j]
+    iL = C[C_IL, j]
+    lam = C[C_LAM, j]
+    beta = C[C_BETA, j]
+    gam = C[C_GAM, j]
+    c_a = C[C_CA, j]
+    dx = x - C[o, j]
+    dy = y - C[o + 1, j]
+    xi2 = dx * dx + dy * dy
+    h2 = L * L - 0.25 * xi2
+    ok = not ((h2 <= 0.0) | (xi2 == 0.0))     # no short-circuit: the passes stay branch-free
+    sg = C[o + 2, j] * math.sqrt((h2 if ok else 1.0) / (xi2 if ok else 1.0))
+    px = 0.5 * dx - sg * dy
+    py = 0.5 * dy + sg * dx
+    utx = px * iL
+    uty = py * iL
+    upx = (dx - px) * iL
+    upy = (dy - py) * iL
+    sa = utx * upy - uty * upx
+    ca = utx * upx + uty * upy
+    sa_ = sa if sa != 0.0 else 1.0
+    k = iL / sa_
+    s1 = upx * k
+    s2 = upy * k
+    wx = utx + upx
+    wy = uty + upy
+    h1 = -wx * k
+    h2_ = -wy * k
+    theta_dot = s1 * vx + s2 * vy
+    alpha_dot = h1 * vx + h2_ * vy
+    psi_dot = theta_dot + alpha_dot
+    q = ca * alpha_dot * k / sa_
+    pk = psi_dot * k
+    theta_ddot_v = (-pk * upy - upx * q) * vx + (pk * upx - upy * q) * vy
+    tk = theta_dot * k
+    alpha_ddot_v = (tk * uty + pk * upy + wx * q) * vx + (-tk * utx - pk * upx + wy * q) * vy
+    a11 = lam + 2.0 * beta * ca
+    a12 = gam + beta * ca
+    bs = beta * sa
+    # applied minus velocity-dependent forces in the leg's joint space
+    # (tau - Mbar Wdot Xdot - Cbar theta_dot), smoothed Coulomb friction
+    ta = tau - C[C_BA, j] * theta_dot - C[o + 3, j] - (a11 * theta_ddot_v + a12 * alpha_ddot_v
+                                                       - bs * alpha_dot * (theta_dot + psi_dot))
+    ta_c = ta - c_a * coulomb
+    ta = ta_c if c_a != 0.0 else ta
+    tp = -C[C_BP, j] * alpha_dot - (a12 * theta_ddot_v + gam * alpha_ddot_v + bs * theta_dot * theta_dot)
+    u1 = a11 * s1 + a12 * h1
+    u2 = a12 * s1 + gam * h1
+    return (s1 * ta + h1 * tp, s2 * ta + h2_ * tp, s1 * u1 + h1 * u2, s2 * u1 + h2_ * u2,
+            s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_), not ok, sa == 0.0)
 
 
 @jit
-def geometry(C, x, y):
-    """The leg geometry at ``(x, y)``, as :func:`pprobot_model.kinematics.leg_geometry` computes
-    it: ``(status, g)`` with ``g = (utx1, uty1, utx2, uty2, utx3, uty3, sa1, sa2, sa3, ca1, ca2,
-    ca3)``; status :data:`UNREACHABLE` (and ``g`` zeros) when a leg cannot reach the point."""
-    ok1, ux1, uy1, sa1, ca1 = _leg(C, 0, x, y)
-    ok2, ux2, uy2, sa2, ca2 = _leg(C, 1, x, y)
-    ok3, ux3, uy3, sa3, ca3 = _leg(C, 2, x, y)
-    st = 0 if ok1 and ok2 and ok3 else UNREACHABLE
-    return st, (ux1, uy1, ux2, uy2, ux3, uy3, sa1, sa2, sa3, ca1, ca2, ca3)
+def _coulomb_arguments(C, X, TH):
+    """``TH[i, j] = theta_dot_i / v_c`` of every run at the states ``X`` (rows x, y, vx, vy)."""
+    for j in range(X.shape[1]):
+        x, y, vx, vy = X[0, j], X[1, j], X[2, j], X[3, j]
+        TH[0, j] = _leg_rate(C, C_LEG, j, x, y, vx, vy)
+        TH[1, j] = _leg_rate(C, C_LEG + 4, j, x, y, vx, vy)
+        TH[2, j] = _leg_rate(C, C_LEG + 8, j, x, y, vx, vy)
+
+
+@jit
+def _tanh_rows(TH):
+    """``tanh`` in place, the C library's, element by element (as CPython's math.tanh)."""
+    for i in range(TH.shape[0]):
+        for j in range(TH.shape[1]):
+            TH[i, j] = math.tanh(TH[i, j])
+
+
+@_inline
+def _sum_legs(C, j, f0, g0, a0, b0, c0, u0, s0, f1, g1, a1, b1, c1, u1, s1, f2, g2, a2, b2, c2, u2, s2):
+    """Eq. 28 from the three legs' terms (:func:`_leg_terms`, summed in order 1, 2, 3):
+    ``(ax, ay, status)`` [m/s^2], the status (0 ok, UNREACHABLE, SINGULAR, as a float) the first
+    problem leg by leg, as a loop over the legs that stops at it finds."""
+    m = C[C_MEE, j]
+    fx = ((0.0 + f0) + f1) + f2
+    fy = ((0.0 + g0) + g1) + g2
+    m11 = ((m + a0) + a1) + a2
+    m12 = ((0.0 + b0) + b1) + b2
+    m22 = ((m + c0) + c1) + c2
+    det = m11 * m22 - m12 * m12
+    det_ = det if det != 0.0 else 1.0
+    no_vc = (C[C_CA, j] != 0.0) & (C[C_VC, j] == 0.0)
+    st = 2.0 if (s2 | (det == 0.0)) else 0.0
+    st = 1.0 if u2 else st
+    st = 2.0 if s1 else st
+    st = 1.0 if u1 else st
+    st = 2.0 if (s0 | no_vc) else st
+    st = 1.0 if u0 else st
+    return (m22 * fx - m12 * fy) / det_, (m11 * fy - m12 * fx) / det_, st
+
+
+@_inline
+def _accel_one(C, j, x, y, vx, vy, t0, t1, t2):
+    """Eq. 28 of run ``j`` in one pass (the legs' rates, their tanh, their terms, the sum):
+    ``(ax, ay, status)`` as :func:`accel_runs` gives them."""
+    c0 = math.tanh(_leg_rate(C, C_LEG, j, x, y, vx, vy))
+    c1 = math.tanh(_leg_rate(C, C_LEG + 4, j, x, y, vx, vy))
+    c2 = math.tanh(_leg_rate(C, C_LEG + 8, j, x, y, vx, vy))
+    f0, g0, a0, b0, d0, u0, s0 = _leg_terms(C, C_LEG, j, x, y, vx, vy, t0, c0)
+    f1, g1, a1, b1, d1, u1, s1 = _leg_terms(C, C_LEG + 4, j, x, y, vx, vy, t1, c1)
+    f2, g2, a2, b2, d2, u2, s2 = _leg_terms(C, C_LEG + 8, j, x, y, vx, vy, t2, c2)
+    return _sum_legs(C, j, f0, g0, a0, b0, d0, u0, s0, f1, g1, a1, b1, d1, u1, s1, f2, g2, a2, b2, d2, u2, s2)
+
+
+@jit
+def _accelerations(C, X, tau, TH, A):
+    """Eq. 28 of every run (:func:`_sum_legs`) into ``A`` (3, n), with ``TH`` the legs' tanh."""
+    for j in range(X.shape[1]):
+        x, y, vx, vy = X[0, j], X[1, j], X[2, j], X[3, j]
+        f0, g0, a0, b0, c0, u0, s0 = _leg_terms(C, C_LEG, j, x, y, vx, vy, tau[0, j], TH[0, j])
+        f1, g1, a1, b1, c1, u1, s1 = _leg_terms(C, C_LEG + 4, j, x, y, vx, vy, tau[1, j], TH[1, j])
+        f2, g2, a2, b2, c2, u2, s2 = _leg_terms(C, C_LEG + 8, j, x, y, vx, vy, tau[2, j], TH[2, j])
+        ax, ay, st = _sum_legs(C, j, f0, g0, a0, b0, c0, u0, s0, f1, g1, a1, b1, c1, u1, s1,
+                               f2, g2, a2, b2, c2, u2, s2)
+        A[0, j] = ax
+        A[1, j] = ay
+        A[2, j] = st
+
+
+@jit
+def accel_runs(C, X, tau, TH, A):
+    """End-effector acceleration of every run under active torques ``tau`` (3, n) [N m].
+
+    Eq. 28 with the reflected rotor inertia, viscous and smoothed Coulomb friction and the load.
+    ``X`` (>= 4, n): rows x, y [m], vx, vy [m/s]; ``TH`` (3, n) scratch; out ``A`` (3, n): rows
+    ax, ay [m/s^2] and the status (0, :data:`UNREACHABLE`, :data:`SINGULAR`, as floats).
+    """
+    _coulomb_arguments(C, X, TH)
+    _tanh_rows(TH)
+    _accelerations(C, X, tau, TH, A)
+
+
+@jit
+def _stage(X, S, A, h):
+    """``S = (x + h S_vx, y + h S_vy, vx + h ax, vy + h ay)``: the next RK4 stage's state, with
+    ``S`` holding the previous stage's (its velocities) and ``A`` that stage's accelerations."""
+    for j in range(X.shape[1]):
+        nx = X[0, j] + h * S[2, j]
+        ny = X[1, j] + h * S[3, j]
+        nvx = X[2, j] + h * A[0, j]
+        nvy = X[3, j] + h * A[1, j]
+        S[0, j] = nx
+        S[1, j] = ny
+        S[2, j] = nvx
+        S[3, j] = nvy
+
+
+@_inline
+def _rk4_sum(p, v, a1, a2, a3, a4, h, dt_s):
+    """The classical RK4 sum of one coordinate: its new position and velocity from the four
+    stages' accelerations (the stages' velocities ``v + h a1``, ``v + h a2``, ``v + dt a3``)."""
+    k = dt_s / 6.0
+    v2 = v + h * a1
+    v3 = v + h * a2
+    v4 = v + dt_s * a3
+    return p + k * (v + 2.0 * v2 + 2.0 * v3 + v4), v + k * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+
+
+@_inline
+def _rk4_one(C, j, x, y, vx, vy, t0, t1, t2, dt_s):
+    """One RK4 step of run ``j`` (:func:`_accel_one` four times): the new state and the first
+    non-zero status (the state as it was then)."""
+    a1x, a1y, s = _accel_one(C, j, x, y, vx, vy, t0, t1, t2)
+    if s != 0.0:
+        return x, y, vx, vy, s
+    h = 0.5 * dt_s
+    vx2, vy2 = vx + h * a1x, vy + h * a1y
+    a2x, a2y, s = _accel_one(C, j, x + h * vx, y + h * vy, vx2, vy2, t0, t1, t2)
+    if s != 0.0:
+        return x, y, vx, vy, s
+    vx3, vy3 = vx + h * a2x, vy + h * a2y
+    a3x, a3y, s = _accel_one(C, j, x + h * vx2, y + h * vy2, vx3, vy3, t0, t1, t2)
+    if s != 0.0:
+        return x, y, vx, vy, s
+    a4x, a4y, s = _accel_one(C, j, x + dt_s * vx3, y + dt_s * vy3, vx + dt_s * a3x, vy + dt_s * a3y, t0, t1, t2)
+    if s != 0.0:
+        return x, y, vx, vy, s
+    nx, nvx = _rk4_sum(x, vx, a1x, a2x, a3x, a4x, h, dt_s)
+    ny, nvy = _rk4_sum(y, vy, a1y, a2y, a3y, a4y, h, dt_s)
+    return nx, ny, nvx, nvy, 0.0
+
+
+@jit
+def _rk4_combine(X, A1, A2, A3, A4, h, dt_s, st):
+    """The RK4 sum (:func:`_rk4_sum`) into ``X`` where every stage's status is 0; ``st`` (n,)
+    gets the first non-zero stage status (``X`` unchanged there)."""
+    for j in range(X.shape[1]):
+        x, y, vx, vy = X[0, j], X[1, j], X[2, j], X[3, j]
+        nx, nvx = _rk4_sum(x, vx, A1[0, j], A2[0, j], A3[0, j], A4[0, j], h, dt_s)
+        ny, nvy = _rk4_sum(y, vy, A1[1, j], A2[1, j], A3[1, j], A4[1, j], h, dt_s)
+        s = A4[2, j]
+        s = A3[2, j] if A3[2, j] != 0.0 else s
+        s = A2[2, j] if A2[2, j] != 0.0 else s
+        s = A1[2, j] if A1[2, j] != 0.0 else s
+        good = s == 0.0
+        X[0, j] = nx if good else x
+        X[1, j] = ny if good else y
+        X[2, j] = nvx if good else vx
+        X[3, j] = nvy if good else vy
+        st[j] = s
+
+
+@jit
+def rk4_runs(C, X, tau, dt_s, S, A1, A2, A3, A4, TH, st):
+    """One classical Runge-Kutta step of ``dt_s`` of every run, torques held, in place.
+
+    ``X`` (4, n) rows x, y, vx, vy; ``tau`` (3, n); workspace ``S`` (4, n) and ``A1``-``A4``,
+    ``TH`` (3, n) (separate arrays: a slice of one would not be known contiguous, and its loops
+    would not vectorise); out ``st`` (n,): the first non-zero status of the four evaluations
+    (:func:`accel_runs`), and where it is not zero ``X`` is left as it was.
+    """
+    h = 0.5 * dt_s
+    accel_runs(C, X, tau, TH, A1)
+    for j in range(X.shape[1]):
+        S[2, j] = X[2, j]
+        S[3, j] = X[3, j]
+    _stage(X, S, A1, h)
+    accel_runs(C, S, tau, TH, A2)
+    _stage(X, S, A2, h)
+    accel_runs(C, S, tau, TH, A3)
+    _stage(X, S, A3, dt_s)
+    accel_runs(C, S, tau, TH, A4)
+    _rk4_combine(X, A1, A2, A3, A4, h, dt_s, st)
+
+
+@_inline
+def _leg_geometry(C, o, j, x, y):
+    """Leg at ``C[o:o+4, j]``: ``(ok, cos theta, sin theta, sin alpha, cos alpha)`` at ``(x, y)``
+    (zeros where the leg cannot reach), the operations of kinematics.leg_geometry."""
+    L = C[C_L, j]
+    dx = x - C[o, j]
+    dy = y - C[o + 1, j]
+    xi2 = dx * dx + dy * dy
+    h2 = L * L - 0.25 * xi2
+    ok = not ((h2 <= 0.0) | (xi2 == 0.0))     # no short-circuit: the passes stay branch-free
+    dist = math.sqrt(xi2 if ok else 1.0)
+    s = C[o + 2, j] * math.sqrt(h2 if ok else 1.0) / dist
+    px = 0.5 * dx - s * dy
+    py = 0.5 * dy + s * dx
+    utx = px / L
+    uty = py / L
+    upx = (dx - px) / L
+    upy = (dy - py) / L
+    sa = utx * upy - uty * upx
+    ca = utx * upx + uty * upy
+    return ok, utx if ok else 0.0, uty if ok else 0.0, sa if ok else 0.0, ca if ok else 0.0
+
+
+@jit
+def geometry_runs(C, X, G, ok):
+    """The leg geometry of every run at ``X`` (rows x, y): ``G`` (12, n) rows utx1, uty1, utx2,
+    uty2, utx3, uty3, sa1, sa2, sa3, ca1, ca2, ca3 (a leg that cannot reach: zeros) and ``ok``
+    (n,) 1.0 where all three legs reach, else 0.0."""
+    for j in range(X.shape[1]):
+        x, y = X[0, j], X[1, j]
+        k1, ux1, uy1, sa1, ca1 = _leg_geometry(C, C_LEG, j, x, y)
+        k2, ux2, uy2, sa2, ca2 = _leg_geometry(C, C_LEG + 4, j, x, y)
+        k3, ux3, uy3, sa3, ca3 = _leg_geometry(C, C_LEG + 8, j, x, y)
+        G[0, j] = ux1
+        G[1, j] = uy1
+        G[2, j] = ux2
+        G[3, j] = uy2
+        G[4, j] = ux3
+        G[5, j] = uy3
+        G[6, j] = sa1
+        G[7, j] = sa2
+        G[8, j] = sa3
+        G[9, j] = ca1
+        G[10, j] = ca2
+        G[11, j] = ca3
+        ok[j] = 1.0 if (k1 & k2 & k3) else 0.0
 
 
 @jit
@@ -232,74 +430,127 @@ def _unwrap(th, u, v):
     return a
 
 
-@jit
-def plant_step(C, x, y, vx, vy, t0, t1, t2, h, substeps, th0, th1, th2, g):
-    """One control period of the plant with the (saturated) torque held.
+VECTOR_MIN_RUNS = 8
+"""From this many runs :func:`plant_runs` integrates in vectorised passes over the runs (four
+runs an AVX2 instruction); fewer (the scalar plant: one) run by run, where the passes' extra
+loops would cost more than they gain.  The same floats either way."""
 
-    ``substeps`` RK4 steps of ``h``; then the mechanical stop: when the integration failed,
-    the state is not finite, a leg cannot reach the new point or some ``|sin alpha_i|`` is under
-    ``limits.min_abs_sin_alpha``, the end effector is held at ``(x, y)`` at rest with the
-    previous geometry ``g``.  Returns ``(at_stop, x, y, vx, vy, th0, th1, th2, g)``: the new
-    state, the continuous active angles unwrapped from ``th*`` and the geometry (as
-    :func:`geometry`).
+
+@jit
+def plant_runs(C, Z, tau, h, substeps, stop):
+    """One control period of every run's plant with the (saturated) torques held, in place.
+
+    ``substeps`` RK4 steps of ``h`` (:func:`rk4_runs`); then the mechanical stop: where the
+    integration failed, the state is not finite, a leg cannot reach the new point or some
+    ``|sin alpha_i|`` is under ``limits.min_abs_sin_alpha``, the end effector is held where it
+    was, at rest, with the previous geometry.  ``Z`` (N_STATE, n): rows x, y, vx, vy, the three
+    continuous active angles (unwrapped from the previous ones), the geometry (as
+    :func:`geometry_runs`); ``tau`` (3, n) [N m]; out ``stop`` (n,) bool: the runs at a stop
+    this tick.
     """
-    nx, ny, nvx, nvy = x, y, vx, vy
-    st = 0
-    for _ in range(substeps):
-        nx, ny, nvx, nvy, st = rk4(C, nx, ny, nvx, nvy, t0, t1, t2, h)
-        if st:
-            break
-    stop = st != 0 or not math.isfinite(nx + ny + nvx + nvy)
-    if not stop:
-        st, gn = geometry(C, nx, ny)
-        lim = C[C_MINSIN]
-        if st or abs(gn[6]) < lim or abs(gn[7]) < lim or abs(gn[8]) < lim:
-            stop = True
+    n = Z.shape[1]
+    X = np.empty((4, n))
+    failed = np.zeros(n, dtype=np.bool_)
+    if n < VECTOR_MIN_RUNS:
+        # run by run, each RK4 in one pass (the same helpers as the vectorised passes)
+        for j in range(n):
+            x, y, vx, vy = Z[0, j], Z[1, j], Z[2, j], Z[3, j]
+            for _ in range(substeps):
+                x, y, vx, vy, s = _rk4_one(C, j, x, y, vx, vy, tau[0, j], tau[1, j], tau[2, j], h)
+                if s != 0.0:
+                    failed[j] = True
+                    break
+            X[0, j], X[1, j], X[2, j], X[3, j] = x, y, vx, vy
+    else:
+        S = np.empty((4, n))
+        A1, A2, A3, A4, TH = np.empty((3, n)), np.empty((3, n)), np.empty((3, n)), np.empty((3, n)), np.empty((3, n))
+        st = np.empty(n)
+        for j in range(n):
+            X[0, j], X[1, j], X[2, j], X[3, j] = Z[0, j], Z[1, j], Z[2, j], Z[3, j]
+        for _ in range(substeps):
+            rk4_runs(C, X, tau, h, S, A1, A2, A3, A4, TH, st)
+            for j in range(n):
+                failed[j] = failed[j] or st[j] != 0.0
+    Gn = np.empty((12, n))
+    ok = np.empty(n)
+    geometry_runs(C, X, Gn, ok)
+    for j in range(n):
+        nx, ny, nvx, nvy = X[0, j], X[1, j], X[2, j], X[3, j]
+        at_stop = failed[j] or not math.isfinite(nx + ny + nvx + nvy)
+        if not at_stop:
+            lim = C[C_MINSIN, j]
+            if ok[j] == 0.0 or abs(Gn[6, j]) < lim or abs(Gn[7, j]) < lim or abs(Gn[8, j]) < lim:
+                at_stop = True
+            else:
+                for r in range(12):
+                    Z[S_G + r, j] = Gn[r, j]
+        if at_stop:
+            Z[S_VX, j] = 0.0
+            Z[S_VY, j] = 0.0
         else:
-            g = gn
-    if stop:
-        nx, ny, nvx, nvy = x, y, 0.0, 0.0
-    return (stop, nx, ny, nvx, nvy, _unwrap(th0, g[0], g[1]), _unwrap(th1, g[2], g[3]),
-            _unwrap(th2, g[4], g[5]), g)
+            Z[S_X, j], Z[S_Y, j], Z[S_VX, j], Z[S_VY, j] = nx, ny, nvx, nvy
+        Z[S_TH, j] = _unwrap(Z[S_TH, j], Z[S_G, j], Z[S_G + 1, j])
+        Z[S_TH + 1, j] = _unwrap(Z[S_TH + 1, j], Z[S_G + 2, j], Z[S_G + 3, j])
+        Z[S_TH + 2, j] = _unwrap(Z[S_TH + 2, j], Z[S_G + 4, j], Z[S_G + 5, j])
+        stop[j] = at_stop
+
+
+# --- one run: the same code with n = 1 -------------------------------------------------------
+
+@jit
+def accel(C, x, y, vx, vy, t0, t1, t2):
+    """End-effector acceleration ``(ax, ay, status)`` [m/s^2] of one run with constants ``C``
+    (N_CONSTANTS,), as :func:`accel_runs` computes it; ``(0.0, 0.0, status)`` when the status
+    is not 0."""
+    ax, ay, s = _accel_one(C.reshape((N_CONSTANTS, 1)), 0, x, y, vx, vy, t0, t1, t2)
+    if s != 0.0:
+        return 0.0, 0.0, int(s)
+    return ax, ay, 0
+
+
+@jit
+def rk4(C, x, y, vx, vy, t0, t1, t2, dt_s):
+    """One RK4 step of one run, as :func:`rk4_runs` computes it: the new state and the status
+    (the state as it was where the status is not 0)."""
+    nx, ny, nvx, nvy, s = _rk4_one(C.reshape((N_CONSTANTS, 1)), 0, x, y, vx, vy, t0, t1, t2, dt_s)
+    return nx, ny, nvx, nvy, int(s)
+
+
+@jit
+def geometry(C, x, y):
+    """The leg geometry at ``(x, y)`` (:func:`geometry_runs`, as
+    :func:`pprobot_model.kinematics.leg_geometry` computes it): ``(status, g)`` with the 12
+    floats of ``g`` in the rows' order; status :data:`UNREACHABLE` when a leg cannot reach."""
+    C2 = C.reshape((N_CONSTANTS, 1))
+    k1, ux1, uy1, sa1, ca1 = _leg_geometry(C2, C_LEG, 0, x, y)
+    k2, ux2, uy2, sa2, ca2 = _leg_geometry(C2, C_LEG + 4, 0, x, y)
+    k3, ux3, uy3, sa3, ca3 = _leg_geometry(C2, C_LEG + 8, 0, x, y)
+    return (0 if (k1 and k2 and k3) else UNREACHABLE), (ux1, uy1, ux2, uy2, ux3, uy3, sa1, sa2, sa3, ca1, ca2, ca3)
 
 
 @jit
 def plant_tick(C, S, t0, t1, t2):
-    """:func:`plant_step` of one plant whose state row ``S`` (N_STATE,) it updates in place
-    (x, y, vx, vy, the three continuous active angles, the geometry), with the RK4 step and
-    substeps of ``C``.  Returns ``(at_stop, x, y, vx, vy, th0, th1, th2)``.
+    """:func:`plant_runs` of one plant whose state ``S`` (N_STATE,) it updates in place, with
+    the RK4 step and substeps of ``C``.  Returns ``(at_stop, x, y, vx, vy, th0, th1, th2)``.
 
     The scalar plant's entry point: one array instead of 19 floats makes the call from Python
     cheaper (numba's dispatch costs about 25 ns a scalar argument and much more for a tuple).
     """
-    g = (S[7], S[8], S[9], S[10], S[11], S[12], S[13], S[14], S[15], S[16], S[17], S[18])
-    stop, x, y, vx, vy, th0, th1, th2, gn = plant_step(C, S[0], S[1], S[2], S[3], t0, t1, t2, C[C_H],
-                                                       int(C[C_SUBSTEPS]), S[4], S[5], S[6], g)
-    S[0], S[1], S[2], S[3], S[4], S[5], S[6] = x, y, vx, vy, th0, th1, th2
-    for r in range(12):
-        S[7 + r] = gn[r]
-    return stop, x, y, vx, vy, th0, th1, th2
+    Z = S.reshape((N_STATE, 1))
+    tau = np.empty((3, 1))
+    tau[0, 0], tau[1, 0], tau[2, 0] = t0, t1, t2
+    stop = np.empty(1, dtype=np.bool_)
+    plant_runs(C.reshape((N_CONSTANTS, 1)), Z, tau, C[C_H], int(C[C_SUBSTEPS]), stop)
+    return stop[0], S[0], S[1], S[2], S[3], S[4], S[5], S[6]
 
 
 @jit
-def step_runs(C, x, y, vx, vy, tau, h, substeps, theta, G):
-    """:func:`plant_step` for every run of an ensemble, in place.
-
-    ``C`` (N, N_CONSTANTS); ``x, y, vx, vy`` (N,); ``tau`` (3, N) saturated torques; ``theta``
-    (3, N) continuous active angles; ``G`` (12, N) geometry rows as :func:`geometry` orders them.
-    Returns a (N,) bool: the runs at a mechanical stop this tick.
-    """
-    n = x.shape[0]
+def step_runs(C, Z, tau, h, substeps):
+    """:func:`plant_runs` for every run of an ensemble, in place: ``C`` (N_CONSTANTS, N), ``Z`` (N_STATE, N), ``tau`` (3, N) saturated torques; returns the
+    (N,) bool of the runs at a mechanical stop this tick."""
+    n = Z.shape[1]
     stop = np.zeros(n, dtype=np.bool_)
-    for j in range(n):
-        g = (G[0, j], G[1, j], G[2, j], G[3, j], G[4, j], G[5, j], G[6, j], G[7, j], G[8, j],
-             G[9, j], G[10, j], G[11, j])
-        s, x[j], y[j], vx[j], vy[j], theta[0, j], theta[1, j], theta[2, j], gn = plant_step(
-            C[j], x[j], y[j], vx[j], vy[j], tau[0, j], tau[1, j], tau[2, j], h, substeps,
-            theta[0, j], theta[1, j], theta[2, j], g)
-        stop[j] = s
-        for r in range(12):
-            G[r, j] = gn[r]
+    plant_runs(C, Z, tau, h, substeps, stop)
     return stop
 
 
@@ -312,8 +563,8 @@ def step_runs(C, x, y, vx, vy, tau, h, substeps, theta, G):
 # between its sensor events: the quantised incremental encoders and their backward-difference
 # velocity (optional low-pass), the run's law (eq. 44 with its saturation f, integral clamp and
 # torque clip, or the joint PID of pprobot_model.joint_law), zero torque while the run has no S or
-# no vision sample yet (or, joint PID, no reachable set-point), the actuator limits, then
-# plant_step.  The absolute samples (S every 15 ms) and the exposures stay in numpy in the
+# no vision sample yet (or, joint PID, no reachable set-point), the actuator limits; then
+# plant_runs for every run.  The absolute samples (S every 15 ms) and the exposures stay in numpy in the
 # ensemble.  Each run's arithmetic is the scalar VelocityEstimator's, VisualPID's, JointPID's and
 # Dynamics.saturate's, operation for operation.
 
@@ -375,7 +626,7 @@ def _f(code, y, eps):
 
 @jit
 def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
-              theta, last_q, theta_dot, z, zj, C, x, y, vx, vy, G, h, substeps,
+              Z, last_q, theta_dot, z, zj, C, h, substeps,
               tau_out, seen_out, peak, stops, tail, in_tail, X_row):
     """One tick of every active run, in place; returns the (n,) bool of runs at a stop.
 
@@ -384,22 +635,21 @@ def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, late
     [N m]; ``ids`` (n,) each active run's column in ``xr`` (2, N) set-points [px], ``thr``
     (3, N) joint set-points [rad] and ``sp_ok`` (N,); ``S_ok`` (n,), ``latest`` (2, n) the
     vision sample in use [px], ``Sp`` (2, 3, n) and ``STp`` (3, 2, n) the pseudo-inverses;
-    state updated: ``theta`` (3, n) is read (the true continuous angles before the step) and
-    stepped, ``last_q``, ``theta_dot`` (3, n), ``z`` (2, n), ``zj`` (3, n), the plant's
-    ``x, y, vx, vy`` (n,) and ``G`` (12, n) (see :func:`pprobot_model.kernel.step_runs`).  Out:
+    state updated: the plants' ``Z`` (N_STATE, n) (:func:`plant_runs`; its active angles are
+    read first, the true continuous angles before the step, for the encoders), ``last_q``,
+    ``theta_dot`` (3, n), ``z`` (2, n), ``zj`` (3, n); ``C`` (N_CONSTANTS, n).  Out:
     ``tau_out`` (3, n) the torques applied (saturated), ``seen_out`` (n,) whether the run had S
     and a vision sample; accumulated: ``peak`` (3, n) the largest |torque| applied, ``stops``
     (n,) the ticks at a stop, ``tail`` (3, n) the sum of the torques applied while ``in_tail``;
     ``X_row`` (2, N) gets the new position of run ``ids[j]`` in column ``ids[j]``.
     """
-    n = x.shape[0]
-    stop = np.zeros(n, dtype=np.bool_)
+    n = Z.shape[1]
     for j in range(n):
         q = inc_quantum[j]
         # incremental encoders, backward difference (VelocityEstimator.update)
-        q0 = q * round(theta[0, j] / q)
-        q1 = q * round(theta[1, j] / q)
-        q2 = q * round(theta[2, j] / q)
+        q0 = q * round(Z[S_TH, j] / q)
+        q1 = q * round(Z[S_TH + 1, j] / q)
+        q2 = q * round(Z[S_TH + 2, j] / q)
         if not first:
             r0 = _wrap_pi(q0 - last_q[0, j]) / T
             r1 = _wrap_pi(q1 - last_q[1, j]) / T
@@ -472,20 +722,17 @@ def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, late
         peak[0, j] = max(peak[0, j], abs(t0))
         peak[1, j] = max(peak[1, j], abs(t1))
         peak[2, j] = max(peak[2, j], abs(t2))
-        g = (G[0, j], G[1, j], G[2, j], G[3, j], G[4, j], G[5, j], G[6, j], G[7, j], G[8, j],
-             G[9, j], G[10, j], G[11, j])
-        s, x[j], y[j], vx[j], vy[j], theta[0, j], theta[1, j], theta[2, j], gn = plant_step(
-            C[j], x[j], y[j], vx[j], vy[j], t0, t1, t2, h, substeps,
-            theta[0, j], theta[1, j], theta[2, j], g)
-        stop[j] = s
-        if s:
+    # the plant, every run at once
+    stop = np.zeros(n, dtype=np.bool_)
+    plant_runs(C, Z, tau_out, h, substeps, stop)
+    for j in range(n):
+        if stop[j]:
             stops[j] += 1
         if in_tail:
-            tail[0, j] += t0
-            tail[1, j] += t1
-            tail[2, j] += t2
-        X_row[0, i] = x[j]
-        X_row[1, i] = y[j]
-        for r in range(12):
-            G[r, j] = gn[r]
+            tail[0, j] += tau_out[0, j]
+            tail[1, j] += tau_out[1, j]
+            tail[2, j] += tau_out[2, j]
+        i = ids[j]
+        X_row[0, i] = Z[S_X, j]
+        X_row[1, i] = Z[S_Y, j]
     return stop

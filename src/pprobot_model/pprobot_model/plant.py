@@ -110,7 +110,7 @@ class Plant:
         """Advance one control period with ``tau`` (3,) [N m] held; returns a :class:`StepInfo`.
 
         The torque is saturated (:meth:`Dynamics.saturate`), then the compiled
-        :func:`pprobot_model.kernel.plant_step` integrates, applies the mechanical stop and
+        :func:`pprobot_model.kernel.plant_runs` integrates, applies the mechanical stop and
         unwraps the active angles (continuous, as an incremental encoder counts them).
         """
         tau_s = self.dynamics.saturate(tau)
