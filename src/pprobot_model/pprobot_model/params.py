@@ -197,7 +197,9 @@ def read_params_tree(path: str | Path) -> Mapping[str, Any]:
 
     path = Path(path)
     try:
-        tree = yaml.safe_load(path.read_text()) or {}
+        # libyaml's parser where PyYAML has it (the same tree, ~10x faster than the Python one:
+        # one experiment reads its files ~50 times, 0.26 s with the Python parser)
+        tree = yaml.load(path.read_text(), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader)) or {}
     except (OSError, yaml.YAMLError) as exc:
         raise ParameterError(str(path), f'cannot read parameter file: {exc}') from exc
     if not isinstance(tree, Mapping):
