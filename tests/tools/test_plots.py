@@ -3,8 +3,8 @@ measured positions, Fig. 13 errors, torques) and are PNGs of the documented size
 import numpy as np
 import pytest
 from matplotlib import image as mpimg
-from matplotlib import pyplot as plt
 
+from pprobot_tools import figures as figures_module
 from pprobot_tools import plots
 
 C0, C3 = (0x1f / 255, 0x77 / 255, 0xb4 / 255), (0xd6 / 255, 0x27 / 255, 0x28 / 255)
@@ -12,16 +12,15 @@ C0, C3 = (0x1f / 255, 0x77 / 255, 0xb4 / 255), (0xd6 / 255, 0x27 / 255, 0x28 / 2
 
 @pytest.fixture
 def figures(monkeypatch):
-    """The figures each plot function closes, kept open for inspection."""
+    """The figures each plot function makes, kept for inspection."""
     kept = []
-    real_close = plt.close
 
-    def close(fig=None):
+    def subplots(*args, **kwargs):
+        fig, axes = figures_module.subplots(*args, **kwargs)
         kept.append(fig)
-    monkeypatch.setattr(plt, 'close', close)
-    yield kept
-    for fig in kept:
-        real_close(fig)
+        return fig, axes
+    monkeypatch.setattr(plots, 'subplots', subplots)
+    return kept
 
 
 def colour_fraction(png, rgb, tol=0.02):

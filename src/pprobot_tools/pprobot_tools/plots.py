@@ -6,20 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import subplots
+
 __all__ = ['plot_positions', 'plot_errors', 'plot_torques']
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def plot_positions(path: Path, t_ref, ref_px, t_meas, meas_px, title: str = '') -> Path:
     """Fig. 12 style: x_i* and x_i (top), y_i* and y_i (bottom) [px] against time [s]."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    fig, axes = subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for j, (ax, name) in enumerate(zip(axes, ('x', 'y'))):
         ax.step(t_ref, np.asarray(ref_px)[:, j], where='post', color='k', lw=1.0, ls='--',
                 label=f'{name}$_i^*$ desired')
@@ -32,14 +26,12 @@ def plot_positions(path: Path, t_ref, ref_px, t_meas, meas_px, title: str = '') 
         axes[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_errors(path: Path, t, err_px, title: str = '') -> Path:
     """Fig. 13 style: image position errors x~_i and y~_i [px] against time [s]."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    fig, axes = subplots(2, 1, figsize=(8, 5.5), sharex=True)
     err_px = np.asarray(err_px)
     for j, (ax, name) in enumerate(zip(axes, ('x', 'y'))):
         ax.plot(t, err_px[:, j], color='C3', lw=1.0)
@@ -51,14 +43,12 @@ def plot_errors(path: Path, t, err_px, title: str = '') -> Path:
         axes[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_torques(path: Path, t, tau_nm, title: str = '') -> Path:
     """Active joint torques tau_1..3 [N m] against time [s]."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.2))
+    fig, ax = subplots(figsize=(8, 3.2))
     tau_nm = np.asarray(tau_nm)
     for j in range(tau_nm.shape[1]):
         ax.plot(t, tau_nm[:, j], lw=0.8, label=f'$\\tau_{j + 1}$')
@@ -70,5 +60,4 @@ def plot_torques(path: Path, t, tau_nm, title: str = '') -> Path:
         ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

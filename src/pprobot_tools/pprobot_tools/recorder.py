@@ -30,7 +30,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .bagfile import CheckpointWriter, msg_class_of, msgdef_of, msgtype_of, qos_to_bag

@@ -227,10 +227,9 @@ def plot_marker_array(array: MarkerArray, path, title: str = '', elev: float = 3
 
     Returns the path written.
     """
-    from .plots import _pyplot
+    from .figures import figure
 
-    plt = _pyplot()
-    fig = plt.figure(figsize=(7.0, 6.0))
+    fig = figure(figsize=(7.0, 6.0))
     ax = fig.add_subplot(projection='3d')
     pts_all = []
     for m in array.markers:
@@ -268,5 +267,4 @@ def plot_marker_array(array: MarkerArray, path, title: str = '', elev: float = 3
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path

@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from .plots import _pyplot
+from .figures import subplots
 
 __all__ = ['plot_robot', 'animate_run', 'frame_times', 'write_robot_pictures', 'bag_images_at',
            'experiment_pictures', 'report_pictures', 'DEFAULT_FRAMES_PER_S']
@@ -134,9 +134,8 @@ def _update_mechanism(art, d) -> None:
 
 def plot_robot(path: Path, rig, X, set_point_px=None, title: str = '') -> Path:
     """``robot.png``: the rig with the end effector at ``X`` (2,) [m] (see the module docstring)."""
-    plt = _pyplot()
     d = _drawing_at(rig, np.asarray(X, dtype=float), set_point_px)
-    fig, ax = plt.subplots(figsize=(7.2, 7.6))
+    fig, ax = subplots(figsize=(7.2, 7.6))
     _draw_mechanism(ax, rig, d)
     pad = 0.04
     pts = np.vstack([d.base, d.fov, d.elbows])
@@ -147,7 +146,6 @@ def plot_robot(path: Path, rig, X, set_point_px=None, title: str = '') -> Path:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -198,7 +196,6 @@ def animate_run(path: Path, rig, t_s, X_m, t_meas_s, meas_px, t_ref_s, ref_px,
 
     from pprobot_model.camera import MarkerRenderer, project
 
-    plt = _pyplot()
     t_s = np.asarray(t_s, dtype=float)
     X_m = np.asarray(X_m, dtype=float)
     if len(t_s) == 0:
@@ -214,7 +211,7 @@ def animate_run(path: Path, rig, t_s, X_m, t_meas_s, meas_px, t_ref_s, ref_px,
     def image(t, true_px):
         return renderer.render(true_px) if image_at is None else image_at(t, true_px)
 
-    fig, (ax_r, ax_i) = plt.subplots(1, 2, figsize=(9.0, 4.2), dpi=80,
+    fig, (ax_r, ax_i) = subplots(1, 2, figsize=(9.0, 4.2), dpi=80,
                                      gridspec_kw={'width_ratios': [1.1, 1]})
     d0 = _drawing_at(rig, X_f[0], ref_f[0])
     art = _draw_mechanism(ax_r, rig, d0, labels=False)
@@ -260,7 +257,6 @@ def animate_run(path: Path, rig, t_s, X_m, t_meas_s, meas_px, t_ref_s, ref_px,
                 ffmpeg.stdin.write(np.ascontiguousarray(rgb).tobytes())
             frames.append(Image.fromarray(rgb).quantize(colors=64, method=Image.Quantize.FASTOCTREE))
     finally:
-        plt.close(fig)
         if ffmpeg is not None:
             ffmpeg.stdin.close()
             if ffmpeg.wait() != 0:

@@ -37,6 +37,7 @@ import numpy as np
 from pprobot_model.experiment import ExperimentSetup, load_experiment
 from pprobot_model.joint_law import LAWS, internal_torque_nm
 
+from .figures import subplots
 from .overrides import apply_overrides, overrides_from_text, parse_name
 from .sweep import SweepPlan, run_sweep
 
@@ -200,10 +201,7 @@ def _fmt(v) -> str:
 
 
 def _plot(path: Path, rows, internal, grid) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(2, len(KINDS), figsize=(4.0 * len(KINDS), 7.5), sharey='row')
+    fig, axes = subplots(2, len(KINDS), figsize=(4.0 * len(KINDS), 7.5), sharey='row')
     styles = {'visual_pid': ('C0', 'o'), 'joint_pid': ('C3', 's')}
     for j, kind in enumerate(KINDS):
         ax, axi = axes[0, j], axes[1, j]
@@ -234,4 +232,3 @@ def _plot(path: Path, rows, internal, grid) -> None:
                  '(truth: the paper\'s rig)')
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

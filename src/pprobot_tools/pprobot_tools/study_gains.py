@@ -28,6 +28,7 @@ import numpy as np
 from pprobot_model.experiment import load_experiment
 from pprobot_model.stability import check_gains, workspace_bounds
 
+from .figures import subplots
 from .overrides import apply_overrides, overrides_from_text
 from .sweep import SweepPlan, run_sweep
 
@@ -114,18 +115,10 @@ def cmd_study_gains(a) -> int:
     return 0
 
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def _plot_kp_kd(path: Path, rows, kp, kd, c0) -> None:
-    plt = _pyplot()
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5), sharey=True)
+    fig, axes = subplots(1, 2, figsize=(12, 5), sharey=True)
     vals = [r['steady_state_error_px'] for r in rows if r['map'] == 'kp_kd' and r['stable']
             and r['steady_state_error_px'] is not None]
     norm = LogNorm(vmin=max(min(vals), 1e-2), vmax=max(max(vals), 1.0)) if vals else None
@@ -155,12 +148,10 @@ def _plot_kp_kd(path: Path, rows, kp, kd, c0) -> None:
         fig.colorbar(im, ax=axes, label='steady_state_error_px (stable runs)')
     fig.suptitle('Simulated stability and accuracy over (K_P, K_D), with Proposition 2 (eq. 47-48)')
     fig.savefig(path, dpi=110, bbox_inches='tight')
-    plt.close(fig)
 
 
 def _plot_ki(path: Path, rows, ki_scale, c0) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = subplots(figsize=(7, 4.5))
     for i, f in enumerate(_FRICTIONS):
         sel = {r['ki_scale']: r for r in rows if r['friction'] == f and r['map'] == 'ki'}
         y = [_sse(sel[s]) for s in ki_scale]
@@ -179,7 +170,6 @@ def _plot_ki(path: Path, rows, ki_scale, c0) -> None:
     ax.set_title('Integral gain: accuracy and stability')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _sse(r) -> float:

@@ -34,7 +34,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from pprobot_model.ensemble import EnsembleOptions, EnsembleRun, run_ensemble
+from pprobot_model.ensemble import EnsembleOptions, run_ensemble
 from pprobot_model.experiment import ExperimentSetup, load_experiment
 
 from .overrides import ParamName, apply_overrides, overrides_from_text, parse_assignment

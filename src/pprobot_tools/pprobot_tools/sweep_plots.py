@@ -11,16 +11,11 @@ from typing import Sequence
 
 import numpy as np
 
+from .figures import subplots
+
 __all__ = ['plot_sweep']
 
 _METRIC = 'steady_state_error_px'
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def _value(row: dict) -> float:
@@ -48,7 +43,6 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
     rand = [a for a in plan.axes if a.random]
     if not plan.axes:
         return []
-    plt = _pyplot()
     paths = []
     for a in grid:
         lab = a.name.label
@@ -56,7 +50,7 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
         xs = list(a.values)
         ys = [g[(x,)][0] for x in xs]
         bad = [x for x in xs if g[(x,)][1]]
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = subplots(figsize=(6, 4))
         ax.plot(xs, ys, 'o-', color='C0', label=f'{_METRIC} (stable runs, mean)')
         if bad:
             ax.plot(bad, [0.0] * len(bad), 'x', color='C3', ms=9, mew=2, label='unstable run(s)')
@@ -68,14 +62,13 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
         fig.tight_layout()
         p = out / f'line_{_safe(lab)}.png'
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         paths.append(p)
     if len(grid) >= 2:
         ax_x, ax_y = grid[0], grid[1]
         g = _grouped(plan, rows, [ax_x.name.label, ax_y.name.label])
         Z = np.array([[g[(x, y)][0] for x in ax_x.values] for y in ax_y.values])
         U = np.array([[g[(x, y)][1] for x in ax_x.values] for y in ax_y.values])
-        fig, ax = plt.subplots(figsize=(6.5, 5))
+        fig, ax = subplots(figsize=(6.5, 5))
         im = ax.imshow(Z, origin='lower', aspect='auto', cmap='viridis',
                        extent=_extent(ax_x.values) + _extent(ax_y.values))
         fig.colorbar(im, ax=ax, label=f'{_METRIC} [px]')
@@ -90,7 +83,6 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
         fig.tight_layout()
         p = out / 'heatmap.png'
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         paths.append(p)
     if rand:
         ax_x = rand[0]
@@ -98,7 +90,7 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
         xs = np.array([m[ax_x.name.label] for m in plan.rows])
         vals = np.array([_value(r) for r in rows])
         unstable = np.array([not r.get('stable') for r in rows])
-        fig, ax = plt.subplots(figsize=(6.5, 5))
+        fig, ax = subplots(figsize=(6.5, 5))
         if ax_y is None:
             ax.plot(xs[~unstable], vals[~unstable], 'o', ms=4, color='C0', label='stable')
             ax.plot(xs[unstable], np.zeros(unstable.sum()), 'x', color='C3', label='unstable')
@@ -116,7 +108,6 @@ def plot_sweep(out: Path, plan, rows: Sequence[dict]) -> list[Path]:
         fig.tight_layout()
         p = out / 'scatter.png'
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         paths.append(p)
     return paths
 
