@@ -4,6 +4,8 @@ import json
 import math
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -92,3 +94,22 @@ def test_dask_local_cluster_gives_the_in_process_results(base):
         assert a.keys() == b.keys()
         for k in a:
             assert a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])), k
+
+
+def test_while_waiting_runs_beside_worker_processes_and_never_in_process(base):
+    plan = plan_sweep(base, grids=['controller:gains.kp=0.1:0.4:2'], seeds=1, duration_s=0.2)
+    calls = []
+
+    def note():
+        calls.append(threading.current_thread().name)
+    inproc, _ = run_sweep(plan, workers=1, while_waiting=note)
+    assert calls == []
+    pooled, engine = run_sweep(plan, workers=2, while_waiting=note)
+    assert engine['workers'] == 2
+    deadline = time.monotonic() + 10.0
+    while not calls and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert calls == ['while-waiting']
+    for a, b in zip(inproc, pooled):
+        assert a.keys() == b.keys()
+        assert all(a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])) for k in a)

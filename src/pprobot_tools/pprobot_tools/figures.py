@@ -8,7 +8,7 @@ with its last reference: nothing to close.
 """
 from __future__ import annotations
 
-__all__ = ['figure', 'subplots']
+__all__ = ['figure', 'subplots', 'preload']
 
 
 def figure(figsize: tuple[float, float] | None = None, dpi: float | None = None):
@@ -26,3 +26,12 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | N
     **kwargs)`` returns them (``sharex``, ``sharey``, ``squeeze``, ``gridspec_kw`` ...)."""
     fig = figure(figsize, dpi)
     return fig, fig.subplots(nrows, ncols, **kwargs)
+
+
+def preload() -> None:
+    """Import what :func:`figure` needs (about 0.8 s), e.g. in a thread while worker processes
+    compute; an import error is left for the first real use to report."""
+    try:
+        figure()
+    except ImportError:
+        pass

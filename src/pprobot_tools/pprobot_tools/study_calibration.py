@@ -37,7 +37,7 @@ import numpy as np
 from pprobot_model.experiment import ExperimentSetup, load_experiment
 from pprobot_model.joint_law import LAWS, internal_torque_nm
 
-from .figures import subplots
+from .figures import preload, subplots
 from .overrides import apply_overrides, overrides_from_text, parse_name
 from .sweep import SweepPlan, run_sweep
 
@@ -145,7 +145,7 @@ def cmd_study_calibration(a) -> int:
         raise ValueError(f'the paper experiment must last longer than its warm-up + one segment, got {d_paper:g} s')
     plan_p, idx_p = _plan(paper, grid, d_paper)
     plan_c, idx_c = _plan(constant, grid, d_constant)
-    rows_p, engine = run_sweep(plan_p, workers=a.workers)
+    rows_p, engine = run_sweep(plan_p, workers=a.workers, while_waiting=preload)
     rows_c, _ = run_sweep(plan_c, workers=a.workers)
     rows, internal = [], []
     for law in LAWS:

@@ -28,7 +28,7 @@ import numpy as np
 from pprobot_model.experiment import load_experiment
 from pprobot_model.stability import check_gains, workspace_bounds
 
-from .figures import subplots
+from .figures import preload, subplots
 from .overrides import apply_overrides, overrides_from_text
 from .sweep import SweepPlan, run_sweep
 
@@ -80,7 +80,7 @@ def cmd_study_gains(a) -> int:
             setups.append(base.replace(rig=rig, controller=cfg, duration_s=duration))
             meta.append(dict(map='ki', friction=_FRICTIONS[fi], kp=c0.kp[0], kd=c0.kd[0], ki_scale=float(s)))
     plan = SweepPlan(tuple(setups), tuple(meta), (), duration)
-    rows, engine = run_sweep(plan, workers=a.workers)
+    rows, engine = run_sweep(plan, workers=a.workers, while_waiting=preload)
     bounds = workspace_bounds(base.rig)              # M and k_C1 do not depend on the friction
     for m, s, r in zip(meta, setups, rows):
         g = check_gains(s.rig, s.controller, bounds)

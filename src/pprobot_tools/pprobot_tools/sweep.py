@@ -27,6 +27,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ import numpy as np
 from pprobot_model.ensemble import EnsembleOptions, run_ensemble
 from pprobot_model.experiment import ExperimentSetup, load_experiment
 
+from .figures import preload
 from .overrides import ParamName, apply_overrides, overrides_from_text, parse_assignment
 
 __all__ = ['Axis', 'SweepPlan', 'plan_sweep', 'run_chunk', 'run_sweep', 'write_results', 'add_arguments',
@@ -173,12 +175,16 @@ def chunk_plan(plan: SweepPlan, chunk_size: int) -> list[list[int]]:
 
 
 def run_sweep(plan: SweepPlan, workers: int = 1, scheduler: str | None = None, chunk_size: int | None = None,
-              progress: Callable[[int], None] | None = None) -> tuple[list[dict], dict]:
+              progress: Callable[[int], None] | None = None,
+              while_waiting: Callable[[], None] | None = None) -> tuple[list[dict], dict]:
     """Run every chunk; returns (rows in plan order, engine info for summary.json).
 
     ``workers`` local processes (1: in this process), or a Dask ``scheduler`` address
     (``tcp://HOST:PORT``, or ``local:N`` to start a LocalCluster of N processes).
-    ``progress(runs_done)`` is called as chunks finish.
+    ``progress(runs_done)`` is called as chunks finish.  ``while_waiting()`` runs in a thread
+    of this process once every chunk has gone to the worker processes (so never while they are
+    forked), overlapping e.g. the plots' imports with the runs; not with ``workers=1``, where it
+    would take the interpreter from the runs.
     """
     n = len(plan.setups)
     if workers < 1:
@@ -195,8 +201,12 @@ def run_sweep(plan: SweepPlan, workers: int = 1, scheduler: str | None = None, c
             progress(len(idx))
 
     args = [([plan.setups[i] for i in idx], plan.duration_s) for idx in chunks]
+    def submitted():
+        if while_waiting is not None:
+            threading.Thread(target=while_waiting, name='while-waiting', daemon=True).start()
+
     if scheduler:
-        engine = _run_dask(scheduler, chunks, args, done)
+        engine = _run_dask(scheduler, chunks, args, done, submitted)
     elif workers == 1 or len(chunks) == 1:
         for idx, a in zip(chunks, args):
             done(idx, run_chunk(*a))
@@ -205,6 +215,7 @@ def run_sweep(plan: SweepPlan, workers: int = 1, scheduler: str | None = None, c
         from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
             futs = {pool.submit(run_chunk, *a): idx for idx, a in zip(chunks, args)}
+            submitted()
             for f in as_completed(futs):
                 done(futs[f], f.result())
         engine = {'engine': 'ensemble (local processes)', 'workers': min(workers, len(chunks))}
@@ -212,7 +223,7 @@ def run_sweep(plan: SweepPlan, workers: int = 1, scheduler: str | None = None, c
     return results, engine
 
 
-def _run_dask(scheduler: str, chunks, args, done) -> dict:
+def _run_dask(scheduler: str, chunks, args, done, submitted) -> dict:
     from distributed import Client, LocalCluster, as_completed
     cluster = None
     if scheduler.startswith('local:'):
@@ -231,6 +242,7 @@ def _run_dask(scheduler: str, chunks, args, done) -> dict:
     try:
         nworkers = len(client.scheduler_info().get('workers', {}))
         futs = [client.submit(run_chunk, *a, pure=False) for a in args]
+        submitted()
         where = {f.key: idx for f, idx in zip(futs, chunks)}
         for f in as_completed(futs):
             done(where[f.key], f.result())
@@ -297,7 +309,7 @@ def cmd_sweep(a) -> int:
     plan = plan_sweep(base, a.set, a.grid, a.random, a.samples, a.seeds, a.sample_seed, a.duration)
     update, close = _progress_bar(len(plan.setups))
     try:
-        rows, engine = run_sweep(plan, a.workers, a.scheduler, a.chunk, update)
+        rows, engine = run_sweep(plan, a.workers, a.scheduler, a.chunk, update, while_waiting=preload)
     finally:
         close()
     wall = time.perf_counter() - t0
