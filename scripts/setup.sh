@@ -17,7 +17,7 @@ PY
 
 # Compiles the plant's numba kernel (pprobot_model.kernel) into its cache next to
 # the sources (src/pprobot_model/pprobot_model/__pycache__/*.nbi, *.nbc), so that no node or test
-# process compiles it at start (10-20 s once after a fresh clone or a change of the kernel's
+# process compiles it at start (about 25 s once after a fresh clone or a change of the kernel's
 # source; a second when the cache is valid).
 warm_kernel() {
     "$venv/bin/python" - <<'PY'

@@ -288,7 +288,7 @@ def _run(fn, base, ticks=60):
     xr = np.array([[70.0] * n, [60.0] * n])
     thr = np.ascontiguousarray(np.array([p.theta() for p in plants]).T + 0.01)
     sp_ok = np.ones(n, dtype=bool)
-    peak, stops, tail, X_row = np.zeros((3, n)), np.zeros(n, dtype=np.int64), np.zeros((3, n)), np.zeros((2, n))
+    peak, stops, tail, X_log = np.zeros((3, n)), np.zeros(n, dtype=np.int64), np.zeros((3, n)), np.zeros((1, 2, n))
     tau, seen = np.empty((3, n)), np.empty(n, dtype=bool)
     for k in range(ticks):
         if k % 30 == 0:     # new S from the true angles, as the absolute encoders give it
@@ -299,7 +299,7 @@ def _run(fn, base, ticks=60):
                            [p.image_px()[1] + rnd.gauss(0, 0.5) for p in plants]])
         enc = [p.incremental_encoders() for p in plants]
         fn(k == 0, T, K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, np.ones(n, dtype=bool), latest, Sp, STp,
-           Z, last_q, theta_dot, z, zj, P.C, T, 1, tau, seen, peak, stops, tail, True, X_row)
+           Z, last_q, theta_dot, z, zj, P.C, T, 1, tau, seen, peak, stops, tail, True, X_log, 0, 1, False)
         for j, c in enumerate(cfgs):
             td = vel[j].update(enc[j], T)
             if c.law == 'joint_pid':
@@ -313,7 +313,7 @@ def _run(fn, base, ticks=60):
             info = plants[j].step(want)
             assert tuple(tau[:, j]) == info.tau_applied, (k, j)
             assert tuple(plants[j]._S) == tuple(Z[:, j])
-            assert (X_row[0, j], X_row[1, j]) == plants[j].state[:2]
+            assert (X_log[0, 0, j], X_log[0, 1, j]) == plants[j].state[:2]
     assert seen.all() and (peak > 0).all()
 
 
@@ -323,6 +323,42 @@ def test_a_compiled_tick_is_the_scalar_controller_and_plant(base):
 
 def test_the_python_of_the_kernel_is_the_same_tick(base):
     _run(tick_runs.py_func, base, ticks=35)
+
+
+def test_ticks_in_one_call_are_the_same_ticks_one_by_one(base):
+    cfgs = _configs(base) * 2
+    n = len(cfgs)
+    rig = base.rig
+    P = PlantArrays.from_rigs([rig] * n)
+    K = law_constants(cfgs, T)
+    plants = [Plant(rig) for _ in cfgs]
+    rnd = random.Random(8)
+    fixed = dict(ids=np.arange(n), xr=np.array([[70.0] * n, [60.0] * n]),
+                 thr=np.ascontiguousarray(np.array([p.theta() for p in plants]).T + 0.01),
+                 sp_ok=np.ones(n, dtype=bool), S_ok=np.ones(n, dtype=bool),
+                 latest=np.array([[64.0 + rnd.gauss(0, 2) for _ in range(n)], [64.0 + rnd.gauss(0, 2) for _ in range(n)]]))
+    Ps = [PseudoInverses(jacobian_from_angles(c.belief.proximal_m, p.theta(), p.alpha())) for c, p in zip(cfgs, plants)]
+    Sp = np.array([[list(r) for r in Pi.S_pinv] for Pi in Ps]).transpose(1, 2, 0).copy()
+    STp = np.array([[list(r) for r in Pi.ST_pinv] for Pi in Ps]).transpose(1, 2, 0).copy()
+
+    def state():
+        return dict(Z=np.array([p._S for p in plants]).T.copy(), last_q=np.zeros((3, n)), theta_dot=np.zeros((3, n)),
+                    z=np.zeros((2, n)), zj=np.zeros((3, n)), peak=np.zeros((3, n)), stops=np.zeros(n, dtype=np.int64),
+                    tail=np.zeros((3, n)), X_log=np.zeros((40, 2, n)))
+
+    def call(s, first, k0, ticks):
+        f = fixed
+        return tick_runs(first, T, K, P.inc_quantum, P.tau_max, f['ids'], f['xr'], f['thr'], f['sp_ok'], f['S_ok'],
+                         f['latest'], Sp, STp, s['Z'], s['last_q'], s['theta_dot'], s['z'], s['zj'], P.C, T, 1,
+                         np.empty((3, n)), np.empty(n, dtype=bool), s['peak'], s['stops'], s['tail'], True,
+                         s['X_log'], k0, ticks, False)
+    one, many = state(), state()
+    for k in range(40):
+        assert call(one, k == 0, k, 1)[0] == 1
+    assert call(many, True, 0, 1)[0] == 1 and call(many, False, 1, 39)[0] == 39
+    for key in one:
+        assert np.array_equal(one[key], many[key]), key
+    assert np.isfinite(one['X_log']).all() and len(np.unique(one['X_log'][:, 0, 0])) > 30
 
 
 def test_law_constants_refuse_an_unknown_saturation(base):

@@ -322,9 +322,19 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
 
     h_step = T / substeps                    # the scalar plant's RK4 step
     tau_s, seen = np.empty((3, N)), np.empty(N, dtype=bool)   # the tick's torques, and vision seen
+    # the ticks where something happens (set-points, absolute samples, exposures, deliveries, the
+    # tail, progress, the end): between two, tick_runs steps every run without coming back here
+    is_event = np.zeros(n + 1, dtype=bool)
+    is_event[::abs_every] = is_event[::vision_every] = is_event[::1000] = True
+    if vision_delay > 0:
+        is_event[vision_delay::vision_every] = True
+    is_event[[t for t in by_tick if 0 <= t < n] + [min(max(tail_from, 0), n), n]] = True
+    event_ticks = np.flatnonzero(is_event)
+    next_event = event_ticks[np.searchsorted(event_ticks, np.arange(n), side='right')]
     err_state = np.seterr(all='ignore')
     try:
-        for k in range(n):
+        k = 0
+        while k < n:
             if not len(ids):
                 break
             if k in by_tick:
@@ -364,13 +374,17 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
             if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
                 jd = (k - vision_delay) // vision_every
                 R.latest = np.ascontiguousarray(meas_log[jd][:, ids])
-            # encoders, velocity, the law, the actuator limits and the plant, run by run
+            singular = options.flag_on_singular and k % abs_every == 0 and not R.S_ok.all()
+            # encoders, velocity, the law, the actuator limits and the plant, up to the next event
+            # (one tick when this one flags runs, records every tick, or is the first)
+            ticks = 1 if (options.record or k == 0 or flag is not None or singular) else int(next_event[k]) - k
             if tau_s.shape[1] != len(ids):
                 tau_s, seen = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool)
-            stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok, R.latest,
-                             R.Sp, R.STp, R.Z, R.last_q, R.theta_dot, R.z, R.zj, P.C, h_step, substeps,
-                             tau_s, seen, R.tau_peak, R.stops, R.tau_tail,
-                             k >= tail_from, X_log[k])
+            done, stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok,
+                                   R.latest, R.Sp, R.STp, R.Z, R.last_q, R.theta_dot, R.z, R.zj, P.C, h_step,
+                                   substeps, tau_s, seen, R.tau_peak, R.stops, R.tau_tail, k >= tail_from,
+                                   X_log, k, ticks, options.flag_on_stop)
+            k += done - 1                    # the last tick stepped
             if options.record:
                 used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)
                 used_log[k, 1, ids] = np.where(seen, R.latest[1], np.nan)
@@ -382,7 +396,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
                 why[stop & ~flag] = 'mechanical_stop'
                 flag |= stop
-            if options.flag_on_singular and k % abs_every == 0 and not R.S_ok.all():
+            if singular:
                 if flag is None:
                     flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
                 why[~R.S_ok & ~flag] = 'singular_jacobian'
@@ -391,6 +405,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 retire(flag, k, why)
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1, n)
+            k += 1
     finally:
         np.seterr(**err_state)
     for j, i in enumerate(ids):

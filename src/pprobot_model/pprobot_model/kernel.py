@@ -21,9 +21,10 @@ The compiled kernel therefore gives the same bits as these functions run as Pyth
 ``cache=True``: the machine code is kept next to this file (``__pycache__/kernel.*.nbi`` and
 ``.nbc``, keyed by the hash of this file's source and the CPU: every compiled function is in this
 one file, because numba does not see a change in another file a cached function calls).
-Compiling it costs 5-15 s of one core, once after a fresh clone or a change of this file:
-``scripts/setup.sh`` does it, so that no node or test process pays it.  A process that simulates then pays ``import numba`` (about 0.3 s)
-and the first load from the cache (about 0.2 s, numba's code generator starting).  Where this
+Compiling it costs about 25 s of one core (the vectorised passes), once after a fresh clone or
+a change of this file: ``scripts/setup.sh`` does it, so that no node or test process pays it.
+A process that simulates then pays ``import numba`` (about 0.3 s) and the first load from the
+cache (about 0.2 s, numba's code generator starting).  Where this
 package's folder is not writable numba uses its user-wide cache (``NUMBA_CACHE_DIR``, default
 ``~/.cache/numba``); where nothing is, :func:`jit` compiles in every process instead.  This
 module is imported only by what simulates the plant (:class:`~pprobot_model.dynamics.Dynamics`),
@@ -238,7 +239,7 @@ def _sum_legs(C, j, f0, g0, a0, b0, c0, u0, s0, f1, g1, a1, b1, c1, u1, s1, f2, 
     return (m22 * fx - m12 * fy) / det_, (m11 * fy - m12 * fx) / det_, st
 
 
-@_inline
+@jit
 def _accel_one(C, j, x, y, vx, vy, t0, t1, t2):
     """Eq. 28 of run ``j`` in one pass (the legs' rates, their tanh, their terms, the sum):
     ``(ax, ay, status)`` as :func:`accel_runs` gives them."""
@@ -305,7 +306,7 @@ def _rk4_sum(p, v, a1, a2, a3, a4, h, dt_s):
     return p + k * (v + 2.0 * v2 + 2.0 * v3 + v4), v + k * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
 
-@_inline
+@jit
 def _rk4_one(C, j, x, y, vx, vy, t0, t1, t2, dt_s):
     """One RK4 step of run ``j`` (:func:`_accel_one` four times): the new state and the first
     non-zero status (the state as it was then)."""
@@ -559,14 +560,14 @@ def step_runs(C, Z, tau, h, substeps):
 # defines a function, not on the files of the functions it calls, so a change of the plant
 # above must invalidate the cached ensemble tick too.
 #
-# tick_runs is one 0.5 ms tick of every active run of pprobot_model.ensemble.run_ensemble
-# between its sensor events: the quantised incremental encoders and their backward-difference
-# velocity (optional low-pass), the run's law (eq. 44 with its saturation f, integral clamp and
-# torque clip, or the joint PID of pprobot_model.joint_law), zero torque while the run has no S or
-# no vision sample yet (or, joint PID, no reachable set-point), the actuator limits; then
-# plant_runs for every run.  The absolute samples (S every 15 ms) and the exposures stay in numpy in the
-# ensemble.  Each run's arithmetic is the scalar VelocityEstimator's, VisualPID's, JointPID's and
-# Dynamics.saturate's, operation for operation.
+# tick_runs steps every active run of pprobot_model.ensemble.run_ensemble over the 0.5 ms ticks
+# between two of its sensor events; each tick (_tick): the quantised incremental encoders and
+# their backward-difference velocity (optional low-pass), the run's law (eq. 44 with its
+# saturation f, integral clamp and torque clip, or the joint PID of pprobot_model.joint_law), zero
+# torque while the run has no S or no vision sample yet (or, joint PID, no reachable set-point),
+# the actuator limits; then plant_runs for every run.  The absolute samples (S every 15 ms) and
+# the exposures stay in numpy in the ensemble.  Each run's arithmetic is the scalar
+# VelocityEstimator's, VisualPID's, JointPID's and Dynamics.saturate's, operation for operation.
 
 (K_KP, K_KI, K_KD, K_HAS_KI, K_SAT, K_EPS, K_RC, K_RS, K_JOINT, K_JKP, K_JKI, K_JKD, K_HAS_JKI,
  K_JCLAMP, K_CLAMP, K_TLIM, K_ALPHA_F, K_FILTERED) = (0, 2, 4, 6, 7, 8, 9, 10, 11, 12, 15, 18, 21,
@@ -627,7 +628,27 @@ def _f(code, y, eps):
 @jit
 def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
               Z, last_q, theta_dot, z, zj, C, h, substeps,
-              tau_out, seen_out, peak, stops, tail, in_tail, X_row):
+              tau_out, seen_out, peak, stops, tail, in_tail, X_log, k0, ticks, stop_early):
+    """``ticks`` ticks of every active run with the same inputs (the ticks between two sensor
+    events: :func:`_tick` each), in place; returns ``(ticks done, the (n,) bool of runs at a
+    stop on the last)``.  ``X_log`` (n_ticks, 2, N): row ``k0 + t`` gets tick ``t``'s positions
+    (:func:`_tick`'s ``X_row``); ``first`` applies to the first tick; with ``stop_early`` it
+    returns after the first tick where a run is at a stop.
+    """
+    stop = np.zeros(Z.shape[1], dtype=np.bool_)
+    for t in range(ticks):
+        stop = _tick(first and t == 0, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
+                     Z, last_q, theta_dot, z, zj, C, h, substeps, tau_out, seen_out, peak, stops, tail, in_tail,
+                     X_log[k0 + t])
+        if stop_early and stop.any():
+            return t + 1, stop
+    return ticks, stop
+
+
+@jit
+def _tick(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
+          Z, last_q, theta_dot, z, zj, C, h, substeps,
+          tau_out, seen_out, peak, stops, tail, in_tail, X_row):
     """One tick of every active run, in place; returns the (n,) bool of runs at a stop.
 
     ``first``: tick 0 (the velocity is zero, the first sample only stored).  ``K`` (N_LAW, n)
