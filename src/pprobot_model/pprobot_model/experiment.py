@@ -26,6 +26,8 @@ holds, through the same function as ``pprobot report``
 """
 from __future__ import annotations
 
+import gc
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -204,6 +206,12 @@ def core_config(setup: ExperimentSetup) -> CoreConfig:
                       rig['timing.absolute_period_s'], rig['timing.vision_delay_s'])
 
 
+def _rows(log: list, width: int) -> np.ndarray:
+    """A per-tick log of ``width``-tuples as a float array (n, width): the same values as
+    ``np.array(log, dtype=float)``, without building an object per row (2-3x faster)."""
+    return np.fromiter(itertools.chain.from_iterable(log), dtype=float, count=len(log) * width).reshape(-1, width)
+
+
 def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
                    tracker=None) -> ExperimentResult:
     """Run the closed loop offline; see the module docstring for the timing.
@@ -243,49 +251,57 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     horizon = SIM_EPOCH_NS + n * T_ns
     joint = setup.controller.law == 'joint_pid'
     law_state = core.joint if joint else core.pid     # whose integral is logged
-    for k in range(n):
-        now = SIM_EPOCH_NS + k * T_ns
-        # set-points are offered ahead of time, as the lockstep reference node publishes them
-        while next_ref is not None and next_ref[0] <= now + T_ns and next_ref[0] < horizon:
-            inputs.offer_reference(next_ref[1], next_ref[0])
-            ref_log.append(next_ref)
-            next_ref = next(refs, None)
-        flags = clock.begin_tick()
-        inputs.offer_joint_state(plant.incremental_encoders(), now)
-        if flags & ABSOLUTE:
-            th_abs, al_abs = plant.absolute_encoders()
-            inputs.offer_absolute(th_abs, al_abs, now)
-            min_sin = min(min_sin, min(abs(math.sin(a)) for a in plant.alpha()))
-        _, tau = inputs.step()
-        clock.feed(tau)
-        clock.end_tick()
-        state = plant.state
-        X.append((state[0], state[1]))          # state at the end of the tick
-        Xi_ref.append(core.Xi_ref_px or nan2)
-        Xi_used.append(nan2 if core.mode == WAITING or core.Xi_px is None else core.Xi_px)
-        tau_log.append(tau)
-        integ.append(law_state.integral)
-        frame = clock.pop_released()
-        while frame is not None:
-            exposure_ns = SIM_EPOCH_NS + frame.exposure_tick * T_ns
-            if rendered:
-                result = tracker.update(frame.slot.pixels)
-                xi = (result.x_px, result.y_px) if result.found else None
-            else:
-                xi = frame.Xi_px
-                if noise > 0.0:
-                    e = rng.normal(0.0, noise, 2)
-                    xi = (xi[0] + e[0], xi[1] + e[1])
-            inputs.offer_vision(xi, exposure_ns)
-            exposures.append(exposure_ns)
-            meas.append(nan2 if xi is None else xi)
-            clock.recycle(frame)
+    # no cyclic garbage collection while the loop runs (it makes no cycles; the collector's
+    # passes over the growing logs cost ~15 % of the run), restored as it was after
+    gc_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(n):
+            now = SIM_EPOCH_NS + k * T_ns
+            # set-points are offered ahead of time, as the lockstep reference node publishes them
+            while next_ref is not None and next_ref[0] <= now + T_ns and next_ref[0] < horizon:
+                inputs.offer_reference(next_ref[1], next_ref[0])
+                ref_log.append(next_ref)
+                next_ref = next(refs, None)
+            flags = clock.begin_tick()
+            inputs.offer_joint_state(plant.incremental_encoders(), now)
+            if flags & ABSOLUTE:
+                th_abs, al_abs = plant.absolute_encoders()
+                inputs.offer_absolute(th_abs, al_abs, now)
+                min_sin = min(min_sin, min(abs(math.sin(a)) for a in plant.alpha()))
+            _, tau = inputs.step()
+            clock.feed(tau)
+            clock.end_tick()
+            state = plant.state
+            X.append((state[0], state[1]))          # state at the end of the tick
+            Xi_ref.append(core.Xi_ref_px or nan2)
+            Xi_used.append(nan2 if core.mode == WAITING or core.Xi_px is None else core.Xi_px)
+            tau_log.append(tau)
+            integ.append(law_state.integral)
             frame = clock.pop_released()
-    X = np.array(X, dtype=float).reshape(-1, 2)
+            while frame is not None:
+                exposure_ns = SIM_EPOCH_NS + frame.exposure_tick * T_ns
+                if rendered:
+                    result = tracker.update(frame.slot.pixels)
+                    xi = (result.x_px, result.y_px) if result.found else None
+                else:
+                    xi = frame.Xi_px
+                    if noise > 0.0:
+                        e = rng.normal(0.0, noise, 2)
+                        xi = (xi[0] + e[0], xi[1] + e[1])
+                inputs.offer_vision(xi, exposure_ns)
+                exposures.append(exposure_ns)
+                meas.append(nan2 if xi is None else xi)
+                clock.recycle(frame)
+                frame = clock.pop_released()
+    finally:
+        if gc_enabled:
+            gc.enable()
+    X = _rows(X, 2)
     Xi_true = project(rig, X).reshape(-1, 2)
     tick_ns = SIM_EPOCH_NS + np.arange(n, dtype=np.int64) * T_ns
-    tau_log = np.array(tau_log, dtype=float).reshape(-1, 3)
-    meas = np.array(meas, dtype=float).reshape(-1, 2)
+    tau_log = _rows(tau_log, 3)
+    meas = _rows(meas, 2)
     exposures = np.array(exposures, dtype=np.int64)
     ref_ns = np.array([r[0] for r in ref_log], dtype=np.int64)
     ref_px = np.array([r[1] for r in ref_log], dtype=float).reshape(-1, 2)
@@ -294,8 +310,8 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
                                   exposures, meas, tick_ns, tau_log, warmup_s=setup.warmup_s)
     metrics.pop('analysis_end_s', None)
     t_state = (tick_ns + T_ns - SIM_EPOCH_NS) / 1e9
-    Xi_ref, Xi_used = (np.array(v, dtype=float).reshape(-1, 2) for v in (Xi_ref, Xi_used))
-    integ = np.array(integ, dtype=float).reshape(-1, 3 if joint else 2)
+    Xi_ref, Xi_used = _rows(Xi_ref, 2), _rows(Xi_used, 2)
+    integ = _rows(integ, 3 if joint else 2)
     joint_integ = None
     if joint:
         joint_integ, integ = integ, np.zeros((n, 2))
