@@ -43,11 +43,19 @@ def reference_changes(t_ref: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.nonzero(diff)[0] + 1])
 
 
-def _segment_stats(t, e, err_vec, step_dir, t0, t1, window_s, band):
-    m = (t >= t0) & (t < t1)
-    if not np.any(m):
-        return None
+def _window(t, t0, t1, ascending: bool):
+    """The samples with ``t0 <= t < t1``: a slice where ``t`` is ascending (the same samples, in
+    the same order, without a mask over the whole series), else a mask."""
+    if ascending:
+        return slice(int(np.searchsorted(t, t0, side='left')), int(np.searchsorted(t, t1, side='left')))
+    return (t >= t0) & (t < t1)
+
+
+def _segment_stats(t, e, err_vec, step_dir, t0, t1, window_s, band, ascending=False):
+    m = _window(t, t0, t1, ascending)
     ts, es = t[m], e[m]
+    if len(ts) == 0:
+        return None
     last = ts >= (t1 - window_s)
     sse = float(np.mean(es[last])) if np.any(last) else math.nan
     outside = np.nonzero(es >= band)[0]
@@ -102,6 +110,8 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
         err_m = hold_at(t_ref, ref_px, t_meas) - meas_px
         meas = (t_meas, np.linalg.norm(err_m, axis=1), err_m)
     segs = []
+    true_ascending = bool(np.all(t_true[1:] >= t_true[:-1]))
+    meas_ascending = meas is not None and bool(np.all(meas[0][1:] >= meas[0][:-1]))
     complete = [t1 - t0 for t0, t1 in zip(starts[:-1], ends[:-1]) if t0 >= warmup_s]
     # the data end one sample before the next change would have come: allow two sample spacings
     spacing = 2.0 * float(np.median(np.diff(t_true))) if len(t_true) > 1 else 0.0
@@ -112,11 +122,12 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
             continue                     # open final segment shorter than any complete one
         prev = ref_px[changes[j - 1]] if j > 0 else ref_px[changes[j]]
         step_dir = np.sign(ref_px[changes[j]] - prev)
-        st = _segment_stats(t_true, e, err, step_dir, t0, t1, window_s, settle_band_px)
+        st = _segment_stats(t_true, e, err, step_dir, t0, t1, window_s, settle_band_px, true_ascending)
         if st is None:
             continue
         if meas is not None:
-            sm = _segment_stats(meas[0], meas[1], meas[2], step_dir, t0, t1, window_s, settle_band_px)
+            sm = _segment_stats(meas[0], meas[1], meas[2], step_dir, t0, t1, window_s, settle_band_px,
+                                meas_ascending)
             st['steady_state_error_measured_px'] = sm['steady_state_error_px'] if sm else math.nan
         segs.append(st)
 
@@ -177,9 +188,12 @@ def metrics_from_stamps(origin_ns: int, end_ns: int, ref_ns, ref_px, true_ns, tr
         return (np.asarray(t_ns, dtype=np.int64).reshape(-1) - int(origin_ns)) / 1e9
 
     def once(t_ns, values, width):
-        """Samples in stamp order, each stamp once (a lockstep resend repeats one)."""
+        """Samples in stamp order, each stamp once (a lockstep resend repeats one); stamps already
+        strictly increasing (an offline run, most bags) are taken as they are."""
         t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         values = np.asarray(values, dtype=float).reshape(-1, width)
+        if np.all(t_ns[1:] > t_ns[:-1]):
+            return t_ns, values
         _, first = np.unique(t_ns, return_index=True)
         return t_ns[first], values[first]
 
