@@ -117,8 +117,10 @@ def _inline(fn):
 
 
 @_inline
-def _leg_rate(C, o, j, x, y, vx, vy):
-    """Leg at ``C[o:o+4, j]``: ``theta_dot / v_c`` at the state, the argument of the Coulomb tanh."""
+def _leg_frame(C, o, j, x, y):
+    """Leg at ``C[o:o+4, j]`` with the end effector at ``(x, y)``: ``(reaches, utx, uty, upx,
+    upy, sa, k)``, the unit vectors of its links (times 1/L as multiplications), sin alpha and
+    ``k = 1 / (L sin alpha)`` (1/L where sin alpha is 0: the status says so)."""
     L = C[C_L, j]
     iL = C[C_IL, j]
     dx = x - C[o, j]
@@ -134,7 +136,13 @@ def _leg_rate(C, o, j, x, y, vx, vy):
     upx = (dx - px) * iL
     upy = (dy - py) * iL
     sa = utx * upy - uty * upx
-    k = iL / (sa if sa != 0.0 else 1.0)
+    return ok, utx, uty, upx, upy, sa, iL / (sa if sa != 0.0 else 1.0)
+
+
+@_inline
+def _leg_rate(C, o, j, x, y, vx, vy):
+    """Leg at ``C[o:o+4, j]``: ``theta_dot / v_c`` at the state, the argument of the Coulomb tanh."""
+    _, _, _, upx, upy, _, k = _leg_frame(C, o, j, x, y)
     v_c = C[C_VC, j]
     return ((upx * k) * vx + (upy * k) * vy) / (v_c if v_c != 0.0 else 1.0)
 
@@ -146,28 +154,13 @@ def _leg_terms(C, o, j, x, y, vx, vy, tau, coulomb):
     ``(fx, fy, m11, m12, m22, unreachable, singular)``: the leg's share of the task-space force
     and mass matrix; ``coulomb`` is ``tanh(theta_dot / v_c)``.
     """
-    L = C[C_L, j]
-    iL = C[C_IL, j]
     lam = C[C_LAM, j]
     beta = C[C_BETA, j]
     gam = C[C_GAM, j]
     c_a = C[C_CA, j]
-    dx = x - C[o, j]
-    dy = y - C[o + 1, j]
-    xi2 = dx * dx + dy * dy
-    h2 = L * L - 0.25 * xi2
-    ok = not ((h2 <= 0.0) | (xi2 == 0.0))     # no short-circuit: the passes stay branch-free
-    sg = C[o + 2, j] * math.sqrt((h2 if ok else 1.0) / (xi2 if ok else 1.0))
-    px = 0.5 * dx - sg * dy
-    py = 0.5 * dy + sg * dx
-    utx = px * iL
-    uty = py * iL
-    upx = (dx - px) * iL
-    upy = (dy - py) * iL
-    sa = utx * upy - uty * upx
+    ok, utx, uty, upx, upy, sa, k = _leg_frame(C, o, j, x, y)
     ca = utx * upx + uty * upy
     sa_ = sa if sa != 0.0 else 1.0
-    k = iL / sa_
     s1 = upx * k
     s2 = upy * k
     wx = utx + upx
