@@ -21,6 +21,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 from geometry_msgs.msg import PointStamped
+from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
@@ -362,11 +363,20 @@ class HostileRig:
         A burst beyond the reader's history leaves the node thousands of messages to reject
         after the injection ends (20 000 NaN joint_states: the controller took 6.5 s on a
         loaded host, and the plant, waiting for a torque, timed out during the next kind).  Each
-        kind starts from a rig that keeps up.
+        kind starts from a rig that keeps up.  A reliable (lockstep) burst is first waited for
+        until the node's reader acknowledged every sample: the repairs of a burst beyond the
+        history can take seconds, and a count that holds still meanwhile is no sign of a
+        drained node (a loaded fresh-clone CI: two equal statuses, then 12 000 rejects more over
+        8 s while the next kind ran, and the plant timed out for a torque).
         """
         if prepared.counter is None:
             return None
         mon, name = self.monitor, prepared.counter
+        pub = self.publishers[prepared.kind.topic]
+        if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE and pub.get_subscription_count():
+            step = Duration(nanoseconds=100_000_000)
+            if not mon.until(lambda: pub.wait_for_all_acked(step), timeout_s):
+                return None
 
         def done():
             found = mon.statuses(prepared.node, prepared.part, after_ns)
