@@ -83,6 +83,15 @@ def test_sweep_command_writes_results_summary_and_plots(tmp_path, base):
         assert row['stable'] == 'True'
 
 
+def test_a_sweep_that_ends_within_the_warm_up_says_its_metrics_will_be_empty(tmp_path):
+    proc = run('sweep', '--config', str(PAPER), '--grid', 'controller:gains.kp=0.15:0.3:2',
+               '--duration', '0.3', '--workers', '1', '--out', str(tmp_path / 'sw'))
+    assert proc.returncode == 0, proc.stderr
+    assert 'WARNING' in proc.stderr and 'experiment:warmup_s = 5 s' in proc.stderr
+    rows = list(csv.DictReader(open(tmp_path / 'sw' / 'results.csv')))
+    assert len(rows) == 2 and all(r['steady_state_error_px'] == '' for r in rows)
+
+
 def test_dask_local_cluster_gives_the_in_process_results(base):
     pytest.importorskip('distributed')
     plan = plan_sweep(base, grids=['controller:gains.kp=0.1:0.4:3'], seeds=2, duration_s=0.6)

@@ -307,6 +307,11 @@ def cmd_sweep(a) -> int:
     t0 = time.perf_counter()
     base = load_experiment(a.config, a.config_dir)
     plan = plan_sweep(base, a.set, a.grid, a.random, a.samples, a.seeds, a.sample_seed, a.duration)
+    warmup = min(s.warmup_s for s in plan.setups)
+    if plan.duration_s <= warmup:
+        print(f'pprobot sweep: WARNING: {plan.duration_s:g} s per run ends within the warm-up '
+              f'(experiment:warmup_s = {warmup:g} s): no segment is scored, the steady-state, settling '
+              f'and overshoot columns and the plots will be empty', file=sys.stderr)
     update, close = _progress_bar(len(plan.setups))
     try:
         rows, engine = run_sweep(plan, a.workers, a.scheduler, a.chunk, update, while_waiting=preload)
