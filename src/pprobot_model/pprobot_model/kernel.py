@@ -7,10 +7,11 @@ plant node) calls it through :func:`plant_tick` with one run, and
 (:mod:`pprobot_model.ensemble`) calls :func:`tick_runs`, its compiled tick (per run the
 encoders, velocity, the law, the actuator limits; then :func:`plant_runs` for all of them;
 :func:`step_runs`: the plant alone, :mod:`pprobot_model.ensemble_dynamics`).  Eq. 28 is written
-once, per leg (``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inlined where they are used): from
-:data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over the runs that
-the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`, :func:`rk4_runs`),
-below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the floats are the same.
+once, per leg (``_leg_frame``, ``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inlined where they
+are used): from :data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over
+the runs that the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`,
+:func:`rk4_runs`), below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the
+floats are the same.
 
 Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add,
 so every operation is the IEEE double operation Python's floats do, in the same order;
@@ -23,9 +24,9 @@ The compiled kernel therefore gives the same bits as these functions run as Pyth
 one file, because numba does not see a change in another file a cached function calls).
 Compiling it costs about 25 s of one core (the vectorised passes), once after a fresh clone or
 a change of this file: ``scripts/setup.sh`` does it, so that no node or test process pays it.
-A process that simulates then pays ``import numba`` (about 0.3 s) and the first load from the
-cache (about 0.2 s, numba's code generator starting).  Where this
-package's folder is not writable numba uses its user-wide cache (``NUMBA_CACHE_DIR``, default
+A process that simulates then pays ``import numba`` (about 0.6 s) and the first load from the
+cache (about 0.5 s, numba's code generator starting; 2026-12-20).  Where this package's folder
+is not writable numba uses its user-wide cache (``NUMBA_CACHE_DIR``, default
 ``~/.cache/numba``); where nothing is, :func:`jit` compiles in every process instead.  This
 module is imported only by what simulates the plant (:class:`~pprobot_model.dynamics.Dynamics`),
 so the controller, tracker and reference nodes never import numba.
