@@ -216,8 +216,9 @@ class NodeProcesses:
         except ProcessLookupError:
             pass
 
-    def stop(self, proc: subprocess.Popen) -> int:
-        """Stop ``proc`` and its group: SIGINT, wait 3 s, SIGTERM, wait 2 s, SIGKILL.
+    def stop(self, proc: subprocess.Popen, sigint_wait_s: float | None = None) -> int:
+        """Stop ``proc`` and its group: SIGINT, wait 3 s (or ``sigint_wait_s``), SIGTERM, wait
+        2 s, SIGKILL.
 
         The group is signalled only while its leader ``proc`` has not been reaped, so the
         signal never reaches a process that reused the id.
@@ -228,8 +229,8 @@ class NodeProcesses:
             The exit code (negative: killed by that signal).
         """
         if proc.poll() is None:
-            for sig, wait_s in ((signal.SIGINT, self.SIGINT_WAIT_S),
-                                (signal.SIGTERM, self.SIGTERM_WAIT_S)):
+            first = self.SIGINT_WAIT_S if sigint_wait_s is None else sigint_wait_s
+            for sig, wait_s in ((signal.SIGINT, first), (signal.SIGTERM, self.SIGTERM_WAIT_S)):
                 self._signal(proc, sig)
                 try:
                     return proc.wait(timeout=wait_s)

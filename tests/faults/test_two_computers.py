@@ -121,8 +121,10 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
         (node_procs.log(recorder, 'stdout')[-2000:], graph.logs())
     closed_ns = time.time_ns()
     assert not wait(lambda: False, RUN_S)
+    # a clean exit (bag closed, summary printed, code 0), not a quick one: on a loaded fresh-clone
+    # CI the impaired run's recorder, 42 000 samples behind, closed its bag but took over 3 s to exit
     for r in (recorder, counter_b):
-        assert node_procs.stop(r) == 0, node_procs.log(r)
+        assert node_procs.stop(r, sigint_wait_s=15.0) == 0, node_procs.log(r)
     assert all(graph.alive().values()), graph.logs()
     in_b_counts = recorded(node_procs.log(counter_b, 'stdout'))
     in_a_counts = recorded(node_procs.log(recorder, 'stdout'))
