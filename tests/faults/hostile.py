@@ -249,6 +249,13 @@ KINDS = {
                              rate_hz=2000.0, duration_s=1.0),
 }
 
+# The bursts beyond the readers' histories last: each leaves its node a backlog that reliable
+# repairs can keep arriving for seconds after the drain saw it steady, and the kind after it is
+# checked for "the loop does not notice" (the plant timed out for a torque during absolute_nan,
+# after joints_burst_20khz, in two fresh-clone CIs of 2026-12-20, one of them on a quiet machine).
+# After a burst only bursts follow, whose own checks allow a disturbed loop.
+KINDS = {**{k: v for k, v in KINDS.items() if '_burst_' not in k},
+         **{k: v for k, v in KINDS.items() if '_burst_' in k}}
 
 BURSTS_MAY_DAMP = {'vision_burst_20khz'}
 """Kinds after which damping is a correct reaction in real time: 100 hostile samples per real one

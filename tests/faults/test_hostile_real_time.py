@@ -18,9 +18,10 @@ from hostile import HostileRig
 
 pytestmark = pytest.mark.node
 
-REAL_TIME_KINDS = ('torque_nan', 'joints_stamp_an_hour_ahead', 'joints_burst_20khz', 'absolute_nan',
-                   'vision_wrong_frame', 'reference_nan', 'image_64x64')
-"""One kind per input topic, the stamp check against the wall clock, and a 20 kHz burst."""
+REAL_TIME_KINDS = ('torque_nan', 'joints_stamp_an_hour_ahead', 'absolute_nan', 'vision_wrong_frame',
+                   'reference_nan', 'image_64x64', 'joints_burst_20khz')
+"""One kind per input topic, the stamp check against the wall clock, and a 20 kHz burst (last,
+as in hostile.KINDS: its backlog must not land in another kind's window)."""
 
 ADVANCING = {('controller', 'loop'): 'ticks_total', ('plant', 'loop'): 'ticks',
              ('tracker', 'tracking'): 'fixes_published'}
