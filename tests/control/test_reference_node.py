@@ -92,19 +92,28 @@ def test_given_square_waves_then_one_message_per_change_stamped_at_the_change(
     assert probe.wait_for_messages(got, 10, 8.0), node_procs.log(proc)
     ref = Reference(ReferenceConfig.from_params(
         merge_params_files([CONFIG / 'reference.yaml', f], 'reference')))
-    t1 = stamp_ns(got[1])
+    # the schedule of the node's start, read off the last message: every change on it exactly (no
+    # drift, no repeats, nothing between), except a wake-up later than a whole segment (a starved
+    # process: seen at load average 4 for the first message, and once on a quiet fresh-clone CI
+    # for the second), which publishes the segment it wakes up in, stamped when it woke
+    seg = NS // 8
+    g = stamp_ns(got[9])
+
+    def on_grid(m):
+        return (stamp_ns(m) - g) % seg <= 2 or (stamp_ns(m) - g) % seg >= seg - 2
+    late = [k for k, m in enumerate(got[:10]) if not on_grid(m)]
+    assert len(late) <= 2 and 9 not in late, [stamp_ns(m) - g for m in got]
     phases = [k0 for k0 in range(4)
-              if all(xy(m) == segment_value(ref, (k0 + k) * 0.125) for k, m in enumerate(got[1:10]))]
-    assert phases, [xy(m) for m in got]
-    for k, msg in enumerate(got[1:10]):
-        # exactly on the schedule of the node's start: no drift, no repeats, nothing between
-        assert stamp_ns(msg) - t1 == pytest.approx(k * 0.125 * NS, abs=2)
-    off_grid = (t1 - stamp_ns(got[0])) % (NS // 8)
-    if 2 < off_grid < NS // 8 - 2:
-        # a wake-up later than a whole segment (a starved process: seen at load average 4)
-        # publishes the segment it wakes up in, stamped when it woke
-        t0_s = ((stamp_ns(got[0]) - t1) / NS + phases[0] * 0.125) % 0.5   # both waves repeat in 0.5 s
-        assert xy(got[0]) == segment_value(ref, t0_s), (xy(got[0]), t0_s)
+              if all(xy(m) == segment_value(ref, ((stamp_ns(m) - g) / NS + k0 * 0.125) % 0.5) for m in got[:10])]
+    assert phases, [(xy(m), stamp_ns(m) - g) for m in got]        # both waves repeat in 0.5 s
+    for k, (a, b) in enumerate(zip(got[:9], got[1:10])):
+        d = stamp_ns(b) - stamp_ns(a)
+        if k not in late and k + 1 not in late:
+            assert d == pytest.approx(seg, abs=2), (k, d)          # the next change, on time
+        elif k in late:
+            assert 0 < d < seg, (k, d)                             # back on the schedule
+        else:
+            assert d > seg, (k, d)                                 # woke past a whole segment
     assert all(xy(a) != xy(b) for a, b in zip(got, got[1:]))
     assert node_procs.stop(proc) == 0
 
