@@ -13,8 +13,7 @@ import pytest
 
 from pprobot_model import kernel
 
-from pprobot_model.ensemble_dynamics import (PlantArrays, plant_geometry, quantise_array, step_plants,
-                                             wrap_array)
+from pprobot_model.ensemble_dynamics import PlantArrays, quantise_array, wrap_array
 from pprobot_model.plant import Plant, _wrap, quantise
 from pprobot_model.rig import Rig
 
@@ -32,13 +31,9 @@ def _rigs():
     return out
 
 
-def _arrays(plants):
-    x = np.array([p.state[0] for p in plants])
-    y = np.array([p.state[1] for p in plants])
-    vx = np.array([p.state[2] for p in plants])
-    vy = np.array([p.state[3] for p in plants])
-    theta = np.array([p.theta() for p in plants]).T.copy()
-    return x, y, vx, vy, theta, plant_geometry(plants)
+def _states(plants):
+    """The plants' state rows as the kernel's (N_STATE, N) array, one column a run."""
+    return np.array([p._S for p in plants]).T.copy()
 
 
 @pytest.mark.parametrize('copies', [1, 4], ids=['run_by_run', 'vectorised'])
@@ -47,17 +42,18 @@ def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant(c
     assert (len(rigs) >= kernel.VECTOR_MIN_RUNS) == (copies > 1)
     P = PlantArrays.from_rigs(rigs)
     plants = [Plant(r) for r in rigs]
-    x, y, vx, vy, theta, G = _arrays(plants)
+    Z = _states(plants)
     rnd = random.Random(4)
     T = rigs[0]['timing.control_period_s']
     for _ in range(300):
         tau = [tuple(rnd.uniform(-0.8, 0.8) for _ in range(3)) for _ in rigs]
         infos = [pl.step(t) for pl, t in zip(plants, tau)]
-        stop = step_plants(P, x, y, vx, vy, np.array(tau).T, T, 1, theta, G)
+        stop = kernel.step_runs(P.C, Z, np.array(tau).T.copy(), T, 1)
+        G = Z[kernel.S_G:]
         for j, pl in enumerate(plants):
             assert bool(stop[j]) == infos[j].at_stop
-            assert pl.state == (x[j], y[j], vx[j], vy[j])
-            assert pl.theta() == tuple(theta[:, j]) and pl.alpha() == tuple(np.arctan2(G[6:9, j], G[9:12, j]))
+            assert pl.state == tuple(Z[kernel.S_X:kernel.S_TH, j])
+            assert pl.theta() == tuple(Z[kernel.S_TH:kernel.S_G, j]) and pl.alpha() == tuple(np.arctan2(G[6:9, j], G[9:12, j]))
 
 
 @pytest.mark.parametrize('copies', [1, 4], ids=['run_by_run', 'vectorised'])
@@ -65,16 +61,16 @@ def test_given_a_run_driven_into_a_stop_then_it_is_held_as_the_scalar_plant_hold
     rigs = _rigs()[:2] * copies
     P = PlantArrays.from_rigs(rigs)
     plants = [Plant(r) for r in rigs]
-    x, y, vx, vy, theta, G = _arrays(plants)
+    Z = _states(plants)
     tau = [(1.2, -1.2, 1.2), (0.0, 0.0, 0.0)] * copies
     stops = 0
     for _ in range(400):
         infos = [pl.step(t) for pl, t in zip(plants, tau)]
-        stop = step_plants(P, x, y, vx, vy, np.array(tau).T, 5e-4, 1, theta, G)
+        stop = kernel.step_runs(P.C, Z, np.array(tau).T.copy(), 5e-4, 1)
         stops += int(stop[0])
         assert [bool(s) for s in stop] == [i.at_stop for i in infos]
         for j, pl in enumerate(plants):
-            assert pl.state == (x[j], y[j], vx[j], vy[j]) and pl.theta() == tuple(theta[:, j])
+            assert pl.state == tuple(Z[kernel.S_X:kernel.S_TH, j]) and pl.theta() == tuple(Z[kernel.S_TH:kernel.S_G, j])
     assert stops > 0
 
 

@@ -1,9 +1,9 @@
 """The rig's plant for N runs at once: constants in arrays, the compiled kernel for all runs.
 
-The ensemble's plant is the scalar plant's code: :func:`step_plants` runs
-:func:`pprobot_model.kernel.plant_runs` (RK4 of eq. 24-28, actuator torque held, mechanical
-stop, unwrapped active angles) for every run, through :func:`pprobot_model.kernel.step_runs`,
-so a run follows its :class:`~pprobot_model.plant.Plant` bit for bit.  The encoders' quantisation
+The ensemble's plant is the scalar plant's code: :func:`pprobot_model.kernel.plant_runs` (RK4
+of eq. 24-28, actuator torque held, mechanical stop, unwrapped active angles) steps every run's
+state row (the scalar :class:`~pprobot_model.plant.Plant`'s layout, ``kernel.N_STATE``), so a
+run follows its Plant bit for bit.  The encoders' quantisation
 and wrap are in arrays here, with the plant's operations.
 
 Array conventions: per-run scalars have shape ``(N,)``, per-leg quantities ``(3, N)`` (leg
@@ -19,11 +19,9 @@ from typing import Sequence
 import numpy as np
 
 from . import kernel
-from .plant import Plant
 from .rig import Rig
 
-__all__ = ['PlantArrays', 'step_plants', 'plant_geometry', 'quantise_array', 'wrap_array',
-           'COMMON_TIMING']
+__all__ = ['PlantArrays', 'quantise_array', 'wrap_array', 'COMMON_TIMING']
 
 COMMON_TIMING = ('timing.control_period_s', 'timing.vision_period_s', 'timing.vision_delay_s',
                  'timing.absolute_period_s', 'timing.substeps_per_tick')
@@ -109,26 +107,6 @@ class PlantArrays:
         dx, dy = x - self.cam_ox, y - self.cam_oy
         return (self.cam_k * (self.cam_c * dx - self.cam_s * dy) + self.cam_cx,
                 self.cam_k * (self.cam_s * dx + self.cam_c * dy) + self.cam_cy)
-
-
-def plant_geometry(plants: Sequence[Plant]) -> np.ndarray:
-    """The kernel's geometry rows (12, N) at the plants' current positions (as they hold it)."""
-    return np.array([p._g for p in plants], dtype=float).reshape(len(plants), 12).T.copy()
-
-
-def step_plants(P: PlantArrays, x, y, vx, vy, tau, dt_s: float, substeps: int, theta, G) -> np.ndarray:
-    """One control period of every run's plant (:func:`pprobot_model.kernel.plant_runs`), in place.
-
-    ``x, y, vx, vy`` (N,) [m, m/s], ``theta`` (3, N) continuous active angles [rad] and ``G``
-    (12, N) the geometry (:func:`plant_geometry`) are updated; ``tau`` (3, N) are the saturated
-    torques [N m] held.  Returns (N,) bool: the runs at a mechanical stop this tick (held at
-    rest where they were, as :meth:`Plant.step` holds them).
-    """
-    Z = np.vstack([x, y, vx, vy, theta, G])
-    stop = kernel.step_runs(P.C, Z, np.ascontiguousarray(tau, dtype=float), dt_s / substeps, substeps)
-    x[:], y[:], vx[:], vy[:] = Z[kernel.S_X], Z[kernel.S_Y], Z[kernel.S_VX], Z[kernel.S_VY]
-    theta[:], G[:] = Z[kernel.S_TH:kernel.S_TH + 3], Z[kernel.S_G:]
-    return stop
 
 
 def quantise_array(value: np.ndarray, quantum: np.ndarray) -> np.ndarray:
