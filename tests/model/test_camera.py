@@ -8,7 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pprobot_model import MarkerRenderer, Rig, project, rotation, unproject
-from pprobot_model.camera import image_velocity
+from pprobot_model.camera import camera_terms, image_velocity, project_xy
+from pprobot_model.ensemble_dynamics import PlantArrays
+from pprobot_model.plant import Plant
 
 RIG = Rig.default()
 NOISELESS = Rig.default(camera__noise_std=0.0)
@@ -53,6 +55,26 @@ def test_given_many_positions_then_project_is_vectorised_row_by_row():
     X = np.array([[0.0, 0.0], [0.01, -0.03], [-0.05, 0.04]])
     np.testing.assert_allclose(project(rig, X), np.array([project(rig, x) for x in X]), rtol=1e-14)
     np.testing.assert_allclose(unproject(rig, project(rig, X)), X, atol=1e-14)
+
+
+def test_given_any_rotation_then_every_form_of_eq30_gives_the_same_floats():
+    # one form of eq. 30: the arrays of project, the floats of project_xy (the plant's exposures)
+    # and the ensemble's per-run arrays are the same operations, so the same bits for any beta
+    X = np.array([[0.0, 0.0], [0.0123, -0.0311], [-0.05, 0.0407], [0.1, 0.0999]])
+    for beta in (0.0, 0.4, -2.0, math.pi / 2):
+        rig = RIG.replace(camera__rotation_rad=beta, camera__optical_axis_m=[0.003, -0.011])
+        Xi = project(rig, X)
+        floats = np.array([project_xy(camera_terms(rig), float(x), float(y)) for x, y in X])
+        assert np.array_equal(Xi, floats)
+        u, v = PlantArrays.from_rigs([rig] * len(X)).project(X[:, 0], X[:, 1])
+        assert np.array_equal(Xi, np.stack([u, v], axis=1))
+        plant = Plant(rig)
+        plant.state = (X[1, 0], X[1, 1], 0.0, 0.0)
+        assert plant.image_px() == tuple(Xi[1])
+        # and it is eq. 30 with R(beta) as a matrix (to rounding)
+        R = rotation(beta)
+        by_matrix = rig['camera.scale_px_per_m'] * (X - rig['camera.optical_axis_m']) @ R.T + rig['camera.image_centre_px']
+        np.testing.assert_allclose(Xi, by_matrix, rtol=0, atol=1e-12)
 
 
 @SETTINGS

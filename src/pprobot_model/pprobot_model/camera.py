@@ -11,7 +11,8 @@ import numpy as np
 
 from .rig import Rig
 
-__all__ = ['rotation', 'project', 'unproject', 'image_velocity', 'MarkerRenderer', 'NOISE_BANK_SIZE']
+__all__ = ['rotation', 'camera_terms', 'project_xy', 'project', 'unproject', 'image_velocity',
+           'MarkerRenderer', 'NOISE_BANK_SIZE']
 
 NOISE_BANK_SIZE = 1 << 20
 """Standard normal samples a renderer draws once and takes each frame's noise from."""
@@ -23,8 +24,41 @@ def rotation(beta_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def camera_terms(rig: Rig) -> tuple[float, float, float, float, float, float, float]:
+    """The constants of eq. 30 as :func:`project_xy` takes them: ``(eta*h [px/m], cos beta,
+    sin beta, O_x [m], O_y [m], C_x [px], C_y [px])``."""
+    beta = rig['camera.rotation_rad']
+    ox, oy = rig['camera.optical_axis_m']
+    cx, cy = rig['camera.image_centre_px']
+    return (float(rig['camera.scale_px_per_m']), math.cos(beta), math.sin(beta), float(ox), float(oy),
+            float(cx), float(cy))
+
+
+def project_xy(terms, x, y):
+    """Eq. 30 written out, ``Xi = eta*h R(beta) (X - O) + C_i``, for floats or arrays alike.
+
+    The one form of eq. 30 in the project (the plant's exposures, the ensemble's runs, the
+    metrics' true image positions all go through it), so its operations, in this order, are
+    what every image position is: ``k (c dx - s dy) + C_x``, ``k (s dx + c dy) + C_y``.
+
+    Parameters
+    ----------
+    terms : sequence of 7
+        :func:`camera_terms` (or per-run arrays of them, broadcasting with ``x``, ``y``).
+    x, y : float or ndarray
+        End-effector position in the robot frame [m].
+
+    Returns
+    -------
+    (column, row) [px], floats or arrays as ``x``, ``y``.
+    """
+    k, c, s, ox, oy, cx, cy = terms
+    dx, dy = x - ox, y - oy
+    return k * (c * dx - s * dy) + cx, k * (s * dx + c * dy) + cy
+
+
 def project(rig: Rig, X) -> np.ndarray:
-    """Image position of the end effector, eq. 30: ``Xi = eta*h R(beta) (X - O) + C_i``.
+    """Image position of the end effector, eq. 30 (:func:`project_xy`).
 
     Parameters
     ----------
@@ -36,10 +70,8 @@ def project(rig: Rig, X) -> np.ndarray:
     ndarray, same shape as ``X``: (column, row) [px].
     """
     X = np.asarray(X, dtype=float)
-    R = rotation(rig['camera.rotation_rad'])
-    O = np.asarray(rig['camera.optical_axis_m'])
-    Ci = np.asarray(rig['camera.image_centre_px'])
-    return rig['camera.scale_px_per_m'] * (X - O) @ R.T + Ci
+    u, v = project_xy(camera_terms(rig), X[..., 0], X[..., 1])
+    return np.stack([u, v], axis=-1)
 
 
 def unproject(rig: Rig, Xi) -> np.ndarray:

@@ -40,6 +40,7 @@ import numpy as np
 from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, quantise_array,
                                 wrap_array)
 from . import kernel
+from .camera import project
 from .kernel import law_constants, tick_runs
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
@@ -422,12 +423,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         ref = values[np.searchsorted(ticks, np.arange(ne), side='right') - 1]
         Xm = X_log[:ne, :, i]
         rig = s.rig
-        kc, b = rig['camera.scale_px_per_m'], rig['camera.rotation_rad']
-        c_, s_ = math.cos(b), math.sin(b)
-        ox, oy = rig['camera.optical_axis_m']
-        cx0, cy0 = rig['camera.image_centre_px']
-        dx, dy = Xm[:, 0] - ox, Xm[:, 1] - oy
-        Xi_true = np.stack([kc * (c_ * dx - s_ * dy) + cx0, kc * (s_ * dx + c_ * dy) + cy0], axis=1)
+        Xi_true = project(rig, Xm)
         meas = meas_log[:me, :, i]
         min_sin, stops, faults, peak, tail_sum = final[i]
         # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps

@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from . import kernel
+from .camera import project_xy
 from .rig import Rig
 
 __all__ = ['PlantArrays', 'quantise_array', 'wrap_array', 'COMMON_TIMING']
@@ -104,9 +105,8 @@ class PlantArrays:
 
     def project(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 30 for every run: ``(x, y)`` (N,) [m] -> (column, row) (N,) [px]."""
-        dx, dy = x - self.cam_ox, y - self.cam_oy
-        return (self.cam_k * (self.cam_c * dx - self.cam_s * dy) + self.cam_cx,
-                self.cam_k * (self.cam_s * dx + self.cam_c * dy) + self.cam_cy)
+        return project_xy((self.cam_k, self.cam_c, self.cam_s, self.cam_ox, self.cam_oy, self.cam_cx,
+                           self.cam_cy), x, y)
 
 
 def quantise_array(value: np.ndarray, quantum: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .camera import project
+from .camera import camera_terms, project_xy
 from .dynamics import Dynamics
 from .kinematics import WorkspaceError
 from .rig import Rig
@@ -70,6 +70,7 @@ class Plant:
         self._kernel = self.dynamics._kernel
         self._C = self.dynamics.constants
         self._tick = self._kernel.plant_tick
+        self._camera = camera_terms(rig)
         self._X0 = tuple(rig['initial.end_effector_m'] if X0 is None else (float(X0[0]), float(X0[1])))
         self.reset()
 
@@ -159,6 +160,5 @@ class Plant:
         return self.state[0], self.state[1]
 
     def image_px(self) -> tuple[float, float]:
-        """True image position of the marker (column, row) [px], eq. 30."""
-        xi = project(self.rig, self.state[:2])
-        return float(xi[0]), float(xi[1])
+        """True image position of the marker (column, row) [px], eq. 30 (:func:`project_xy`)."""
+        return project_xy(self._camera, self.state[0], self.state[1])
