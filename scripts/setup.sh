@@ -3,10 +3,21 @@
 # installed in editable mode. Idempotent: when requirements.lock and the packages' setup files are
 # unchanged since the last successful run, it only checks and returns (a few seconds).
 # Needs: python3 >= 3.11 with venv and pip, and access to PyPI. Env: PYTHON (interpreter), VENV (path).
+# The interpreter: PYTHON, else the distribution's /usr/bin/python3 when it is >= 3.11 with venv (the
+# platform's interpreter, as ROS 2 uses it; on the project machine it runs the nodes' and the offline
+# experiment's Python 15-25 % faster than the shared-libpython pyenv build first on PATH:
+# bench/README.md, "The interpreter"), else python3 from PATH. A .venv built on another
+# interpreter is rebuilt.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
-python=${PYTHON:-python3}
+if [[ -n ${PYTHON:-} ]]; then
+    python=$PYTHON
+elif /usr/bin/python3 -c 'import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    python=/usr/bin/python3
+else
+    python=python3
+fi
 venv=${VENV:-$root/.venv}
 
 "$python" - <<'PY'
@@ -33,12 +44,21 @@ print(f'setup.sh: plant kernel compiled or loaded from its cache in {time.perf_c
 PY
 }
 
+# the interpreter a venv runs on, resolved (a pyenv shim or a symlink to the binary itself)
+base_of() {
+    "$1" -c 'import os, sys; print(os.path.realpath(getattr(sys, "_base_executable", sys.executable)))'
+}
+base=$(base_of "$python")
 stamp_of() {
-    cat requirements.lock src/pprobot_*/setup.py src/pprobot_*/setup.cfg src/pprobot_*/package.xml \
+    { echo "$base"; cat requirements.lock src/pprobot_*/setup.py src/pprobot_*/setup.cfg src/pprobot_*/package.xml; } \
         | sha256sum | cut -d' ' -f1
 }
 want=$(stamp_of)
 stamp_file=$venv/.pprobot-setup-stamp
+if [[ -x $venv/bin/python && $(base_of "$venv/bin/python" 2>/dev/null || true) != "$base" ]]; then
+    echo "setup.sh: $venv runs on $(base_of "$venv/bin/python" 2>/dev/null || echo '?'), rebuilding it on $base"
+    "$python" -m venv --clear "$venv"
+fi
 if [[ -x $venv/bin/python && -f $stamp_file && $(cat "$stamp_file") == "$want" ]]; then
     echo "setup.sh: $venv is up to date"
     warm_kernel
@@ -46,7 +66,7 @@ if [[ -x $venv/bin/python && -f $stamp_file && $(cat "$stamp_file") == "$want" ]
 fi
 
 if [[ ! -x $venv/bin/python ]]; then
-    echo "setup.sh: creating $venv"
+    echo "setup.sh: creating $venv on $base"
     "$python" -m venv "$venv"
 fi
 pip=("$venv/bin/python" -m pip --disable-pip-version-check)
