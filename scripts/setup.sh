@@ -5,7 +5,7 @@
 # Needs: python3 >= 3.11 with venv and pip, and access to PyPI. Env: PYTHON (interpreter), VENV (path).
 # The interpreter: PYTHON, else the distribution's /usr/bin/python3 when it is >= 3.11 with venv (the
 # platform's interpreter, as ROS 2 uses it; on the project machine it runs the nodes' and the offline
-# experiment's Python 15-25 % faster than the shared-libpython pyenv build first on PATH:
+# experiment's Python 12-20 % faster than the shared-libpython pyenv build first on PATH:
 # bench/README.md, "The interpreter"), else python3 from PATH. A .venv built on another
 # interpreter is rebuilt.
 set -euo pipefail
