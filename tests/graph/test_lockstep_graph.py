@@ -9,12 +9,10 @@ tick.  A controller that stops answering makes the plant say what it waits for a
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

@@ -4,7 +4,6 @@ runs from the install tree."""
 import configparser
 import os
 import re
-import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET

@@ -8,7 +8,6 @@ import struct
 import pytest
 from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 
 from pprobot_interfaces.contract import TOPICS, sensor_qos

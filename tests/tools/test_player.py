@@ -12,7 +12,6 @@ import time
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
 
 from pprobot_interfaces.contract import ACTIVE_JOINTS, GROUND_TRUTH, JOINT_STATES, TOPICS, \
     lockstep_qos

@@ -7,14 +7,13 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from pprobot_interfaces import (ALL_JOINTS, DIAGNOSTICS, JOINT_STATES_ABSOLUTE, REFERENCE_PX,
                                 diagnostics_qos, latched_qos, make_joint_state, pixel_to_point,
                                 sensor_qos)
-from pprobot_model import Rig, fk, ik, passive_angles, project
-from pprobot_model.mechanism import mechanism_drawing
-from pprobot_tools.robot_markers import make_marker_array, marker_points
+from pprobot_model import Rig, ik, passive_angles, project
+from pprobot_tools.robot_markers import marker_points
 from pprobot_tools.robot_markers_node import ROBOT_MARKERS, markers_qos
 
 

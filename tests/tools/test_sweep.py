@@ -12,8 +12,6 @@ import pytest
 
 from pprobot_model.ensemble import run_ensemble
 from pprobot_model.experiment import load_experiment, run_experiment
-from pprobot_model.params import ParameterError
-from pprobot_tools.overrides import apply_overrides, overrides_from_text, parse_name
 from pprobot_tools.sweep import METRIC_COLUMNS, plan_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -25,7 +25,7 @@ from sensor_msgs.msg import Image, JointState
 from visualization_msgs.msg import MarkerArray
 
 from pprobot_interfaces import (ACTIVE_JOINTS, END_EFFECTOR_PX, JOINT_STATES_ABSOLUTE,
-                                MOTOR_TORQUES, REFERENCE_PX, latched_qos)
+                                REFERENCE_PX, latched_qos)
 from pprobot_model import Rig, fk, project
 from pprobot_tools.bagfile import msgdef_of
 from pprobot_tools.robot_markers import marker_points
