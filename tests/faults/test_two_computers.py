@@ -27,12 +27,19 @@ received over the link):
   least the impairment): a recorder starved of CPU on a loaded host drops samples too (2 % of
   the torques on the clean link once, at load average 4), so how little a clean link loses is
   a measurement, printed, not asserted.
+
+In lockstep (the plant owns simulated time, every stream reliable) the same two hosts and the
+same impaired link change how long a run takes, not what it computes: 1 s of the constant
+experiment (2000 ticks) gives every torque and every ground-truth sample of ``pprobot
+experiment --vision rendered`` bit for bit (23 s of wall time through the forwarder, each lost
+sample waiting for its repair).
 """
 from __future__ import annotations
 
 import json
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,3 +200,75 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
             assert figures[way] >= 0.02, figures
         assert figures['controller_takes_of_plant_ticks'] <= 0.98, figures
         assert figures['joint_states_age_ms_median'] >= DELAY_MS, figures
+
+
+LOCKSTEP_RUN_S = 1.0
+"""Simulated time of the lockstep run over the impaired link [s] (2000 ticks)."""
+
+
+@pytest.mark.lockstep
+@pytest.mark.timeout(400)
+def test_given_the_lockstep_rig_on_two_hosts_and_a_lossy_delayed_link_then_every_torque_is_the_offline_one(
+        netns, node_procs, ros_env, tmp_path):
+    """Lockstep across the link: 5 % loss and 1 ms delay each way change how long the run takes,
+    not what it computes: every tick's torque, as the plant received it in ``a``, and every
+    ground-truth sample equal ``pprobot experiment --vision rendered`` bit for bit."""
+    from faultlib import Graph
+    from pprobot_model.experiment import load_experiment, run_experiment
+    from pprobot_model.lockstep import SIM_EPOCH_NS
+    from pprobot_tools.report import read_series
+
+    pair = netns(True)
+    env = {**ros_env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+           'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    method, forwarder = impair(pair, node_procs, LOSS, DELAY_MS)
+    in_a, in_b = pair.exec_prefix(pair.a), pair.exec_prefix(pair.b)
+    bag = tmp_path / 'bag'
+    recorder = node_procs([*in_a, VENV_BIN / 'pprobot', 'record', bag, '--lockstep', '--progress', '0'],
+                          env=env, name='recorder')
+    end = time.monotonic() + 20.0
+    while 'topics subscribed' not in node_procs.log(recorder, 'stdout'):
+        assert time.monotonic() < end and recorder.poll() is None, node_procs.log(recorder)
+        time.sleep(0.05)
+    graph = Graph(node_procs, env, tmp_path, 'constant', lockstep=True,
+                  params={'plant': {'stop_after_s': LOCKSTEP_RUN_S, 'lockstep_start_subscribers': 2}},
+                  prefix={'plant': in_a, 'tracker': in_a, 'controller': in_b, 'reference': in_b})
+    t0 = time.monotonic()
+    graph.start()
+    plant = graph.procs['plant']
+    # the plant ends the run itself after LOCKSTEP_RUN_S of simulated time, with code 0
+    while plant.poll() is None:
+        others = {n: a for n, a in graph.alive().items() if n != 'plant'}
+        assert all(others.values()) and recorder.poll() is None and time.monotonic() - t0 < 300.0, \
+            graph.logs()
+        time.sleep(0.1)
+    wall_s = time.monotonic() - t0
+    assert plant.returncode == 0, graph.logs()
+    assert node_procs.stop(recorder, sigint_wait_s=15.0) == 0, node_procs.log(recorder)
+    stats = None
+    if forwarder is not None:
+        assert node_procs.stop(forwarder) == 0, node_procs.log(forwarder)
+        stats = json.loads(node_procs.log(forwarder, 'stdout'))
+    factor = re.search(r'real-time factor ([0-9.]+)', graph.log('plant'))
+
+    setup = load_experiment(Path(__file__).resolve().parents[2] / 'config' / 'experiments' / 'constant.yaml')
+    offline = run_experiment(setup.replace(vision='rendered'), duration_s=LOCKSTEP_RUN_S)
+    n = int(round(LOCKSTEP_RUN_S / 0.0005))
+    s = read_series(bag)
+    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // 500_000
+    print(f'lockstep over two hosts ({method}, {LOSS:.0%} loss, {DELAY_MS:g} ms each way): '
+          f'{n} ticks in {wall_s:.1f} s from the start of the nodes, plant: '
+          f'{factor.group(0) if factor else "?"}; torques recorded {len(ticks)} '
+          f'(re-sent ticks answered again); forwarder {stats}')
+    # every tick of simulated time, each torque the offline one (a re-sent tick is answered again
+    # with the same torque and stamp)
+    assert sorted(set(ticks.tolist())) == list(range(n))
+    for k, row in zip(ticks, np.asarray(s.tau_nm)):
+        assert np.array_equal(row, offline.tau_nm[k]), k
+    gt_ticks = ((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // 500_000).tolist()
+    assert sorted(gt_ticks) == list(range(1, n + 1))
+    for k, X in zip(gt_ticks, np.asarray(s.gt_m)):
+        assert np.array_equal(X[:2], offline.X_m[k - 1]), k
+    if stats is not None:
+        # the forwarder did drop samples both ways (the reliable lockstep streams repaired them)
+        assert all(d['dropped'] > 0 for d in stats['directions'].values()), stats
