@@ -29,10 +29,10 @@ received over the link):
   a measurement, printed, not asserted.
 
 In lockstep (the plant owns simulated time, every stream reliable) the same two hosts and the
-same impaired link change how long a run takes, not what it computes: 1 s of the constant
-experiment (2000 ticks) gives every torque and every ground-truth sample of ``pprobot
-experiment --vision rendered`` bit for bit (23 s of wall time through the forwarder, each lost
-sample waiting for its repair).
+same impaired link change how long a run takes, not what it computes: 0.5 s of the constant
+experiment (1000 ticks) gives every torque and every ground-truth sample of ``pprobot
+experiment --vision rendered`` bit for bit (11 s of wall time through the forwarder, each lost
+sample waiting for its repair; 1 s, 2000 ticks, took 23 s).
 """
 from __future__ import annotations
 
@@ -202,8 +202,9 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
         assert figures['joint_states_age_ms_median'] >= DELAY_MS, figures
 
 
-LOCKSTEP_RUN_S = 1.0
-"""Simulated time of the lockstep run over the impaired link [s] (2000 ticks)."""
+LOCKSTEP_RUN_S = 0.5
+"""Simulated time of the lockstep run over the impaired link [s] (1000 ticks: 33 absolute samples,
+100 exposures and deliveries)."""
 
 
 @pytest.mark.lockstep
