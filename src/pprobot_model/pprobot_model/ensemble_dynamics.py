@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from . import kernel
-from .camera import project_xy
+from .camera import camera_terms, project_xy
 from .rig import Rig
 
 __all__ = ['PlantArrays', 'quantise_array', 'wrap_array', 'COMMON_TIMING']
@@ -56,13 +56,7 @@ class PlantArrays:
     min_sin: np.ndarray    # mechanical stop on |sin alpha_i| [-]
     inc_quantum: np.ndarray  # incremental encoder count [rad]
     abs_quantum: np.ndarray  # absolute encoder count [rad]
-    cam_k: np.ndarray      # eta*h [px/m]
-    cam_c: np.ndarray      # cos(camera beta) [-]
-    cam_s: np.ndarray      # sin(camera beta) [-]
-    cam_ox: np.ndarray     # optical axis O [m]
-    cam_oy: np.ndarray
-    cam_cx: np.ndarray     # image centre [px]
-    cam_cy: np.ndarray
+    camera: np.ndarray     # (7, N) camera.camera_terms of each run: eta*h, cos, sin beta, O, C_i
     C: np.ndarray = None           # (kernel.N_CONSTANTS, N) the kernel's constants, one column a run
 
     @classmethod
@@ -72,7 +66,6 @@ class PlantArrays:
         for rig in rigs:
             p = rig.params
             lam, beta, gam = rig.leg_inertia
-            b = rig['camera.rotation_rad']
             cols.append(dict(
                 L=rig.L, inv_L=1.0 / rig.L, L2=rig.L * rig.L,
                 bx=[xy[0] for xy in rig.base_xy], by=[xy[1] for xy in rig.base_xy],
@@ -83,9 +76,7 @@ class PlantArrays:
                 tau_max=p['drive.torque_limit_nm'], min_sin=p['limits.min_abs_sin_alpha'],
                 inc_quantum=2.0 * math.pi / p['encoders.incremental_counts_per_rev'],
                 abs_quantum=2.0 * math.pi / p['encoders.absolute_counts_per_rev'],
-                cam_k=p['camera.scale_px_per_m'], cam_c=math.cos(b), cam_s=math.sin(b),
-                cam_ox=p['camera.optical_axis_m'][0], cam_oy=p['camera.optical_axis_m'][1],
-                cam_cx=p['camera.image_centre_px'][0], cam_cy=p['camera.image_centre_px'][1]))
+                camera=list(camera_terms(rig))))
         out = {}
         for f in fields(cls):
             if f.name == 'C':
@@ -105,8 +96,7 @@ class PlantArrays:
 
     def project(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 30 for every run: ``(x, y)`` (N,) [m] -> (column, row) (N,) [px]."""
-        return project_xy((self.cam_k, self.cam_c, self.cam_s, self.cam_ox, self.cam_oy, self.cam_cx,
-                           self.cam_cy), x, y)
+        return project_xy(self.camera, x, y)
 
 
 def quantise_array(value: np.ndarray, quantum: np.ndarray) -> np.ndarray:
