@@ -45,6 +45,7 @@ import numpy as np
 import pytest
 
 from faultlib import VENV_BIN, errors_px, impair, num
+from lockstepcheck import assert_bag_ticks_equal_offline
 
 pytestmark = pytest.mark.node
 
@@ -216,7 +217,6 @@ def test_given_the_lockstep_rig_on_two_hosts_and_a_lossy_delayed_link_then_every
     ground-truth sample equal ``pprobot experiment --vision rendered`` bit for bit."""
     from faultlib import Graph
     from pprobot_model.experiment import load_experiment, run_experiment
-    from pprobot_model.lockstep import SIM_EPOCH_NS
     from pprobot_tools.report import read_series
 
     pair = netns(True)
@@ -256,20 +256,12 @@ def test_given_the_lockstep_rig_on_two_hosts_and_a_lossy_delayed_link_then_every
     offline = run_experiment(setup.replace(vision='rendered'), duration_s=LOCKSTEP_RUN_S)
     n = int(round(LOCKSTEP_RUN_S / 0.0005))
     s = read_series(bag)
-    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // 500_000
     print(f'lockstep over two hosts ({method}, {LOSS:.0%} loss, {DELAY_MS:g} ms each way): '
           f'{n} ticks in {wall_s:.1f} s from the start of the nodes, plant: '
-          f'{factor.group(0) if factor else "?"}; torques recorded {len(ticks)} '
+          f'{factor.group(0) if factor else "?"}; torques recorded {len(s.tau_ns)} '
           f'(re-sent ticks answered again); forwarder {stats}')
-    # every tick of simulated time, each torque the offline one (a re-sent tick is answered again
-    # with the same torque and stamp)
-    assert sorted(set(ticks.tolist())) == list(range(n))
-    for k, row in zip(ticks, np.asarray(s.tau_nm)):
-        assert np.array_equal(row, offline.tau_nm[k]), k
-    gt_ticks = ((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // 500_000).tolist()
-    assert sorted(gt_ticks) == list(range(1, n + 1))
-    for k, X in zip(gt_ticks, np.asarray(s.gt_m)):
-        assert np.array_equal(X[:2], offline.X_m[k - 1]), k
+    # every tick of simulated time, each torque and ground-truth sample the offline one
+    assert_bag_ticks_equal_offline(s, offline, n)
     if stats is not None:
         # the forwarder did drop samples both ways (the reliable lockstep streams repaired them)
         assert all(d['dropped'] > 0 for d in stats['directions'].values()), stats

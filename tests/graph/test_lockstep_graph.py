@@ -15,7 +15,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from geometry_msgs.msg import PointStamped
@@ -25,6 +24,7 @@ from pprobot_interfaces.contract import END_EFFECTOR_PX, MOTOR_TORQUES, lockstep
 from pprobot_model.experiment import load_experiment, run_experiment
 from pprobot_model.lockstep import SIM_EPOCH_NS
 
+from lockstepcheck import assert_bag_ticks_equal_offline
 from scriptlib import DEFAULT_SIGINT
 
 pytestmark = [pytest.mark.node, pytest.mark.lockstep, pytest.mark.timeout(600)]
@@ -33,7 +33,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / 'scripts' / 'run_graph.sh'
 PAPER = ROOT / 'config' / 'experiments' / 'paper.yaml'
 RUN_S = 2.5
-T_NS = 500_000
 
 
 def _experiment_file(tmp_path: Path, extra: str = '') -> Path:
@@ -92,17 +91,8 @@ def _compare(tmp_path, exp_file, bag):
     for sa, sb in zip(report['per_segment'], offline.metrics['per_segment'], strict=True):
         for key, b in sb.items():
             assert (sa[key] == b) if b is None or isinstance(b, str) else abs(sa[key] - b) <= 1e-9
-    s = read_series(bag)
-    n = int(round(RUN_S / 0.0005))
-    # every tick of simulated time is in the bag and its torque is the offline one (a tick the
-    # plant sent again on a loaded machine is answered again: the same torque, the same stamp)
-    ticks = (np.asarray(s.tau_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS
-    tau = np.asarray(s.tau_nm)
-    assert sorted(set(ticks.tolist())) == list(range(n))
-    for k, row in zip(ticks, tau):
-        assert np.array_equal(row, offline.tau_nm[k]), k
-    gt_ticks = sorted(((np.asarray(s.gt_ns, dtype=np.int64) - SIM_EPOCH_NS) // T_NS).tolist())
-    assert gt_ticks == list(range(1, n + 1))
+    # every tick of simulated time is in the bag, its torque and its ground truth the offline ones
+    assert_bag_ticks_equal_offline(read_series(bag), offline, int(round(RUN_S / 0.0005)))
     return report
 
 
