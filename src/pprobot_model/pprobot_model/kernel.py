@@ -13,11 +13,16 @@ the runs that the compiler vectorises (AVX2: four runs an instruction; :func:`ac
 :func:`rk4_runs`), below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the
 floats are the same.
 
-Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add,
-so every operation is the IEEE double operation Python's floats do, in the same order;
-``math.sqrt`` is exact and ``math.tanh``/``math.atan2`` are the C library's, as in CPython.
-The compiled kernel therefore gives the same bits as these functions run as Python (set
-``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
+Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add
+but the explicit ones of :func:`_tanh`, so every operation is the IEEE double operation Python's
+floats do, in the same order; ``math.sqrt`` is exact and ``math.atan2`` (and the law's
+``math.tanh``) are the C library's, as in CPython.  The plant's ``tanh`` (the smoothed Coulomb
+friction, twelve a tick) is :func:`_tanh`: the operations of fdlibm's ``tanh`` over its
+``expm1``, as glibc (2.36, x86-64 with FMA) compiles them, written without branches so that the
+passes over the runs vectorise it (2.6x cheaper than the C library's, called run by run); on
+such a machine it gives the C library's bits (tests/model/test_kernel.py compares 1e7 inputs),
+elsewhere the same floats as here.  The compiled kernel therefore gives the same bits as these
+functions run as Python (set ``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
 
 ``cache=True``: the machine code is kept next to this file (``__pycache__/kernel.*.nbi`` and
 ``.nbc``, keyed by the hash of this file's source and the CPU: every compiled function is in this
@@ -38,9 +43,12 @@ Constants: one float64 column per run, :func:`constants` (indices ``C_*``).  Sta
 from __future__ import annotations
 
 import math
+import struct
+from fractions import Fraction
 
 import numpy as np
-from numba import njit
+from numba import config, njit, types
+from numba.extending import intrinsic
 
 __all__ = ['constants', 'accel_runs', 'rk4_runs', 'geometry_runs', 'plant_runs', 'accel', 'rk4', 'geometry',
            'plant_tick', 'step_runs', 'law_constants', 'tick_runs', 'N_CONSTANTS', 'N_STATE', 'N_LAW',
@@ -192,6 +200,119 @@ def _leg_terms(C, o, j, x, y, vx, vy, tau, coulomb):
             s2 * (a11 * s2 + a12 * h2_) + h2_ * (a12 * s2 + gam * h2_), not ok, sa == 0.0)
 
 
+# --- tanh: fdlibm's, as glibc compiles it, without branches -----------------------------------
+# The operation sequence of glibc 2.36's tanh (sysdeps/ieee754/dbl-64/s_tanh.c, plain SSE2) over
+# the expm1 it calls (s_expm1.c built with FMA: the x86-64 ifunc this libm picks where the CPU has
+# FMA), read from that libm's machine code: which products are fused (fma) and which are not is
+# what makes the bits equal.  Only the ranges tanh gives expm1 are written: 2|x| for 1 <= |x| < 22
+# (k >= 2 in the reduction x = k ln2 + r) and -2|x| for |x| < 1 (k = 0, -1, -2, -3).  Every branch
+# of the C code becomes a select, so a loop of _tanh vectorises; each lane's floats are the C
+# code's.  fma, and the float/integer bit casts, are LLVM's where compiled; as Python (no JIT)
+# an exactly rounded fma from fractions and struct casts.
+
+if config.DISABLE_JIT:
+    def _fma(a, b, c):
+        """``a * b + c`` rounded once (exact rational arithmetic, then one rounding)."""
+        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+            return float(Fraction(a) * Fraction(b) + Fraction(c))
+        return a * b + c
+
+    def _f64_bits(x):
+        return struct.unpack('<q', struct.pack('<d', x))[0]
+
+    def _bits_f64(i):
+        return struct.unpack('<d', struct.pack('<q', i))[0]
+else:
+    from llvmlite import ir as _ir
+
+    @intrinsic
+    def _fma(typingctx, a, b, c):
+        """``a * b + c`` rounded once (llvm.fma: one instruction where the CPU has FMA)."""
+        def codegen(context, builder, signature, args):
+            d = _ir.DoubleType()
+            fn = builder.module.declare_intrinsic('llvm.fma', [d], _ir.FunctionType(d, [d, d, d]))
+            return builder.call(fn, args)
+        return types.float64(types.float64, types.float64, types.float64), codegen
+
+    @intrinsic
+    def _f64_bits(typingctx, x):
+        """The IEEE bits of a float64 as an int64."""
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], _ir.IntType(64))
+        return types.int64(types.float64), codegen
+
+    @intrinsic
+    def _bits_f64(typingctx, i):
+        """The float64 of IEEE bits given as an int64."""
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], _ir.DoubleType())
+        return types.float64(types.int64), codegen
+
+
+def _from_high_word(hw: int) -> float:
+    return struct.unpack('<d', struct.pack('<Q', hw << 32))[0]
+
+
+_LN2_HI = 6.93147180369123816490e-01          # 0x3fe62e42 fee00000 (t ln2_hi exact for |t| < 2^11)
+_LN2_LO = 1.90821492927058770002e-10          # 0x3dea39ef 35793c76
+_INVLN2 = 1.44269504088896338700e+00          # 0x3ff71547 652b82fe
+_Q1, _Q2, _Q3, _Q4, _Q5 = (-3.33333333333331316428e-02, 1.58730158725481460165e-03, -7.93650757867487942473e-05,
+                           4.00821782732936239552e-06, -2.01099218183624371326e-07)   # expm1's R(r^2/2)
+_HALF_LN2 = _from_high_word(0x3fd62e43)       # |r| > 0.5 ln2 (high word > 0x3fd62e42): reduce
+_ONE_HALF_LN2 = _from_high_word(0x3ff0a2b2)   # |r| < 1.5 ln2: k = +-1
+_TANH_TINY = 2.0 ** -55                       # tanh(x) = x (1 + x) below
+_MAGIC = 6755399441055744.0                   # 1.5 2^52: an integral float + it = the integer in the low bits
+_MAGIC_BITS = struct.unpack('<q', struct.pack('<d', _MAGIC))[0]
+
+
+@_inline
+def _tanh(v):
+    """``tanh(v)`` with the C library's operations (above), branch-free."""
+    a = abs(v)
+    big = a >= 1.0
+    finite = a < 22.0                          # False for nan and inf too
+    x = (a + a) if big else a * -2.0           # expm1's argument
+    x = x if (finite & (a >= _TANH_TINY)) else 2.0   # a harmless argument where it is not used
+    ax = abs(x)
+    # expm1: x = k ln2 + r, |r| <= 0.5 ln2 (t is k as a float)
+    t = np.trunc(_INVLN2 * x + (0.5 if x >= 0.0 else -0.5))
+    t = t if ax >= _ONE_HALF_LN2 else (1.0 if x >= 0.0 else -1.0)
+    t = t if ax >= _HALF_LN2 else 0.0
+    hi = _fma(-t, _LN2_HI, x)
+    lo = t * _LN2_LO
+    r = hi - lo
+    c = (hi - r) - lo
+    hfx = r * 0.5
+    hxs = r * hfx
+    R2 = _fma(hxs, _Q3, _Q2)
+    R3 = _fma(hxs, _Q5, _Q4)
+    h2 = hxs * hxs
+    R1 = _fma(hxs, _Q1, 1.0)
+    h4 = h2 * h2
+    r1 = _fma(h4, R3, _fma(h2, R2, R1))
+    tt = _fma(-r1, hfx, 3.0)
+    e = ((r1 - tt) / _fma(-r, tt, 6.0)) * hxs
+    em_0 = r - _fma(e, r, -hxs)                          # k = 0
+    e2 = _fma(e - c, r, -c) - hxs
+    em_m1 = _fma(0.5, r - e2, -0.5)                      # k = -1
+    k = _f64_bits(t + _MAGIC) - _MAGIC_BITS
+    p2 = _bits_f64((k + 1023) << 52)                     # 2^k (the C code adds k to the exponent)
+    p2n = _bits_f64((1023 - k) << 52)                    # 2^-k
+    em_far = (1.0 - (e2 - r)) * p2 - 1.0                 # k <= -2 or k > 56
+    em_mid = ((1.0 - p2n) - (e2 - r)) * p2               # 2 <= k < 20
+    em_top = ((r - (e2 + p2n)) + 1.0) * p2               # 20 <= k <= 56
+    em = em_top if k >= 20 else em_mid
+    em = em_far if ((k <= -2) | (k > 56)) else em
+    em = em_m1 if k == -1 else em
+    em = em_0 if k == 0 else em
+    # tanh from expm1(+-2|v|)
+    z = (1.0 - 2.0 / (em + 2.0)) if big else -em / (em + 2.0)
+    z = z if finite else 1.0
+    z = z if v >= 0.0 else -z
+    z = v * (1.0 + v) if a < _TANH_TINY else z
+    return v if v != v else z
+
+
 @jit
 def _coulomb_arguments(C, X, TH):
     """``TH[i, j] = theta_dot_i / v_c`` of every run at the states ``X`` (rows x, y, vx, vy)."""
@@ -204,10 +325,10 @@ def _coulomb_arguments(C, X, TH):
 
 @jit
 def _tanh_rows(TH):
-    """``tanh`` in place, the C library's, element by element (as CPython's math.tanh)."""
+    """:func:`_tanh` in place, element by element (a vectorised pass)."""
     for i in range(TH.shape[0]):
         for j in range(TH.shape[1]):
-            TH[i, j] = math.tanh(TH[i, j])
+            TH[i, j] = _tanh(TH[i, j])
 
 
 @_inline
@@ -237,9 +358,9 @@ def _sum_legs(C, j, f0, g0, a0, b0, c0, u0, s0, f1, g1, a1, b1, c1, u1, s1, f2, 
 def _accel_one(C, j, x, y, vx, vy, t0, t1, t2):
     """Eq. 28 of run ``j`` in one pass (the legs' rates, their tanh, their terms, the sum):
     ``(ax, ay, status)`` as :func:`accel_runs` gives them."""
-    c0 = math.tanh(_leg_rate(C, C_LEG, j, x, y, vx, vy))
-    c1 = math.tanh(_leg_rate(C, C_LEG + 4, j, x, y, vx, vy))
-    c2 = math.tanh(_leg_rate(C, C_LEG + 8, j, x, y, vx, vy))
+    c0 = _tanh(_leg_rate(C, C_LEG, j, x, y, vx, vy))
+    c1 = _tanh(_leg_rate(C, C_LEG + 4, j, x, y, vx, vy))
+    c2 = _tanh(_leg_rate(C, C_LEG + 8, j, x, y, vx, vy))
     f0, g0, a0, b0, d0, u0, s0 = _leg_terms(C, C_LEG, j, x, y, vx, vy, t0, c0)
     f1, g1, a1, b1, d1, u1, s1 = _leg_terms(C, C_LEG + 4, j, x, y, vx, vy, t1, c1)
     f2, g2, a2, b2, d2, u2, s2 = _leg_terms(C, C_LEG + 8, j, x, y, vx, vy, t2, c2)
