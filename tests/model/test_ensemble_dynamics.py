@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from pprobot_model import kernel
-
-from pprobot_model.ensemble_dynamics import PlantArrays, quantise_array, wrap_array
+from pprobot_model.ensemble_dynamics import PlantArrays
 from pprobot_model.plant import Plant, _wrap, quantise
 from pprobot_model.rig import Rig
 
@@ -87,6 +86,6 @@ def test_the_encoders_in_arrays_are_the_plants():
     rnd = random.Random(1)
     v = np.array([rnd.uniform(-20, 20) for _ in range(300)])
     n = 4096
-    q = np.full(v.shape, 2.0 * np.pi / n)
-    assert quantise_array(v, q).tolist() == [quantise(a, n) for a in v]
-    assert wrap_array(v).tolist() == [_wrap(a) for a in v]
+    q = 2.0 * np.pi / n
+    for f in (kernel._abs_angle, kernel._abs_angle.py_func):
+        assert [f(a, q) for a in v] == [_wrap(quantise(a, n)) for a in v]

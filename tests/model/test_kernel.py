@@ -444,3 +444,74 @@ def test_law_constants_refuse_an_unknown_saturation(base):
         law_constants([c], T)
     K = law_constants([base.controller.replace(velocity__filter_cutoff_hz=40.0)], T)
     assert K.shape == (N_LAW, 1) and K[25, 0] == 1.0 - math.exp(-2.0 * math.pi * 40.0 * T)
+
+
+def test_the_compiled_exposure_is_camera_project_xy_bit_for_bit():
+    """kernel._exposure writes eq. 30 out again (compiled code cannot call camera.py): the same
+    operations, so the same floats as camera.project_xy, the rotation beta != 0 included; its
+    flags and its noise as run_ensemble's numpy had them."""
+    from pprobot_model.camera import camera_terms, project_xy
+    rnd = random.Random(9)
+    rigs = [RIG.replace(**{'camera.rotation_rad': b}) for b in (0.0, 0.07, -0.3, 1.2)] * 8
+    n = len(rigs)
+    terms = np.array([camera_terms(r) for r in rigs]).T.copy()
+    Z = np.zeros((kernel.N_STATE, n))
+    Z[kernel.S_X] = [rnd.uniform(-0.1, 0.1) for _ in range(n)]
+    Z[kernel.S_Y] = [rnd.uniform(-0.1, 0.1) for _ in range(n)]
+    Z[kernel.S_X, 5] = math.nan
+    ids = np.arange(n)[::-1].copy()                     # active run j is original run ids[j]
+    xr = np.full((2, n), 64.0)
+    xr[0, ids[3]] = 1e6                                  # run 3 is far from its set-point
+    noise = np.array([0.0, 0.4] * (n // 2))
+    draws = np.array([[[rnd.gauss(0, 1) for _ in range(n)] for _ in range(2)] for _ in range(3)])
+    for fn in (kernel._exposure, kernel._exposure.py_func):
+        meas = np.full((3, 2, n), np.nan)
+        latest = np.zeros((2, n))
+        flag = np.zeros(n, dtype=np.int64)
+        fn(Z, terms, ids, xr, noise, draws, meas, 2, 200.0, True, latest, flag)
+        u, v = project_xy(terms, Z[kernel.S_X], Z[kernel.S_Y])
+        u = np.where(noise > 0.0, u + draws[2, 0], u)
+        v = np.where(noise > 0.0, v + draws[2, 1], v)
+        np.testing.assert_array_equal(meas[2][:, ids], np.stack([u, v]))
+        np.testing.assert_array_equal(latest, np.stack([u, v]))
+        assert np.isnan(meas[:2]).all()
+        expect = np.zeros(n, dtype=np.int64)
+        expect[3], expect[5] = kernel.FLAG_DIVERGED, kernel.FLAG_NON_FINITE
+        assert flag.tolist() == expect.tolist()
+
+
+def test_the_compiled_absolute_sample_is_the_scalar_pseudo_inverses():
+    """kernel._absolute_sample: S from the quantised, wrapped angles and its pseudo-inverses, the
+    floats of control_law.PseudoInverses; a near-singular S is refused and counted."""
+    from pprobot_model.control_law import SingularityError
+    from pprobot_model.plant import _wrap, quantise
+    n = 6
+    plants = [Plant(RIG) for _ in range(n)]
+    rnd = random.Random(2)
+    for p in plants[1:]:
+        for _ in range(40):
+            p.step((rnd.uniform(-0.3, 0.3), rnd.uniform(-0.3, 0.3), rnd.uniform(-0.3, 0.3)))
+    Z = np.array([p._S for p in plants]).T.copy()
+    counts = RIG['encoders.absolute_counts_per_rev']
+    q = np.full(n, 2.0 * math.pi / counts)
+    Lc = np.array([[RIG.L] * n] * 3)
+    min_cond = np.array([1e-6] * (n - 1) + [2.0])       # the last run refuses every S
+    for fn in (kernel._absolute_sample, kernel._absolute_sample.py_func):
+        S_ok, Sp, STp = np.zeros(n, dtype=bool), np.zeros((2, 3, n)), np.zeros((3, 2, n))
+        min_sin, faults = np.full(n, np.inf), np.zeros(n, dtype=np.int64)
+        fn(Z, q, Lc, min_cond, S_ok, Sp, STp, min_sin, faults)
+        for j in range(n):
+            al = [math.atan2(Z[kernel.S_G + 6 + i, j], Z[kernel.S_G + 9 + i, j]) for i in range(3)]
+            th = [_wrap(quantise(Z[kernel.S_TH + i, j], counts)) for i in range(3)]
+            alq = [_wrap(quantise(a, counts)) for a in al]
+            assert min_sin[j] == min(abs(math.sin(a)) for a in al)
+            S = jacobian_from_angles((RIG.L,) * 3, th, alq)
+            try:
+                pinv = PseudoInverses(S, min_cond[j])
+            except SingularityError:
+                assert not S_ok[j] and faults[j] == 1
+                continue
+            assert S_ok[j] and faults[j] == 0
+            assert tuple(tuple(r) for r in STp[:, :, j]) == pinv.ST_pinv
+            assert tuple(tuple(r) for r in Sp[:, :, j]) == pinv.S_pinv
+        assert not S_ok[n - 1]

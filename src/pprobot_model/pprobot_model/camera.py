@@ -37,9 +37,11 @@ def camera_terms(rig: Rig) -> tuple[float, float, float, float, float, float, fl
 def project_xy(terms, x, y):
     """Eq. 30 written out, ``Xi = eta*h R(beta) (X - O) + C_i``, for floats or arrays alike.
 
-    The one form of eq. 30 in the project (the plant's exposures, the ensemble's runs, the
-    metrics' true image positions all go through it), so its operations, in this order, are
-    what every image position is: ``k (c dx - s dy) + C_x``, ``k (s dx + c dy) + C_y``.
+    The one form of eq. 30 in the project (the plant's exposures, the metrics' true image
+    positions all go through it), so its operations, in this order, are what every image
+    position is: ``k (c dx - s dy) + C_x``, ``k (s dx + c dy) + C_y``.  The ensemble's compiled
+    exposures (``pprobot_model.kernel._exposure``, which cannot call Python) write the same
+    operations; tests/model/test_kernel.py checks they give these floats.
 
     Parameters
     ----------

@@ -15,14 +15,15 @@ mechanical stops).  Each run has its own belief (the controller's model of the r
 ``ControllerConfig``) and its own truth (its ``Rig``): runs with different calibration errors
 share a batch.
 
-The tick between sensor events is compiled (:func:`pprobot_model.kernel.tick_runs`: run by run
-the encoders, velocity, the law and the actuator limits, then the scalar plant's own
-:func:`pprobot_model.kernel.plant_runs` for all the runs at once, vectorised); the absolute samples
-(S and its pseudo-inverses) and the exposures are formed in numpy arrays, on the ticks that
-have them.  Run by run the result equals ``run_experiment`` of the same setup (the tests check
-1e-9 px on the trajectory and 1e-9 on every metric; on the project's machine it is equal to the
-last bit): only numpy's ``sin``, ``cos`` and ``arctan2`` of the absolute samples can differ from
-:mod:`math`'s by an ulp where numpy uses its own SIMD routines.
+The ticks are compiled (:func:`pprobot_model.kernel.ensemble_ticks`: run by run the absolute
+sample with S and its pseudo-inverses, the exposure and its delivery on the ticks that have
+them, the encoders, velocity, the law and the actuator limits; then the scalar plant's own
+:func:`pprobot_model.kernel.plant_runs` for all the runs at once, vectorised); this function
+comes back to Python only at set-points, every 1000 ticks (progress) and where a run is
+flagged.  Run by run the result equals ``run_experiment`` of the same setup (the tests check
+1e-9 px on the trajectory and 1e-9 on every metric; it is equal to the last bit: the compiled
+events use the C library's ``sin``, ``cos`` and ``atan2`` as the scalar experiment's
+:mod:`math` does).
 
 A run that leaves the workspace (a mechanical stop), meets a near-singular S, or diverges
 (non-finite, or an image error above :attr:`EnsembleOptions.max_error_px`) is flagged:
@@ -37,11 +38,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .ensemble_dynamics import (COMMON_TIMING, PlantArrays, quantise_array,
-                                wrap_array)
+from .ensemble_dynamics import COMMON_TIMING, PlantArrays
 from . import kernel
-from .camera import project
-from .kernel import law_constants, tick_runs
+from .camera import camera_terms, project_xy
+from .kernel import ensemble_ticks, law_constants
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
 from .lockstep import SIM_EPOCH_NS
@@ -53,6 +53,10 @@ __all__ = ['EnsembleOptions', 'EnsembleRun', 'run_ensemble', 'reference_events',
 
 FLAG_REASONS = ('mechanical_stop', 'singular_jacobian', 'diverged', 'non_finite')
 """Why a run was flagged (``EnsembleRun.reason``)."""
+
+_REASON_OF_FLAG = np.array([None] + [FLAG_REASONS[c - 1] for c in (kernel.FLAG_STOP, kernel.FLAG_SINGULAR,
+                                                                    kernel.FLAG_DIVERGED, kernel.FLAG_NON_FINITE)],
+                           dtype=object)
 
 
 @dataclass(frozen=True)
@@ -210,30 +214,6 @@ def _joint_setpoint(config, Xi_ref_px) -> tuple[np.ndarray, bool]:
         return np.full(3, np.nan), False
 
 
-def _rebuild_S(R: _Runs, th_abs: np.ndarray, al_abs: np.ndarray) -> np.ndarray:
-    """S, its conditioning and pseudo-inverses from absolute angles (PseudoInverses); (N,) bool ok."""
-    s = np.sin(al_abs)
-    nonsingular = np.all(np.abs(s) >= 1e-12, axis=0)
-    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        p = th_abs + al_abs
-        k = 1.0 / (R.Lc * s)
-        a, b = np.cos(p) * k, np.sin(p) * k                       # (3, N) rows of S
-        g11 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
-        g12 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-        g22 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
-        half_tr = 0.5 * (g11 + g22)
-        disc = np.sqrt(np.maximum(half_tr * half_tr - (g11 * g22 - g12 * g12), 0.0))
-        lmax, lmin = half_tr + disc, half_tr - disc
-        cond = np.where(lmax > 0.0, np.sqrt(np.maximum(lmin, 0.0) / lmax), 0.0)
-        ok = nonsingular & (cond >= R.min_cond)
-        det = g11 * g22 - g12 * g12
-        i11, i12, i22 = g22 / det, -g12 / det, g11 / det
-        c1, c2 = a * i11 + b * i12, a * i12 + b * i22            # (S^T)^+ columns, (3, N)
-    R.STp = np.stack([c1, c2], axis=1)
-    R.Sp = np.stack([c1, c2], axis=0)
-    return ok
-
-
 def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = None,
                  options: EnsembleOptions = EnsembleOptions(),
                  progress: Callable[[int, int], None] | None = None) -> list[EnsembleRun]:
@@ -323,13 +303,16 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
 
     h_step = T / substeps                    # the scalar plant's RK4 step
     tau_s, seen = np.empty((3, N)), np.empty(N, dtype=bool)   # the tick's torques, and vision seen
-    # the ticks where something happens (set-points, absolute samples, exposures, deliveries, the
-    # tail, progress, the end): between two, tick_runs steps every run without coming back here
+    flags = np.zeros(N, dtype=np.int64)
+    ev = np.zeros(kernel.N_EVENTS, dtype=np.int64)
+    ev[kernel.E_ABS_EVERY], ev[kernel.E_VISION_EVERY], ev[kernel.E_VISION_DELAY] = abs_every, vision_every, vision_delay
+    ev[kernel.E_TAIL_FROM] = tail_from
+    ev[kernel.E_FLAG_STOP], ev[kernel.E_FLAG_SINGULAR] = options.flag_on_stop, options.flag_on_singular
+    # the ticks where Python has something to do (set-points, progress, the end): between two,
+    # ensemble_ticks steps every run with its sensor events without coming back here
     is_event = np.zeros(n + 1, dtype=bool)
-    is_event[::abs_every] = is_event[::vision_every] = is_event[::1000] = True
-    if vision_delay > 0:
-        is_event[vision_delay::vision_every] = True
-    is_event[[t for t in by_tick if 0 <= t < n] + [min(max(tail_from, 0), n), n]] = True
+    is_event[::1000] = True
+    is_event[[t for t in by_tick if 0 <= t < n] + [n]] = True
     event_ticks = np.flatnonzero(is_event)
     next_event = event_ticks[np.searchsorted(event_ticks, np.arange(n), side='right')]
     err_state = np.seterr(all='ignore')
@@ -344,47 +327,14 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                     thr[:, i] = th
                     sp_ok[i] = ok
             P = R.P
-            if k % abs_every == 0:
-                al = np.arctan2(R.G[6:9], R.G[9:12])
-                R.min_sin = np.minimum(R.min_sin, np.min(np.abs(np.sin(al)), axis=0))
-                th_abs = wrap_array(quantise_array(R.theta, P.abs_quantum))
-                al_abs = wrap_array(quantise_array(al, P.abs_quantum))
-                R.S_ok = _rebuild_S(R, th_abs, al_abs)
-                R.faults += ~R.S_ok
-            flag = why = None                # which runs to retire this tick, and why
-            if k % vision_every == 0:
-                j = k // vision_every
-                xr_a = xr[:, ids]
-                cx, cy = P.project(R.x, R.y)
-                e = np.hypot(xr_a[0] - cx, xr_a[1] - cy)
-                bad = ~np.isfinite(e)
-                big = e > options.max_error_px
-                if bad.any() or big.any():
-                    why = np.empty(len(ids), dtype=object)
-                    why[big] = 'diverged'
-                    why[bad] = 'non_finite'
-                    flag = bad | big
-                nz = R.noise > 0.0
-                nd = R.noise_draws[j]
-                mx = np.where(nz, cx + nd[0], cx)
-                my = np.where(nz, cy + nd[1], cy)
-                meas_log[j, 0, ids] = mx
-                meas_log[j, 1, ids] = my
-                if j * vision_every + vision_delay == k:       # delivered at once (no delay)
-                    R.latest = np.stack([mx, my])
-            if k >= vision_delay and (k - vision_delay) % vision_every == 0 and vision_delay > 0:
-                jd = (k - vision_delay) // vision_every
-                R.latest = np.ascontiguousarray(meas_log[jd][:, ids])
-            singular = options.flag_on_singular and k % abs_every == 0 and not R.S_ok.all()
-            # encoders, velocity, the law, the actuator limits and the plant, up to the next event
-            # (one tick when this one flags runs, records every tick, or is the first)
-            ticks = 1 if (options.record or k == 0 or flag is not None or singular) else int(next_event[k]) - k
+            ticks = 1 if options.record else int(next_event[k]) - k
             if tau_s.shape[1] != len(ids):
-                tau_s, seen = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool)
-            done, stop = tick_runs(k == 0, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr, sp_ok, R.S_ok,
-                                   R.latest, R.Sp, R.STp, R.Z, R.last_q, R.theta_dot, R.z, R.zj, P.C, h_step,
-                                   substeps, tau_s, seen, R.tau_peak, R.stops, R.tau_tail, k >= tail_from,
-                                   X_log, k, ticks, options.flag_on_stop)
+                tau_s, seen, flags = np.empty((3, len(ids))), np.empty(len(ids), dtype=bool), np.zeros(len(ids), dtype=np.int64)
+            done = ensemble_ticks(ev, k, ticks, options.max_error_px, T, R.K, P.inc_quantum, P.tau_max, ids, xr, thr,
+                                  sp_ok, R.S_ok, R.latest, R.Sp, R.STp, R.Z, R.last_q, R.theta_dot, R.z, R.zj, P.C,
+                                  h_step, substeps, tau_s, seen, R.tau_peak, R.stops, R.tau_tail, X_log,
+                                  P.abs_quantum, R.Lc, R.min_cond, R.min_sin, R.faults, P.camera, R.noise,
+                                  R.noise_draws, meas_log, flags)
             k += done - 1                    # the last tick stepped
             if options.record:
                 used_log[k, 0, ids] = np.where(seen, R.latest[0], np.nan)
@@ -392,18 +342,9 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
                 tau_log[k][:, ids] = tau_s
                 integ_log[k][:, ids] = R.z
                 jinteg_log[k][:, ids] = R.zj
-            if options.flag_on_stop and stop.any():
-                if flag is None:
-                    flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
-                why[stop & ~flag] = 'mechanical_stop'
-                flag |= stop
-            if singular:
-                if flag is None:
-                    flag, why = np.zeros(len(ids), dtype=bool), np.empty(len(ids), dtype=object)
-                why[~R.S_ok & ~flag] = 'singular_jacobian'
-                flag |= ~R.S_ok
-            if flag is not None and flag.any():
-                retire(flag, k, why)
+            flagged = flags != 0
+            if flagged.any():
+                retire(flagged, k, _REASON_OF_FLAG[flags])
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1, n)
             k += 1
@@ -415,29 +356,33 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     if progress is not None:
         progress(n, n)
 
+    # every run's true image positions at once (camera.project, element by element: the same floats)
+    terms = np.array([camera_terms(s.rig) for s in setups]).T            # (7, N)
+    u_true, v_true = project_xy(terms[:, None, :], X_log[:, 0, :], X_log[:, 1, :])   # (n, N) [px]
+    # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps
+    all_tick_ns = SIM_EPOCH_NS + np.arange(n, dtype=np.int64) * T_ns
+    all_exp_ns = all_tick_ns[::vision_every]
     runs = []
     for i, s in enumerate(setups):
         ne = int(end_tick[i])
         me = len(range(0, ne, vision_every))
         ticks, values, stamps = events[i]
-        ref = values[np.searchsorted(ticks, np.arange(ne), side='right') - 1]
         Xm = X_log[:ne, :, i]
-        rig = s.rig
-        Xi_true = project(rig, Xm)
+        Xi_true = np.stack([u_true[:ne, i], v_true[:ne, i]], axis=-1)
         meas = meas_log[:me, :, i]
         min_sin, stops, faults, peak, tail_sum = final[i]
-        # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps
-        tick_ns = SIM_EPOCH_NS + np.arange(ne, dtype=np.int64) * T_ns
+        tick_ns = all_tick_ns[:ne]
         end_ns = SIM_EPOCH_NS + ne * T_ns
         in_run = stamps < end_ns
         in_run[0] = True
-        exp_ns = SIM_EPOCH_NS + np.arange(0, ne, vision_every, dtype=np.int64) * T_ns
+        exp_ns = all_exp_ns[:me]
         metrics = metrics_from_stamps(SIM_EPOCH_NS, end_ns, stamps[in_run], values[in_run], tick_ns + T_ns,
                                       Xi_true, exp_ns, meas, tick_ns[:1], peak[None, :], warmup_s=s.warmup_s)
         metrics.pop('analysis_end_s', None)
         metrics.update(min_abs_sin_alpha=min_sin, stops=stops, faults=faults)
         series = {}
         if options.record:
+            ref = values[np.searchsorted(ticks, np.arange(ne), side='right') - 1]
             series = dict(t_s=(tick_ns + T_ns - SIM_EPOCH_NS) / 1e9, X_m=Xm.copy(), Xi_true_px=Xi_true, Xi_ref_px=ref,
                           Xi_used_px=used_log[:ne, :, i].copy(), tau_nm=tau_log[:ne, :, i].copy(),
                           integral_px_s=integ_log[:ne, :, i].copy(),

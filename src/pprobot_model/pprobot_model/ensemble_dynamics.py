@@ -3,8 +3,8 @@
 The ensemble's plant is the scalar plant's code: :func:`pprobot_model.kernel.plant_runs` (RK4
 of eq. 24-28, actuator torque held, mechanical stop, unwrapped active angles) steps every run's
 state row (the scalar :class:`~pprobot_model.plant.Plant`'s layout, ``kernel.N_STATE``), so a
-run follows its Plant bit for bit.  The encoders' quantisation
-and wrap are in arrays here, with the plant's operations.
+run follows its Plant bit for bit (the encoders are in the compiled tick too:
+:func:`pprobot_model.kernel.ensemble_ticks`).
 
 Array conventions: per-run scalars have shape ``(N,)``, per-leg quantities ``(3, N)`` (leg
 first, run last), so that taking a subset of the runs is ``a[..., idx]`` everywhere; the
@@ -22,7 +22,7 @@ from . import kernel
 from .camera import camera_terms, project_xy
 from .rig import Rig
 
-__all__ = ['PlantArrays', 'quantise_array', 'wrap_array', 'COMMON_TIMING']
+__all__ = ['PlantArrays', 'COMMON_TIMING']
 
 COMMON_TIMING = ('timing.control_period_s', 'timing.vision_period_s', 'timing.vision_delay_s',
                  'timing.absolute_period_s', 'timing.substeps_per_tick')
@@ -98,14 +98,3 @@ class PlantArrays:
         """Eq. 30 for every run: ``(x, y)`` (N,) [m] -> (column, row) (N,) [px]."""
         return project_xy(self.camera, x, y)
 
-
-def quantise_array(value: np.ndarray, quantum: np.ndarray) -> np.ndarray:
-    """:func:`~pprobot_model.plant.quantise` with the count ``quantum`` [rad] given per run."""
-    return quantum * np.round(value / quantum)
-
-
-def wrap_array(a: np.ndarray) -> np.ndarray:
-    """Wrap to (-pi, pi] exactly as the plant's absolute encoders do (fmod, then shift)."""
-    w = np.fmod(a + math.pi, 2.0 * math.pi)
-    w = np.where(w <= 0.0, w + 2.0 * math.pi, w)
-    return w - math.pi

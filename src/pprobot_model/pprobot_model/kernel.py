@@ -4,9 +4,10 @@ One source for every driver of the plant: :func:`plant_runs` steps ``n`` plants,
 columns.  :class:`~pprobot_model.plant.Plant` (so the offline experiment and both modes of the
 plant node) calls it through :func:`plant_tick` with one run, and
 :class:`~pprobot_model.dynamics.Dynamics` uses :func:`accel` and :func:`rk4`; the ensemble
-(:mod:`pprobot_model.ensemble`) calls :func:`tick_runs`, its compiled tick (per run the
-encoders, velocity, the law, the actuator limits; then :func:`plant_runs` for all of them;
-:func:`step_runs`: the plant alone, :mod:`pprobot_model.ensemble_dynamics`).  Eq. 28 is written
+(:mod:`pprobot_model.ensemble`) calls :func:`ensemble_ticks`, its compiled ticks (per run the
+absolute samples and S, the exposures and deliveries, the encoders, velocity, the law, the
+actuator limits; then :func:`plant_runs` for all of them; :func:`tick_runs`: the same tick with
+its sensor inputs held; :func:`step_runs`: the plant alone).  Eq. 28 is written
 once, per leg (``_leg_frame``, ``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inlined where they
 are used): from :data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over
 the runs that the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`,
@@ -51,8 +52,9 @@ from numba import config, njit, types
 from numba.extending import intrinsic
 
 __all__ = ['constants', 'accel_runs', 'rk4_runs', 'geometry_runs', 'plant_runs', 'accel', 'rk4', 'geometry',
-           'plant_tick', 'step_runs', 'law_constants', 'tick_runs', 'N_CONSTANTS', 'N_STATE', 'N_LAW',
-           'SAT_CODES', 'UNREACHABLE', 'SINGULAR']
+           'plant_tick', 'step_runs', 'law_constants', 'tick_runs', 'ensemble_ticks', 'N_CONSTANTS', 'N_STATE',
+           'N_LAW', 'N_EVENTS', 'SAT_CODES', 'UNREACHABLE', 'SINGULAR', 'FLAG_STOP', 'FLAG_SINGULAR',
+           'FLAG_DIVERGED', 'FLAG_NON_FINITE']
 
 C_L, C_IL, C_L2, C_LAM, C_BETA, C_GAM, C_MEE, C_BA, C_BP, C_CA, C_VC, C_MINSIN, C_H, C_SUBSTEPS = range(14)
 C_LEG = 14          # leg i: bx, by, sign, n_bar at C_LEG + 4 i
@@ -675,13 +677,12 @@ def step_runs(C, Z, tau, h, substeps):
 # defines a function, not on the files of the functions it calls, so a change of the plant
 # above must invalidate the cached ensemble tick too.
 #
-# tick_runs steps every active run of pprobot_model.ensemble.run_ensemble over the 0.5 ms ticks
-# between two of its sensor events; each tick (_tick): the quantised incremental encoders and
+# _tick steps every active run of pprobot_model.ensemble.run_ensemble one 0.5 ms tick (called by
+# ensemble_ticks, below, after the tick's sensor events; by tick_runs with them held): the quantised incremental encoders and
 # their backward-difference velocity (optional low-pass), the run's law (eq. 44 with its
 # saturation f, integral clamp and torque clip, or the joint PID of pprobot_model.joint_law), zero
 # torque while the run has no S or no vision sample yet (or, joint PID, no reachable set-point),
-# the actuator limits; then plant_runs for every run.  The absolute samples (S every 15 ms) and
-# the exposures stay in numpy in the ensemble.  Each run's arithmetic is the scalar
+# the actuator limits; then plant_runs for every run.  Each run's arithmetic is the scalar
 # VelocityEstimator's, VisualPID's, JointPID's and Dynamics.saturate's, operation for operation.
 
 (K_KP, K_KI, K_KD, K_HAS_KI, K_SAT, K_EPS, K_RC, K_RS, K_JOINT, K_JKP, K_JKI, K_JKD, K_HAS_JKI,
@@ -744,8 +745,8 @@ def _f(code, y, eps):
 def tick_runs(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
               Z, last_q, theta_dot, z, zj, C, h, substeps,
               tau_out, seen_out, peak, stops, tail, in_tail, X_log, k0, ticks, stop_early):
-    """``ticks`` ticks of every active run with the same inputs (the ticks between two sensor
-    events: :func:`_tick` each), in place; returns ``(ticks done, the (n,) bool of runs at a
+    """``ticks`` ticks of every active run with the same sensor inputs (S, the vision sample:
+    :func:`_tick` each), in place; returns ``(ticks done, the (n,) bool of runs at a
     stop on the last)``.  ``X_log`` (n_ticks, 2, N): row ``k0 + t`` gets tick ``t``'s positions
     (:func:`_tick`'s ``X_row``); ``first`` applies to the first tick; with ``stop_early`` it
     returns after the first tick where a run is at a stop.
@@ -872,3 +873,163 @@ def _tick(first, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, 
         X_row[0, i] = Z[S_X, j]
         X_row[1, i] = Z[S_Y, j]
     return stop
+
+
+# --- the ensemble's sensor events, compiled: absolute samples (S), exposures, deliveries -------
+# ensemble_ticks is run_ensemble's tick: on the ticks that have them, first the absolute encoders
+# and S rebuilt from them (every abs_every ticks), then the exposure (every vision_every) and the
+# delivery of the one exposed vision_delay ticks earlier, then _tick.  Run by run the arithmetic
+# is that of the scalar experiment (Plant.absolute_sample, PseudoInverses, camera.project_xy,
+# the tracker's noise draws as run_ensemble hands them over), with math's sin, cos and atan2:
+# the C library's, as the scalar experiment's.  A run flagged on a tick (FLAG_*) ends the call
+# after that tick, so that run_ensemble retires it.
+
+FLAG_STOP, FLAG_SINGULAR, FLAG_DIVERGED, FLAG_NON_FINITE = 1, 2, 3, 4
+"""Codes of :func:`ensemble_ticks`' flags (0: none): mechanical_stop, singular_jacobian,
+diverged, non_finite (run_ensemble's FLAG_REASONS)."""
+
+(E_ABS_EVERY, E_VISION_EVERY, E_VISION_DELAY, E_TAIL_FROM, E_FLAG_STOP, E_FLAG_SINGULAR) = range(6)
+N_EVENTS = 6
+
+
+@jit
+def _np_min(a, b):
+    """``np.minimum(a, b)``: the smaller, NaN where either is NaN."""
+    return a if (a <= b or a != a) else b
+
+
+@jit
+def _abs_angle(a, quantum):
+    """An absolute encoder's reading of the angle ``a`` [rad]: quantised to ``quantum`` [rad],
+    wrapped to (-pi, pi] as the plant's absolute encoders do (fmod, then shift)."""
+    w = np.fmod(quantum * np.rint(a / quantum) + _PI, _TWO_PI)
+    if w <= 0.0:
+        w = w + _TWO_PI
+    return w - _PI
+
+
+@jit
+def _absolute_sample(Z, abs_quantum, Lc, min_cond, S_ok, Sp, STp, min_sin, faults):
+    """Every run's absolute sample: ``min_sin`` (the smallest |sin alpha_i| so far), S from the
+    quantised, wrapped active and passive angles, its conditioning and pseudo-inverses
+    (``Sp`` (2, 3, n), ``STp`` (3, 2, n)), ``S_ok`` and the ``faults`` count of a bad S."""
+    for j in range(Z.shape[1]):
+        al0 = math.atan2(Z[S_G + 6, j], Z[S_G + 9, j])
+        al1 = math.atan2(Z[S_G + 7, j], Z[S_G + 10, j])
+        al2 = math.atan2(Z[S_G + 8, j], Z[S_G + 11, j])
+        m = _np_min(_np_min(abs(math.sin(al0)), abs(math.sin(al1))), abs(math.sin(al2)))
+        min_sin[j] = _np_min(min_sin[j], m)
+        q = abs_quantum[j]
+        pa0, pa1, pa2 = _abs_angle(al0, q), _abs_angle(al1, q), _abs_angle(al2, q)
+        p0 = _abs_angle(Z[S_TH, j], q) + pa0
+        p1 = _abs_angle(Z[S_TH + 1, j], q) + pa1
+        p2 = _abs_angle(Z[S_TH + 2, j], q) + pa2
+        s0, s1, s2 = math.sin(pa0), math.sin(pa1), math.sin(pa2)
+        nonsingular = (abs(s0) >= 1e-12) and (abs(s1) >= 1e-12) and (abs(s2) >= 1e-12)
+        d0, d1, d2 = Lc[0, j] * s0, Lc[1, j] * s1, Lc[2, j] * s2
+        k0 = 1.0 / (d0 if d0 != 0.0 else 1.0)      # (a zero divisor: not nonsingular, unused)
+        k1 = 1.0 / (d1 if d1 != 0.0 else 1.0)
+        k2 = 1.0 / (d2 if d2 != 0.0 else 1.0)
+        a0, a1, a2 = math.cos(p0) * k0, math.cos(p1) * k1, math.cos(p2) * k2
+        b0, b1, b2 = math.sin(p0) * k0, math.sin(p1) * k1, math.sin(p2) * k2
+        g11 = a0 * a0 + a1 * a1 + a2 * a2
+        g12 = a0 * b0 + a1 * b1 + a2 * b2
+        g22 = b0 * b0 + b1 * b1 + b2 * b2
+        half_tr = 0.5 * (g11 + g22)
+        d = half_tr * half_tr - (g11 * g22 - g12 * g12)
+        disc = math.sqrt(d if not (d < 0.0) else 0.0)
+        lmax, lmin = half_tr + disc, half_tr - disc
+        cond = math.sqrt((lmin if not (lmin < 0.0) else 0.0) / lmax) if lmax > 0.0 else 0.0
+        ok = nonsingular and cond >= min_cond[j]
+        det = g11 * g22 - g12 * g12
+        det_ = det if det != 0.0 else 1.0          # (zero: cond is 0, not ok, unused)
+        i11, i12, i22 = g22 / det_, -g12 / det_, g11 / det_
+        c10, c11, c12 = a0 * i11 + b0 * i12, a1 * i11 + b1 * i12, a2 * i11 + b2 * i12
+        c20, c21, c22 = a0 * i12 + b0 * i22, a1 * i12 + b1 * i22, a2 * i12 + b2 * i22
+        Sp[0, 0, j], Sp[0, 1, j], Sp[0, 2, j] = c10, c11, c12
+        Sp[1, 0, j], Sp[1, 1, j], Sp[1, 2, j] = c20, c21, c22
+        STp[0, 0, j], STp[1, 0, j], STp[2, 0, j] = c10, c11, c12
+        STp[0, 1, j], STp[1, 1, j], STp[2, 1, j] = c20, c21, c22
+        S_ok[j] = ok
+        if not ok:
+            faults[j] += 1
+
+
+@jit
+def _exposure(Z, camera, ids, xr, noise, draws, meas_log, je, max_error_px, deliver_now, latest, flag):
+    """Every run's exposure ``je``: the true image position (eq. 30, camera.project_xy), its
+    error against the set-point (``flag``: FLAG_NON_FINITE, FLAG_DIVERGED above
+    ``max_error_px``), the measurement with the run's noise draw into ``meas_log[je]``; with
+    ``deliver_now`` (no delay) it is the sample in use at once."""
+    for j in range(Z.shape[1]):
+        i = ids[j]
+        dx = Z[S_X, j] - camera[3, j]
+        dy = Z[S_Y, j] - camera[4, j]
+        kk, c, s = camera[0, j], camera[1, j], camera[2, j]
+        u = kk * (c * dx - s * dy) + camera[5, j]
+        v = kk * (s * dx + c * dy) + camera[6, j]
+        e = math.hypot(xr[0, i] - u, xr[1, i] - v)
+        if not math.isfinite(e):
+            flag[j] = FLAG_NON_FINITE
+        elif e > max_error_px:
+            flag[j] = FLAG_DIVERGED
+        if noise[j] > 0.0:
+            u = u + draws[je, 0, j]
+            v = v + draws[je, 1, j]
+        meas_log[je, 0, i] = u
+        meas_log[je, 1, i] = v
+        if deliver_now:
+            latest[0, j] = u
+            latest[1, j] = v
+
+
+@jit
+def ensemble_ticks(ev, k0, ticks, max_error_px, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok,
+                   S_ok, latest, Sp, STp, Z, last_q, theta_dot, z, zj, C, h, substeps,
+                   tau_out, seen_out, peak, stops, tail, X_log,
+                   abs_quantum, Lc, min_cond, min_sin, faults, camera, noise, draws, meas_log, flag):
+    """Ticks ``k0 .. k0 + ticks - 1`` of every active run with their sensor events, in place;
+    returns the ticks done: all of them, or up to the first tick that flags a run (``flag`` (n,)
+    gets its FLAG_* code; 0 elsewhere).
+
+    ``ev`` (N_EVENTS,) int64: the schedule (E_*: absolute samples, exposures and their delay in
+    ticks, the first tick of the torque tail) and whether a stop and a singular S flag a run.
+    Per tick: the absolute sample (:func:`_absolute_sample`), the exposure (:func:`_exposure`)
+    and delivery (``latest`` from ``meas_log``), then :func:`_tick` (the law and the plant);
+    then the flags of that tick in run_ensemble's order (non_finite, diverged, mechanical_stop,
+    singular_jacobian: the first that applies).  The other arguments are :func:`tick_runs`',
+    the absolute encoders' counts ``abs_quantum`` (n,) [rad], the believed proximal links ``Lc``
+    (3, n) [m], ``min_cond`` (n,), the accumulated ``min_sin`` and ``faults`` (n,), ``camera``
+    (7, n) camera_terms, ``noise`` (n,) [px] and ``draws`` (exposures, 2, n) the noise of every
+    exposure [px], ``meas_log`` (exposures, 2, N) the measurements by original run.
+    """
+    n = Z.shape[1]
+    abs_every, vis_every, vis_delay = ev[E_ABS_EVERY], ev[E_VISION_EVERY], ev[E_VISION_DELAY]
+    for j in range(n):
+        flag[j] = 0
+    for t in range(ticks):
+        k = k0 + t
+        at_abs = k % abs_every == 0
+        if at_abs:
+            _absolute_sample(Z, abs_quantum, Lc, min_cond, S_ok, Sp, STp, min_sin, faults)
+        if k % vis_every == 0:
+            _exposure(Z, camera, ids, xr, noise, draws, meas_log, k // vis_every, max_error_px,
+                      vis_delay == 0, latest, flag)
+        if vis_delay > 0 and k >= vis_delay and (k - vis_delay) % vis_every == 0:
+            jd = (k - vis_delay) // vis_every
+            for j in range(n):
+                latest[0, j] = meas_log[jd, 0, ids[j]]
+                latest[1, j] = meas_log[jd, 1, ids[j]]
+        stop = _tick(k == 0, T, K, inc_quantum, tau_max, ids, xr, thr, sp_ok, S_ok, latest, Sp, STp,
+                     Z, last_q, theta_dot, z, zj, C, h, substeps, tau_out, seen_out, peak, stops, tail,
+                     k >= ev[E_TAIL_FROM], X_log[k])
+        any_flag = False
+        for j in range(n):
+            if flag[j] == 0 and ev[E_FLAG_STOP] != 0 and stop[j]:
+                flag[j] = FLAG_STOP
+            if flag[j] == 0 and ev[E_FLAG_SINGULAR] != 0 and at_abs and not S_ok[j]:
+                flag[j] = FLAG_SINGULAR
+            any_flag = any_flag or flag[j] != 0
+        if any_flag:
+            return t + 1
+    return ticks

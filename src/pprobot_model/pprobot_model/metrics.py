@@ -28,11 +28,34 @@ __all__ = ['compute_metrics', 'metrics_from_stamps', 'reference_changes', 'hold_
 
 
 def hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Zero-order hold of samples ``values`` at times ``t_src`` evaluated at ``t`` (NaN before the first)."""
+    """Zero-order hold of samples ``values`` at times ``t_src`` evaluated at ``t`` (NaN before the first).
+
+    Where ``t`` and ``t_src`` ascend (every series of a run), each held value is repeated over the stretch of
+    ``t`` it holds for, instead of looking every ``t`` up among ``t_src``: the same values.
+    """
+    values = np.asarray(values, dtype=float)
+    t = np.asarray(t)
+    t_src = np.asarray(t_src)
+    if len(t) > 1 and len(t_src) and bool(np.all(t[1:] >= t[:-1])) and bool(np.all(t_src[1:] >= t_src[:-1])):
+        # the first index of t at or after each t_src (side='right' for the source: a t equal
+        # to a source time takes that sample)
+        starts = np.searchsorted(t, t_src, side='left')
+        counts = np.diff(np.append(starts, len(t)))
+        out = np.empty((len(t),) + values.shape[1:])
+        out[:starts[0]] = np.nan
+        out[starts[0]:] = np.repeat(values, counts, axis=0)
+        return out
     idx = np.searchsorted(t_src, t, side='right') - 1
-    out = values[np.clip(idx, 0, None)].astype(float)
+    out = values[np.clip(idx, 0, None)]
     out[idx < 0] = np.nan
     return out
+
+
+def _norm2(v: np.ndarray) -> np.ndarray:
+    """Row norms of an (n, 2) array: ``sqrt(a a + b b)``, the operations of
+    ``np.linalg.norm(v, axis=1)`` (so the same floats) without its generic reduction."""
+    a, b = v[:, 0], v[:, 1]
+    return np.sqrt(a * a + b * b)
 
 
 def reference_changes(t_ref: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -102,13 +125,13 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
     ends = np.append(starts[1:], np.nextafter(t_end, math.inf))
     ref_at_true = hold_at(t_ref, ref_px, t_true)
     err = ref_at_true - true_px
-    e = np.linalg.norm(err, axis=1)
+    e = _norm2(err)
     meas = None
     if t_meas is not None and meas_px is not None and len(t_meas):
         t_meas = np.asarray(t_meas, dtype=float)
         meas_px = np.asarray(meas_px, dtype=float).reshape(-1, 2)
         err_m = hold_at(t_ref, ref_px, t_meas) - meas_px
-        meas = (t_meas, np.linalg.norm(err_m, axis=1), err_m)
+        meas = (t_meas, _norm2(err_m), err_m)
     segs = []
     true_ascending = bool(np.all(t_true[1:] >= t_true[:-1]))
     meas_ascending = meas is not None and bool(np.all(meas[0][1:] >= meas[0][:-1]))
