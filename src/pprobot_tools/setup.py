@@ -19,7 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'pprobot = pprobot_tools.cli:main',
+            'pprobot = pprobot_tools.cli:console',
             'robot_markers_node = pprobot_tools.robot_markers_node:main',
         ],
     },

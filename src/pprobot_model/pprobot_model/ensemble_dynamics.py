@@ -18,7 +18,6 @@ from typing import Sequence
 
 import numpy as np
 
-from . import kernel
 from .camera import camera_terms, project_xy
 from .rig import Rig
 
@@ -83,6 +82,7 @@ class PlantArrays:
                 continue
             a = np.array([c[f.name] for c in cols], dtype=float)
             out[f.name] = a.T.copy() if a.ndim == 2 else a
+        from . import kernel          # numba: only where runs are stepped (COMMON_TIMING is read without it)
         out['C'] = np.array([kernel.constants(rig) for rig in rigs]).reshape(len(rigs), kernel.N_CONSTANTS).T.copy()
         return cls(**out)
 

@@ -238,5 +238,28 @@ def main(argv=None) -> int:
         return 2
 
 
+_OFFLINE = ('experiment', 'sweep', 'study', 'check-gains')
+"""Commands that have written and closed everything they make when :func:`main` returns."""
+
+
+def console() -> None:
+    """The ``pprobot`` console script: :func:`main`, then the process ends.
+
+    After an offline command (:data:`_OFFLINE`) stdout and stderr are flushed and the process
+    leaves with ``os._exit``: the interpreter's teardown of numba's compiled code, matplotlib
+    and the module graph does nothing such a command needs and costs 0.2-0.35 s (measured
+    2026-12-20), more than the runs of a short sweep.  Every other command (the graph's
+    record, play, view, health; report and export) exits normally.
+    """
+    argv = sys.argv[1:]
+    rc = main(argv)
+    if argv and argv[0] in _OFFLINE:
+        import os
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    console()

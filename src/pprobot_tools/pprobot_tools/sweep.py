@@ -35,7 +35,6 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from pprobot_model.ensemble import EnsembleOptions, run_ensemble
 from pprobot_model.experiment import ExperimentSetup, load_experiment
 
 from .figures import preload
@@ -147,9 +146,15 @@ def plan_sweep(base: ExperimentSetup, sets: Sequence[str] = (), grids: Sequence[
 
 
 def run_chunk(setups: Sequence[ExperimentSetup], duration_s: float,
-              options: EnsembleOptions = EnsembleOptions()) -> list[dict]:
-    """One chunk of runs as one ensemble -> a row of metrics per run (picklable, for workers)."""
-    return [r.as_row() for r in run_ensemble(setups, duration_s, options)]
+              options=None) -> list[dict]:
+    """One chunk of runs as one ensemble -> a row of metrics per run (picklable, for workers).
+
+    The ensemble (numba, the compiled kernel) is imported here, in the process that steps the
+    runs: a local sweep's parent never imports it, and its worker processes, forked before
+    they import it, pay for it in parallel (about 0.5 s each: ``import numba`` and its first
+    cache load) instead of the parent before the fork."""
+    from pprobot_model.ensemble import EnsembleOptions, run_ensemble
+    return [r.as_row() for r in run_ensemble(setups, duration_s, options or EnsembleOptions())]
 
 
 def _chunks(n: int, size: int) -> list[range]:
