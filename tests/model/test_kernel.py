@@ -219,11 +219,19 @@ def test_the_passes_over_the_runs_are_vectorised():
     Cn, X, tau = _batch(n, 6)
     for fn, args in ((kernel._accelerations.py_func, (Cn, X, tau, np.zeros((3, n)), np.empty((3, n)))),
                      (kernel._coulomb_arguments.py_func, (Cn, X, np.empty((3, n)))),
-                     (kernel._tanh_rows.py_func, (np.linspace(-30.0, 30.0, 3 * n).reshape(3, n),))):
+                     (kernel._tanh_rows.py_func, (np.linspace(-30.0, 30.0, 3 * n).reshape(3, n),)),
+                     (kernel._geometry_leg.py_func, (Cn, X, np.empty((12, n)), np.empty((3, n)), 1))):
         fresh = njit(**dict(kernel._JIT, cache=False))(fn)
         fresh(*args)
         asm = fresh.inspect_asm(fresh.signatures[0]).lower()
         assert 'vdivpd' in asm and 'ymm' in asm, fn.__name__
+    stop = np.zeros(n, dtype=np.bool_)
+    for fn, args in ((kernel._at_stop.py_func, (Cn, X, np.zeros(n, dtype=np.bool_), np.ones((12, n)), np.ones(n), stop)),
+                     (kernel._take_where_moving.py_func, (np.zeros((kernel.N_STATE, n)), 7, np.ones((12, n)), 0, stop,
+                                                          0.0, False))):
+        fresh = njit(**dict(kernel._JIT, cache=False))(fn)
+        fresh(*args)
+        assert 'ymm' in fresh.inspect_asm(fresh.signatures[0]).lower(), fn.__name__
 
 
 def _tanh_inputs():

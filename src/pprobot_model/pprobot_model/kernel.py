@@ -114,6 +114,9 @@ def constants(rig, mode=None) -> np.ndarray:
 # tanh and atan2 are called run by run in passes of their own.  No short-circuit ``and``/``or`` in
 # a pass or in what it inlines (``&``/``|`` instead): the branch it makes stops the vectoriser
 # (the floats stay the same, the ensemble gets twice slower; tests/model/test_kernel.py checks).
+# Nor a pass that writes many rows: the compiler checks at run time that its output rows do not
+# overlap its inputs and gives up past a few of them (geometry_runs is a pass a leg, the state's
+# update after a step a pass a row, for that).
 # Every quantity a failed run (a leg that cannot reach, a zero divisor) would divide by is
 # replaced by 1.0 first, so no lane raises when these functions run as Python
 # (NUMBA_DISABLE_JIT=1); the status says the result is not to be used.
@@ -514,28 +517,31 @@ def _leg_geometry(C, o, j, x, y):
 
 
 @jit
+def _geometry_leg(C, X, G, okl, leg):
+    """Leg ``leg``'s rows of :func:`geometry_runs` (utx, uty, sin alpha, cos alpha) and
+    ``okl[leg]`` (1.0 where it reaches): a pass a leg, five output rows, which the compiler
+    vectorises (one pass writing all thirteen rows it leaves scalar: 3x slower)."""
+    o = C_LEG + 4 * leg
+    for j in range(X.shape[1]):
+        k, ux, uy, sa, ca = _leg_geometry(C, o, j, X[0, j], X[1, j])
+        G[2 * leg, j] = ux
+        G[2 * leg + 1, j] = uy
+        G[6 + leg, j] = sa
+        G[9 + leg, j] = ca
+        okl[leg, j] = 1.0 if k else 0.0
+
+
+@jit
 def geometry_runs(C, X, G, ok):
     """The leg geometry of every run at ``X`` (rows x, y): ``G`` (12, n) rows utx1, uty1, utx2,
     uty2, utx3, uty3, sa1, sa2, sa3, ca1, ca2, ca3 (a leg that cannot reach: zeros) and ``ok``
     (n,) 1.0 where all three legs reach, else 0.0."""
+    okl = np.empty((3, X.shape[1]))
+    _geometry_leg(C, X, G, okl, 0)
+    _geometry_leg(C, X, G, okl, 1)
+    _geometry_leg(C, X, G, okl, 2)
     for j in range(X.shape[1]):
-        x, y = X[0, j], X[1, j]
-        k1, ux1, uy1, sa1, ca1 = _leg_geometry(C, C_LEG, j, x, y)
-        k2, ux2, uy2, sa2, ca2 = _leg_geometry(C, C_LEG + 4, j, x, y)
-        k3, ux3, uy3, sa3, ca3 = _leg_geometry(C, C_LEG + 8, j, x, y)
-        G[0, j] = ux1
-        G[1, j] = uy1
-        G[2, j] = ux2
-        G[3, j] = uy2
-        G[4, j] = ux3
-        G[5, j] = uy3
-        G[6, j] = sa1
-        G[7, j] = sa2
-        G[8, j] = sa3
-        G[9, j] = ca1
-        G[10, j] = ca2
-        G[11, j] = ca3
-        ok[j] = 1.0 if (k1 & k2 & k3) else 0.0
+        ok[j] = okl[0, j] * okl[1, j] * okl[2, j]
 
 
 @jit
@@ -592,25 +598,38 @@ def plant_runs(C, Z, tau, h, substeps, stop):
     Gn = np.empty((12, n))
     ok = np.empty(n)
     geometry_runs(C, X, Gn, ok)
+    _at_stop(C, X, failed, Gn, ok, stop)
+    # the new state, or held at rest (a pass a row: vectorised)
+    _take_where_moving(Z, S_X, X, 0, stop, 0.0, False)
+    _take_where_moving(Z, S_Y, X, 1, stop, 0.0, False)
+    _take_where_moving(Z, S_VX, X, 2, stop, 0.0, True)
+    _take_where_moving(Z, S_VY, X, 3, stop, 0.0, True)
+    for r in range(12):
+        _take_where_moving(Z, S_G + r, Gn, r, stop, 0.0, False)
     for j in range(n):
-        nx, ny, nvx, nvy = X[0, j], X[1, j], X[2, j], X[3, j]
-        at_stop = failed[j] or not math.isfinite(nx + ny + nvx + nvy)
-        if not at_stop:
-            lim = C[C_MINSIN, j]
-            if ok[j] == 0.0 or abs(Gn[6, j]) < lim or abs(Gn[7, j]) < lim or abs(Gn[8, j]) < lim:
-                at_stop = True
-            else:
-                for r in range(12):
-                    Z[S_G + r, j] = Gn[r, j]
-        if at_stop:
-            Z[S_VX, j] = 0.0
-            Z[S_VY, j] = 0.0
-        else:
-            Z[S_X, j], Z[S_Y, j], Z[S_VX, j], Z[S_VY, j] = nx, ny, nvx, nvy
         Z[S_TH, j] = _unwrap(Z[S_TH, j], Z[S_G, j], Z[S_G + 1, j])
         Z[S_TH + 1, j] = _unwrap(Z[S_TH + 1, j], Z[S_G + 2, j], Z[S_G + 3, j])
         Z[S_TH + 2, j] = _unwrap(Z[S_TH + 2, j], Z[S_G + 4, j], Z[S_G + 5, j])
-        stop[j] = at_stop
+
+
+@jit
+def _at_stop(C, X, failed, Gn, ok, stop):
+    """``stop[j]``: run ``j`` is at a mechanical stop after its step (the integration failed,
+    the new state is not finite, a leg cannot reach it, or some ``|sin alpha_i|`` is under
+    ``limits.min_abs_sin_alpha``)."""
+    for j in range(X.shape[1]):
+        lim = C[C_MINSIN, j]
+        stop[j] = (failed[j] | (not math.isfinite(X[0, j] + X[1, j] + X[2, j] + X[3, j])) | (ok[j] == 0.0)
+                   | (abs(Gn[6, j]) < lim) | (abs(Gn[7, j]) < lim) | (abs(Gn[8, j]) < lim))
+
+
+@jit
+def _take_where_moving(Z, row, V, vrow, stop, rest, zero_at_stop):
+    """``Z[row] = V[vrow]`` where the run is not at a stop; at a stop ``rest`` if
+    ``zero_at_stop`` (the velocities), else unchanged (position and geometry held)."""
+    for j in range(Z.shape[1]):
+        held = rest if zero_at_stop else Z[row, j]
+        Z[row, j] = held if stop[j] else V[vrow, j]
 
 
 # --- one run: the same code with n = 1 -------------------------------------------------------
