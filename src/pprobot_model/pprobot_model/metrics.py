@@ -136,12 +136,15 @@ def compute_metrics(t_ref: Sequence[float], ref_px, t_true: Sequence[float], tru
     true_ascending = bool(np.all(t_true[1:] >= t_true[:-1]))
     meas_ascending = meas is not None and bool(np.all(meas[0][1:] >= meas[0][:-1]))
     complete = [t1 - t0 for t0, t1 in zip(starts[:-1], ends[:-1]) if t0 >= warmup_s]
-    # the data end one sample before the next change would have come: allow two sample spacings
-    spacing = 2.0 * float(np.median(np.diff(t_true))) if len(t_true) > 1 else 0.0
+
+    def spacing():
+        """Two sample spacings: the data end one sample before the next change would have come."""
+        return 2.0 * float(np.median(np.diff(t_true))) if len(t_true) > 1 else 0.0
+
     for j, (t0, t1) in enumerate(zip(starts, ends)):
         if t0 < warmup_s:
             continue
-        if j == len(starts) - 1 and complete and (t1 - t0) < min(complete) - spacing - 1e-9:
+        if j == len(starts) - 1 and complete and (t1 - t0) < min(complete) - spacing() - 1e-9:
             continue                     # open final segment shorter than any complete one
         prev = ref_px[changes[j - 1]] if j > 0 else ref_px[changes[j]]
         step_dir = np.sign(ref_px[changes[j]] - prev)
@@ -226,12 +229,15 @@ def metrics_from_stamps(origin_ns: int, end_ns: int, ref_ns, ref_px, true_ns, tr
     keep = t_true <= t_end
     if not np.any(keep):
         raise ValueError('no position sample while the loop was closed')
+    if keep.all():
+        keep = slice(None)               # every sample (an offline run): no copy
     t_meas = m_px = None
     if meas_ns is not None and len(meas_ns):
         meas_ns, m_px = once(meas_ns, meas_px, 2)
         t_meas = rel(meas_ns)
         ok = (t_meas <= t_end) & np.isfinite(m_px).all(axis=1)
-        t_meas, m_px = t_meas[ok], m_px[ok]
+        if not ok.all():
+            t_meas, m_px = t_meas[ok], m_px[ok]
     t_tau = tau_arr = None
     if tau_ns is not None and len(tau_ns):
         tau_ns, tau_arr = once(tau_ns, tau, 3)
