@@ -51,3 +51,7 @@
     # the recorder (normal scheduling) dropped samples more often (bench/README.md, "Middleware
     # threads"): for timing studies, off by default
     middleware_priority: 0
+    # [-] the CPU every thread of the node runs on while its loop runs in real time, -1 = any
+    # (the plant's is 0: the two SCHED_FIFO loops never share a core; bench/README.md, "CPU
+    # affinity")
+    cpu_affinity: 1

@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
-from pprobot_interfaces.realtime import (apply_realtime_priority, middleware_thread_ids,
-                                         set_realtime_priority, set_timer_slack_ns, sleep_until)
+from pprobot_interfaces.realtime import (apply_cpu_affinity, apply_realtime_priority, middleware_thread_ids,
+                                         set_realtime_priority, set_timer_slack_ns, sleep_until, thread_ids)
 
 from wirelib import FakeClock, in_thread
 
@@ -132,6 +132,29 @@ def test_given_a_middleware_priority_then_the_middleware_threads_run_at_it(sched
         dds.close()
         other.close()
 
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc/self/task is Linux-only')
+def test_given_a_cpu_affinity_then_every_thread_runs_on_it_and_minus_one_restores_the_start():
+    start = os.sched_getaffinity(0)
+    cpu = max(start)
+    other = NamedThread('pytest.other')
+    logger = FakeLogger()
+    try:
+        assert apply_cpu_affinity(logger, cpu) is None and logger.warnings == []
+        assert other.tid in thread_ids()
+        assert {t: os.sched_getaffinity(t) for t in thread_ids()} == {t: {cpu} for t in thread_ids()}
+        late = NamedThread('pytest.late')          # started afterwards: inherits its creator's
+        assert os.sched_getaffinity(late.tid) == {cpu}
+        late.close()
+        assert apply_cpu_affinity(logger, -1) is None
+        assert all(os.sched_getaffinity(t) == start for t in thread_ids())
+        why = apply_cpu_affinity(logger, max(start) + 1000)      # a CPU this process may not use
+        assert why and 'not one of' in why and len(logger.warnings) == 1
+        assert all(os.sched_getaffinity(t) == start for t in thread_ids())
+    finally:
+        apply_cpu_affinity(FakeLogger(), -1)
+        other.close()
 
 # --- sleep_until ---------------------------------------------------------------------------------
 

@@ -73,7 +73,7 @@ NODE_DEFAULTS: dict[str, Any] = {
        if n in _RIG_REST},
     **{k: list(v) if isinstance(v, tuple) else v for k, v in CONTROLLER_DEFAULTS.items()},
     **CORE_DEFAULTS, 'diagnostics_period_s': 1.0, 'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-    'realtime_priority': 50, 'middleware_priority': 0, 'check_gains_at_start': True,
+    'realtime_priority': 50, 'middleware_priority': 0, 'cpu_affinity': 1, 'check_gains_at_start': True,
     'lockstep': False}
 """Defaults of the parameters the files may omit (the law's have none: config/controller.yaml;
 the rest of the rig's are the packaged rig.yaml's)."""
@@ -138,25 +138,27 @@ class ControllerNode(PolledNode):
 
     # --- parameters -----------------------------------------------------------------------------
     @staticmethod
-    def _build(values: dict) -> tuple[CoreConfig, float, int, tuple[int, int]]:
+    def _build(values: dict) -> tuple[CoreConfig, float, int, tuple[int, int], int]:
         return (CoreConfig.from_params(values), values['reject_warn_throttle_s'],
                 int(round(values['busy_wait_s'] * 1e9)),
-                (values['realtime_priority'], values['middleware_priority']))
+                (values['realtime_priority'], values['middleware_priority']), values['cpu_affinity'])
 
-    def _offer(self, built: tuple[CoreConfig, float, int, tuple[int, int]]) -> None:
+    def _offer(self, built: tuple[CoreConfig, float, int, tuple[int, int], int]) -> None:
         self.offer_config(built)
         law = built[0].law
         self.get_logger().info(f'parameters changed: K_P = {law.kp}, K_I = {law.ki}, '
                                f'K_D = {law.kd}; applied from the next tick')
 
     def configure(self, old, new) -> None:
-        core_config, throttle_s, busy_wait_ns, priorities = new
+        core_config, throttle_s, busy_wait_ns, priorities, cpu = new
         self.core.configure(core_config)
         for stream in self.streams.values():
             stream.rejects.throttle_s = throttle_s
         self.pacer.busy_wait_ns = busy_wait_ns
         if priorities != old[3]:
             self.apply_realtime(*priorities)
+        if cpu != old[4]:
+            self.apply_cpu(cpu)
 
     @property
     def refused_changes(self) -> int:
@@ -189,7 +191,7 @@ class ControllerNode(PolledNode):
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
         """Run the loop until :meth:`stop` or the context's shutdown."""
-        self.prepare_loop(1000, *self.config[3])
+        self.prepare_loop(1000, *self.config[3], cpu=self.config[4])
         self._diag_window = (time.monotonic_ns(), time.process_time(), 0, 0, 0)
         if self.lockstep:
             return self._run_lockstep()

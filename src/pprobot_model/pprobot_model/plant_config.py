@@ -74,6 +74,9 @@ PLANT_DEFAULTS: dict[str, Any] = {
     # off: at SCHED_FIFO they keep the loop on time, but the recorder beside them dropped more
     # samples (bench/README.md, "Middleware threads")
     'middleware_priority': 0,
+    # the controller on CPU 1: the two SCHED_FIFO loops never share a core (bench/README.md,
+    # "CPU affinity")
+    'cpu_affinity': 0,
     # like a rig powered on with its brakes engaged: the load torque does not move it before the
     # controller's first command (afterwards a watchdog trip only zeroes the torque)
     'brake_until_first_command': True,
@@ -99,6 +102,7 @@ class PlantConfig:
     reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']
     realtime_priority: int = PLANT_DEFAULTS['realtime_priority']
     middleware_priority: int = PLANT_DEFAULTS['middleware_priority']
+    cpu_affinity: int = PLANT_DEFAULTS['cpu_affinity']
     brake_until_first_command: bool = PLANT_DEFAULTS['brake_until_first_command']
     lockstep: bool = PLANT_DEFAULTS['lockstep']
     lockstep_timeout_s: float = PLANT_DEFAULTS['lockstep_timeout_s']

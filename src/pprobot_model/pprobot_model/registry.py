@@ -72,9 +72,13 @@ LOOP_PRIORITY_PARAMS: tuple[ParamSpec, ...] = (
     _P('middleware_priority', 'int',
        'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
        'realtime_priority, 0 = normal scheduling [-]', 0, 99),
+    _P('cpu_affinity', 'int',
+       'the CPU every thread of the node runs on while its loop runs in real time (plant and '
+       'controller on different ones: their SCHED_FIFO loops never share a core), -1 = any [-]',
+       -1, 1023),
 )
 """The scheduling of a 2 kHz loop node (plant, controller): its loop thread and its middleware
-threads."""
+threads, and the CPU they run on."""
 
 CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _DIAGNOSTICS,

@@ -156,6 +156,8 @@ class PlantNode(PolledNode):
         if (new.realtime_priority, new.middleware_priority) != \
                 (old.realtime_priority, old.middleware_priority):
             self.apply_realtime(new.realtime_priority, new.middleware_priority)
+        if new.cpu_affinity != old.cpu_affinity:
+            self.apply_cpu(new.cpu_affinity)
         self.get_logger().info(f'node parameters changed: {new}')
 
     # --- commands in, samples out ---------------------------------------------------------------
@@ -206,7 +208,7 @@ class PlantNode(PolledNode):
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
         """Run the master clock until :meth:`stop`, the context's shutdown or ``stop_after_s``."""
-        self.prepare_loop(1, self.config.realtime_priority, self.config.middleware_priority)
+        self.prepare_loop(1, self.config.realtime_priority, self.config.middleware_priority, self.config.cpu_affinity)
         if self.lockstep:
             self.gate.run()
         else:

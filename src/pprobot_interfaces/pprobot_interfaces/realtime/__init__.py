@@ -11,10 +11,10 @@ The robot's math and the timing model stay in :mod:`pprobot_model`, which makes 
 """
 from .pacers import DeadlineClock, Pacer
 from .polled import PolledCallbackGroup, PolledNode, Waiter
-from .scheduling import (apply_realtime_priority, middleware_thread_ids, set_realtime_priority,
-                         set_timer_slack_ns, sleep_until)
+from .scheduling import (apply_cpu_affinity, apply_realtime_priority, middleware_thread_ids,
+                         set_realtime_priority, set_timer_slack_ns, sleep_until, thread_ids)
 from .stats import LoopStats, percentile
 
 __all__ = ['DeadlineClock', 'Pacer', 'PolledCallbackGroup', 'PolledNode', 'Waiter',
-           'apply_realtime_priority', 'middleware_thread_ids', 'set_realtime_priority',
-           'set_timer_slack_ns', 'sleep_until', 'LoopStats', 'percentile']
+           'apply_cpu_affinity', 'apply_realtime_priority', 'middleware_thread_ids', 'set_realtime_priority',
+           'set_timer_slack_ns', 'sleep_until', 'thread_ids', 'LoopStats', 'percentile']

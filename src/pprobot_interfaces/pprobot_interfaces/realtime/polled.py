@@ -30,7 +30,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from ..contract import NAMESPACE
-from .scheduling import apply_realtime_priority, set_timer_slack_ns
+from .scheduling import apply_cpu_affinity, apply_realtime_priority, set_timer_slack_ns
 
 __all__ = ['PolledCallbackGroup', 'Waiter', 'PolledNode']
 
@@ -113,14 +113,16 @@ class PolledNode(Node):
 
     # --- the loop's set-up and end --------------------------------------------------------------
     def prepare_loop(self, timer_slack_ns: int, priority: int,
-                     middleware_priority: int = 0) -> None:
+                     middleware_priority: int = 0, cpu: int = -1) -> None:
         """Call in the loop thread before the first tick: freeze the start-up heap (no long
-        collection later), and in real time set the timer slack [ns] and the priorities
-        (:meth:`apply_realtime`)."""
+        collection later), and in real time set the timer slack [ns], the priorities and the
+        CPU (:meth:`apply_realtime`)."""
         if not self.lockstep:
             set_timer_slack_ns(timer_slack_ns)
             if priority > 0:
                 self.apply_realtime(priority, middleware_priority)
+            if cpu >= 0:
+                self.apply_cpu(cpu)
         gc.collect()
         gc.freeze()
 
@@ -130,6 +132,12 @@ class PolledNode(Node):
         :func:`~.scheduling.apply_realtime_priority`); nothing in lockstep."""
         if not self.lockstep:
             apply_realtime_priority(self.get_logger(), priority, middleware_priority)
+
+    def apply_cpu(self, cpu: int) -> None:
+        """Every thread of the process on CPU ``cpu`` (-1: on every CPU it started with,
+        :func:`~.scheduling.apply_cpu_affinity`); nothing in lockstep."""
+        if not self.lockstep:
+            apply_cpu_affinity(self.get_logger(), cpu)
 
     def make_waiter(self, subscriptions: Sequence[Any]) -> Waiter:
         """The :class:`Waiter` of ``subscriptions``, woken by :meth:`stop`."""

@@ -14,8 +14,8 @@ import os
 import time
 from typing import Callable
 
-__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids',
-           'apply_realtime_priority', 'sleep_until', 'MIDDLEWARE_THREAD_PREFIX']
+__all__ = ['set_timer_slack_ns', 'set_realtime_priority', 'middleware_thread_ids', 'thread_ids',
+           'apply_realtime_priority', 'apply_cpu_affinity', 'sleep_until', 'MIDDLEWARE_THREAD_PREFIX']
 
 _PR_SET_TIMERSLACK = 29
 
@@ -74,6 +74,45 @@ def middleware_thread_ids(prefix: str = MIDDLEWARE_THREAD_PREFIX) -> list[int]:
         except OSError:                         # the thread ended meanwhile
             continue
     return ids
+
+
+def thread_ids() -> list[int]:
+    """Linux thread ids of every thread of this process (empty off Linux)."""
+    return middleware_thread_ids(prefix='')
+
+
+_START_CPUS: set[int] | None = None
+"""The CPUs the process could run on before :func:`apply_cpu_affinity` first changed them."""
+
+
+def apply_cpu_affinity(logger, cpu: int) -> str | None:
+    """Run every thread of this process (the loop, the middleware's, the parameter services') on
+    CPU ``cpu``; -1: back on every CPU the process started with.  Threads started later inherit
+    their creator's CPUs.  A CPU the process may not use is refused with a warning.
+
+    The plant and the controller each run a SCHED_FIFO loop at 2 kHz: on two cores, left to the
+    scheduler, one loop's tick sometimes waits for the other's or for its own middleware thread
+    on the same core.  Pinned to different CPUs (the plant 0, the controller 1; the tracker,
+    reference and recorder on either), the controller overran 0.2-0.75x as often as the empty
+    SCHED_FIFO loop in the same run against 1.2-13x unpinned (bench/README.md, "CPU
+    affinity").  ``logger`` is a node's ``get_logger()``.  Returns None on success, else why not.
+    """
+    global _START_CPUS
+    try:
+        if _START_CPUS is None:
+            _START_CPUS = set(os.sched_getaffinity(0))
+        cpus = set(_START_CPUS) if cpu < 0 else {cpu}
+        if not cpus <= _START_CPUS:
+            raise ValueError(f'CPU {cpu} is not one of this process\'s CPUs {sorted(_START_CPUS)}')
+        for tid in thread_ids():
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except ProcessLookupError:          # the thread ended meanwhile
+                continue
+    except (OSError, AttributeError, ValueError) as exc:
+        logger.warning(f'cpu_affinity {cpu} refused ({exc}): the threads keep their CPUs')
+        return str(exc)
+    return None
 
 
 def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
