@@ -40,7 +40,6 @@ import numpy as np
 
 from .ensemble_dynamics import COMMON_TIMING, PlantArrays
 from . import kernel
-from .camera import camera_terms, project_xy
 from .kernel import ensemble_ticks, law_constants
 from .experiment import ExperimentSetup
 from .kinematics import WorkspaceError
@@ -258,6 +257,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
     n_exp = len(range(0, n, vision_every))
 
     R = _Runs(setups)
+    P_all = R.P                              # every run's constants (R.P loses the retired runs)
     # the scalar loop's noise: one rng.normal(0, sigma, 2) per exposure, the same stream drawn at once
     R.noise_draws = np.zeros((n_exp, 2, N))
     for i, s in enumerate(setups):
@@ -357,8 +357,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         progress(n, n)
 
     # every run's true image positions at once (camera.project, element by element: the same floats)
-    terms = np.array([camera_terms(s.rig) for s in setups]).T            # (7, N)
-    u_true, v_true = project_xy(terms[:, None, :], X_log[:, 0, :], X_log[:, 1, :])   # (n, N) [px]
+    u_true, v_true = P_all.project(X_log[:, 0, :], X_log[:, 1, :])          # (n, N) [px]
     # as run_experiment scores it: integer-nanosecond stamps, set-points at their own stamps
     all_tick_ns = SIM_EPOCH_NS + np.arange(n, dtype=np.int64) * T_ns
     all_exp_ns = all_tick_ns[::vision_every]

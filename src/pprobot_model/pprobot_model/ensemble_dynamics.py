@@ -95,6 +95,7 @@ class PlantArrays:
         return bool(np.any(self.c_a != 0.0))
 
     def project(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. 30 for every run: ``(x, y)`` (N,) [m] -> (column, row) (N,) [px]."""
+        """Eq. 30 for every run: ``(x, y)`` (N,) or (..., N) [m] -> (column, row) of the same
+        shape [px] (run ``j`` in the last axis's ``j``-th column)."""
         return project_xy(self.camera, x, y)
 
