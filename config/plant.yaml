@@ -35,9 +35,9 @@
     middleware_priority: 0
     # [-] the CPU every thread of the node runs on while its loop runs in real time, -1 = any.
     # The controller's is 1: the two SCHED_FIFO loops never share a core.  Pinned so on the
-    # project's 2-core machine, the controller overran 0.2-0.75x as often as the empty loop of
-    # the same run against 1.2-13x unpinned (bench/README.md, "CPU affinity"); a CPU the machine
-    # does not have is refused with a warning
+    # project's 2-core machine, the controller's overruns were within 1.5x the empty loop's of
+    # the same run in 7 of 9 runs against 4 of 9 unpinned (bench/README.md, "CPU affinity"); a
+    # CPU the machine does not have is refused with a warning
     cpu_affinity: 0
     # [-] hold the end effector at rest until the first valid motor_torques, like a rig powered on
     # with its brakes engaged (the load torque would otherwise push it to a mechanical stop before

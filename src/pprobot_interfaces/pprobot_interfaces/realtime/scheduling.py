@@ -93,9 +93,9 @@ def apply_cpu_affinity(logger, cpu: int) -> str | None:
     The plant and the controller each run a SCHED_FIFO loop at 2 kHz: on two cores, left to the
     scheduler, one loop's tick sometimes waits for the other's or for its own middleware thread
     on the same core.  Pinned to different CPUs (the plant 0, the controller 1; the tracker,
-    reference and recorder on either), the controller overran 0.2-0.75x as often as the empty
-    SCHED_FIFO loop in the same run against 1.2-13x unpinned (bench/README.md, "CPU
-    affinity").  ``logger`` is a node's ``get_logger()``.  Returns None on success, else why not.
+    reference and recorder on either), the controller's overruns were within 1.5x the empty
+    SCHED_FIFO loop's of the same run in 7 of 9 runs against 4 of 9 unpinned (median 0.69x
+    against 2.2x; bench/README.md, "CPU affinity").  ``logger`` is a node's ``get_logger()``.  Returns None on success, else why not.
     """
     global _START_CPUS
     try:
