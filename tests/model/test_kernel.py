@@ -228,7 +228,7 @@ def test_the_passes_over_the_runs_are_vectorised():
     stop = np.zeros(n, dtype=np.bool_)
     for fn, args in ((kernel._at_stop.py_func, (Cn, X, np.zeros(n, dtype=np.bool_), np.ones((12, n)), np.ones(n), stop)),
                      (kernel._take_where_moving.py_func, (np.zeros((kernel.N_STATE, n)), 7, np.ones((12, n)), 0, stop,
-                                                          0.0, False))):
+                                                          False))):
         fresh = njit(**dict(kernel._JIT, cache=False))(fn)
         fresh(*args)
         assert 'ymm' in fresh.inspect_asm(fresh.signatures[0]).lower(), fn.__name__
@@ -249,6 +249,26 @@ def _tanh_inputs():
                            [0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, -5e-324, 2.2e-308, 1e300], edges])
 
 
+def _compiled_tanh(X):
+    """kernel._tanh of every element of ``X``, compiled (a loop of it, as the passes have it)."""
+    from numba import njit
+    tanh = kernel._tanh
+
+    @njit
+    def loop(X, out):
+        for i in range(X.shape[0]):
+            out[i] = tanh(X[i])
+
+    out = np.empty_like(X)
+    loop(X, out)
+    return out
+
+
+def _same_bits(a, b):
+    """Element by element: the same IEEE bits, or both NaN."""
+    return (a.view(np.int64) == b.view(np.int64)) | (np.isnan(a) & np.isnan(b))
+
+
 def test_the_plants_tanh_is_the_c_librarys_bit_for_bit():
     """kernel._tanh is glibc's tanh (fdlibm's over its FMA-compiled expm1) operation for operation:
     on glibc 2.36 on x86-64 with FMA it gives that libm's bits for every input (4e8 random inputs
@@ -258,12 +278,6 @@ def test_the_plants_tanh_is_the_c_librarys_bit_for_bit():
     flags = Path('/proc/cpuinfo').read_text() if Path('/proc/cpuinfo').exists() else ''
     if platform.machine() != 'x86_64' or platform.libc_ver() != ('glibc', '2.36') or ' fma' not in flags:
         pytest.skip('the operations are those of glibc 2.36 on x86-64 with FMA')
-    tanh = kernel._tanh
-
-    @njit
-    def ours(X, out):
-        for i in range(X.shape[0]):
-            out[i] = tanh(X[i])
 
     @njit
     def libm(X, out):
@@ -271,10 +285,9 @@ def test_the_plants_tanh_is_the_c_librarys_bit_for_bit():
             out[i] = math.tanh(X[i])
 
     X = _tanh_inputs()
-    a, b = np.empty_like(X), np.empty_like(X)
-    ours(X, a)
+    a, b = _compiled_tanh(X), np.empty_like(X)
     libm(X, b)
-    same = (a.view(np.int64) == b.view(np.int64)) | (np.isnan(a) & np.isnan(b))
+    same = _same_bits(a, b)
     assert same.all(), [(float(x), float(u), float(v)) for x, u, v in zip(X[~same][:5], a[~same][:5], b[~same][:5])]
 
 
@@ -292,18 +305,7 @@ def test_the_plants_tanh_as_python_is_its_compiled_form():
     pairs = json.loads(proc.stdout)
     X = np.array([float.fromhex(x) for x, _ in pairs])
     python = np.array([float.fromhex(y) for _, y in pairs])
-    from numba import njit
-    tanh = kernel._tanh
-
-    @njit
-    def ours(X, out):
-        for i in range(X.shape[0]):
-            out[i] = tanh(X[i])
-
-    compiled = np.empty_like(X)
-    ours(X, compiled)
-    same = (python.view(np.int64) == compiled.view(np.int64)) | (np.isnan(python) & np.isnan(compiled))
-    assert len(X) == 809 and same.all()
+    assert len(X) == 809 and _same_bits(python, _compiled_tanh(X)).all()
 
 
 def test_a_process_that_does_not_simulate_never_imports_numba():

@@ -53,9 +53,12 @@ __all__ = ['EnsembleOptions', 'EnsembleRun', 'run_ensemble', 'reference_events',
 FLAG_REASONS = ('mechanical_stop', 'singular_jacobian', 'diverged', 'non_finite')
 """Why a run was flagged (``EnsembleRun.reason``)."""
 
-_REASON_OF_FLAG = np.array([None] + [FLAG_REASONS[c - 1] for c in (kernel.FLAG_STOP, kernel.FLAG_SINGULAR,
-                                                                    kernel.FLAG_DIVERGED, kernel.FLAG_NON_FINITE)],
-                           dtype=object)
+_REASON_OF_FLAG = np.full(max(kernel.FLAG_STOP, kernel.FLAG_SINGULAR, kernel.FLAG_DIVERGED, kernel.FLAG_NON_FINITE) + 1,
+                          None, dtype=object)
+for _code, _reason in ((kernel.FLAG_STOP, 'mechanical_stop'), (kernel.FLAG_SINGULAR, 'singular_jacobian'),
+                      (kernel.FLAG_DIVERGED, 'diverged'), (kernel.FLAG_NON_FINITE, 'non_finite')):
+    _REASON_OF_FLAG[_code] = _reason
+"""FLAG_REASONS by kernel.ensemble_ticks' flag code (0: not flagged)."""
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ floats do, in the same order; ``math.sqrt`` is exact and ``math.atan2`` (and the
 friction, twelve a tick) is :func:`_tanh`: the operations of fdlibm's ``tanh`` over its
 ``expm1``, as glibc (2.36, x86-64 with FMA) compiles them, written without branches so that the
 passes over the runs vectorise it (2.6x cheaper than the C library's, called run by run); on
-such a machine it gives the C library's bits (tests/model/test_kernel.py compares 1e7 inputs),
+such a machine it gives the C library's bits (tests/model/test_kernel.py compares 4e6 inputs),
 elsewhere the same floats as here.  The compiled kernel therefore gives the same bits as these
 functions run as Python (set ``NUMBA_DISABLE_JIT=1`` to run them so; the tests compare both).
 
@@ -111,7 +111,7 @@ def constants(rig, mode=None) -> np.ndarray:
 # loop over the runs whose body is straight-line arithmetic with selects instead of branches, so
 # the compiler vectorises it (AVX2: four runs an instruction) without changing a bit: IEEE
 # division and square root are exact in every lane, nothing is reassociated.  The C library's
-# tanh and atan2 are called run by run in passes of their own.  No short-circuit ``and``/``or`` in
+# atan2 is called run by run in a pass of its own (the tanh is _tanh, vectorised with the rest).  No short-circuit ``and``/``or`` in
 # a pass or in what it inlines (``&``/``|`` instead): the branch it makes stops the vectoriser
 # (the floats stay the same, the ensemble gets twice slower; tests/model/test_kernel.py checks).
 # Nor a pass that writes many rows: the compiler checks at run time that its output rows do not
@@ -600,12 +600,12 @@ def plant_runs(C, Z, tau, h, substeps, stop):
     geometry_runs(C, X, Gn, ok)
     _at_stop(C, X, failed, Gn, ok, stop)
     # the new state, or held at rest (a pass a row: vectorised)
-    _take_where_moving(Z, S_X, X, 0, stop, 0.0, False)
-    _take_where_moving(Z, S_Y, X, 1, stop, 0.0, False)
-    _take_where_moving(Z, S_VX, X, 2, stop, 0.0, True)
-    _take_where_moving(Z, S_VY, X, 3, stop, 0.0, True)
+    _take_where_moving(Z, S_X, X, 0, stop, False)
+    _take_where_moving(Z, S_Y, X, 1, stop, False)
+    _take_where_moving(Z, S_VX, X, 2, stop, True)
+    _take_where_moving(Z, S_VY, X, 3, stop, True)
     for r in range(12):
-        _take_where_moving(Z, S_G + r, Gn, r, stop, 0.0, False)
+        _take_where_moving(Z, S_G + r, Gn, r, stop, False)
     for j in range(n):
         Z[S_TH, j] = _unwrap(Z[S_TH, j], Z[S_G, j], Z[S_G + 1, j])
         Z[S_TH + 1, j] = _unwrap(Z[S_TH + 1, j], Z[S_G + 2, j], Z[S_G + 3, j])
@@ -624,11 +624,11 @@ def _at_stop(C, X, failed, Gn, ok, stop):
 
 
 @jit
-def _take_where_moving(Z, row, V, vrow, stop, rest, zero_at_stop):
-    """``Z[row] = V[vrow]`` where the run is not at a stop; at a stop ``rest`` if
-    ``zero_at_stop`` (the velocities), else unchanged (position and geometry held)."""
+def _take_where_moving(Z, row, V, vrow, stop, zero_at_stop):
+    """``Z[row] = V[vrow]`` where the run is not at a stop; at a stop 0.0 if ``zero_at_stop``
+    (the velocities: at rest), else unchanged (position and geometry held)."""
     for j in range(Z.shape[1]):
-        held = rest if zero_at_stop else Z[row, j]
+        held = 0.0 if zero_at_stop else Z[row, j]
         Z[row, j] = held if stop[j] else V[vrow, j]
 
 
