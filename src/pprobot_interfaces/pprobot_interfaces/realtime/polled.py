@@ -115,8 +115,8 @@ class PolledNode(Node):
     def prepare_loop(self, timer_slack_ns: int, priority: int,
                      middleware_priority: int = 0, cpu: int = -1) -> None:
         """Call in the loop thread before the first tick: freeze the start-up heap (no long
-        collection later), and in real time set the timer slack [ns], the priorities and the
-        CPU (:meth:`apply_realtime`)."""
+        collection later), and in real time set the timer slack [ns], the priorities
+        (:meth:`apply_realtime`) and the CPU (:meth:`apply_cpu`, unless ``cpu`` is -1)."""
         if not self.lockstep:
             set_timer_slack_ns(timer_slack_ns)
             if priority > 0:

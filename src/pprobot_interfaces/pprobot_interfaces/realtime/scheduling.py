@@ -59,26 +59,25 @@ def set_realtime_priority(priority: int, thread_id: int = 0) -> str | None:
     return None
 
 
+def thread_ids() -> list[int]:
+    """Linux thread ids of every thread of this process (empty off Linux)."""
+    try:
+        return [int(tid) for tid in os.listdir('/proc/self/task')]
+    except OSError:
+        return []
+
+
 def middleware_thread_ids(prefix: str = MIDDLEWARE_THREAD_PREFIX) -> list[int]:
     """Linux thread ids of this process whose name starts with ``prefix`` (empty off Linux)."""
     ids = []
-    try:
-        tasks = os.listdir('/proc/self/task')
-    except OSError:
-        return ids
-    for tid in tasks:
+    for tid in thread_ids():
         try:
             with open(f'/proc/self/task/{tid}/comm') as f:
                 if f.read().startswith(prefix):
-                    ids.append(int(tid))
+                    ids.append(tid)
         except OSError:                         # the thread ended meanwhile
             continue
     return ids
-
-
-def thread_ids() -> list[int]:
-    """Linux thread ids of every thread of this process (empty off Linux)."""
-    return middleware_thread_ids(prefix='')
 
 
 _START_CPUS: set[int] | None = None
@@ -95,7 +94,8 @@ def apply_cpu_affinity(logger, cpu: int) -> str | None:
     on the same core.  Pinned to different CPUs (the plant 0, the controller 1; the tracker,
     reference and recorder on either), the controller's overruns were within 1.5x the empty
     SCHED_FIFO loop's of the same run in 7 of 9 runs against 4 of 9 unpinned (median 0.69x
-    against 2.2x; bench/README.md, "CPU affinity").  ``logger`` is a node's ``get_logger()``.  Returns None on success, else why not.
+    against 2.2x; bench/README.md, "CPU affinity").  ``logger`` is a node's ``get_logger()``.
+    Returns None on success, else why not.
     """
     global _START_CPUS
     try:
