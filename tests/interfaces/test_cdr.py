@@ -16,8 +16,8 @@ from sensor_msgs.msg import JointState
 from pprobot_interfaces import (ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, ROBOT_FRAME, MessageRejected,
                                 check_stamp, joint_state_to_array, make_joint_state, ns_to_stamp,
                                 pixel_to_point, point_to_pixel, stamp_to_ns)
-from pprobot_interfaces.cdr import (RawJointState, RawTemplate, header_stamp_ns, joint_state_template,
-                                    point_template, read_point_stamped)
+from pprobot_interfaces.cdr import (RawImage, RawJointState, RawTemplate, header_stamp_ns,
+                                    joint_state_template, point_template, read_point_stamped)
 
 names = st.lists(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=9),
                  min_size=0, max_size=7, unique=True)
@@ -274,6 +274,43 @@ def test_the_point_template_is_ground_truth_in_the_robot_frame():
     assert len(raw) == len(serialize_message(point)) and len(raw) % 4 == 0
     m = read_point_stamped(raw)
     assert (m.point.x, m.point.y) == (0.01, -0.02) and header_stamp_ns(raw) == 5_000_000_001
+
+
+def _image_padding_free(raw: bytes) -> bytes:
+    """A serialized little-endian Image with its alignment bytes zeroed (see :func:`_padding_free`)."""
+    out = bytearray(raw)
+    pos = 12 + 4 + struct.unpack_from('<I', raw, 12)[0]         # frame_id
+    pad = -(pos - 4) % 4
+    out[pos:pos + pad] = bytes(pad)
+    pos += pad + 8                                              # height, width
+    pos += 4 + struct.unpack_from('<I', raw, pos)[0] + 1        # encoding, is_bigendian
+    pad = -(pos - 4) % 4
+    out[pos:pos + pad] = bytes(pad)
+    end = pos + pad + 4 + 4 + struct.unpack_from('<I', raw, pos + pad + 4)[0]   # step, data
+    out[end:] = bytes(len(out) - end)
+    return bytes(out)
+
+
+@pytest.mark.parametrize('width, height', [(128, 128), (5, 3), (1, 1)])
+def test_the_raw_image_is_the_bytes_rclpy_sends_for_the_same_image(width, height):
+    from sensor_msgs.msg import Image
+
+    from pprobot_interfaces import fill_image, image_to_array, make_image_buffer
+
+    raw = RawImage(width, height, CAMERA_FRAME)
+    assert raw.pixels.shape == (height, width) and not raw.pixels.any()
+    rng = np.random.default_rng(2)
+    for stamp in (0, 1_797_000_000_123_456_789):
+        pixels = rng.integers(0, 256, (height, width), dtype=np.uint8)
+        raw.pixels[...] = pixels
+        got = raw.fill(stamp)
+        expected = serialize_message(fill_image(make_image_buffer(width, height), pixels, stamp))
+        assert _image_padding_free(got) == _image_padding_free(expected)
+        msg = deserialize_message(got, Image)
+        assert np.array_equal(image_to_array(msg, width, height), pixels)
+        assert stamp_to_ns(msg.header.stamp) == stamp and msg.header.frame_id == CAMERA_FRAME
+    raw.pixels[0, 0] = 255 - raw.pixels[0, 0]            # the view is the bytes sent next
+    assert deserialize_message(raw.fill(1), Image).data[0] == raw.pixels[0, 0]
 
 
 def test_given_fields_that_do_not_write_the_values_then_the_template_refuses():

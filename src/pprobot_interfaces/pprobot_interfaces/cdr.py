@@ -11,7 +11,9 @@ that knows the bytes:
   does not know (another encapsulation such as XCDR2);
 - :func:`read_point_stamped`: a ``geometry_msgs/PointStamped``;
 - :class:`RawTemplate`: a message serialized once, whose stamp and float64 values are patched in
-  place (:func:`joint_state_template`, :func:`point_template`).
+  place (:func:`joint_state_template`, :func:`point_template`);
+- :class:`RawImage`: a mono8 ``sensor_msgs/Image`` serialized once, whose pixels are a numpy view
+  of its bytes and whose stamp is patched in place (the camera's 200 Hz frames).
 
 The readers return light objects with the attributes the validating readers of
 :mod:`~pprobot_interfaces.joint_state` and :mod:`~pprobot_interfaces.point` read, so the
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import math
 import struct
+from array import array
 from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
@@ -35,7 +38,7 @@ from .rejects import MessageRejected
 from .stamps import check_stamp
 
 __all__ = ['header_stamp_ns', 'RawJointState', 'read_point_stamped', 'RawTemplate',
-           'joint_state_template', 'point_template']
+           'joint_state_template', 'point_template', 'RawImage']
 
 _NS = 1_000_000_000
 _STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
@@ -293,3 +296,49 @@ def point_template() -> RawTemplate:
         msg.point.x, msg.point.y, msg.point.z = values
 
     return RawTemplate(position_to_point((0.0, 0.0), 0), set_point, 3)
+
+
+class RawImage:
+    """A mono8 ``sensor_msgs/Image`` serialized once: ``pixels`` is a writable view of its data
+    bytes, :meth:`fill` patches the stamp and returns the bytes to publish.
+
+    The layout is rclpy's own, located as :class:`RawTemplate` locates its fields: the image
+    ``serialize_message`` writes for :func:`~pprobot_interfaces.image.make_image_buffer` with a
+    sentinel stamp and sentinel pixels.
+
+    Parameters
+    ----------
+    width, height : int
+        Size [px].
+    frame_id : str
+        ``header.frame_id``.
+    """
+
+    def __init__(self, width: int, height: int, frame_id: str):
+        import numpy as np
+        from rclpy.serialization import serialize_message
+
+        from .image import make_image_buffer
+
+        msg = make_image_buffer(width, height, frame_id)
+        n = width * height
+        sentinel = bytes((7 * i + 3) % 251 for i in range(n))
+        msg.data = array('B', sentinel)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A5A1234, 0x3C3C5678
+        raw = serialize_message(msg)
+        order = '<' if raw[1] == 1 else '>'
+        stamp = struct.pack(order + 'iI', 0x5A5A1234, 0x3C3C5678)
+        if raw.count(stamp) != 1 or raw.count(sentinel) != 1:
+            raise ValueError(f'cannot locate the stamp and the pixels of a {width} x {height} Image')
+        self._buf = bytearray(raw)
+        self._stamp_at = raw.index(stamp)
+        self._stamp = struct.Struct(order + 'iI')
+        self.pixels = np.frombuffer(self._buf, dtype=np.uint8, count=n,
+                                    offset=raw.index(sentinel)).reshape(height, width)
+        self.pixels[...] = 0
+
+    def fill(self, stamp_ns: int) -> bytes:
+        """The serialized image with ``header.stamp`` = ``stamp_ns`` [ns] and the pixels as they
+        are now."""
+        self._stamp.pack_into(self._buf, self._stamp_at, *divmod(stamp_ns, _NS))
+        return bytes(self._buf)

@@ -31,18 +31,17 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 
 from pprobot_interfaces import (
-    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_IMAGE, DIAGNOSTICS, GROUND_TRUTH, JOINT_STATES,
-    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, PLANT_NODE, MessageRejected, RejectCounter,
-    diagnostics_qos, fill_image, make_image_buffer,
+    ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CAMERA_IMAGE, DIAGNOSTICS, GROUND_TRUTH,
+    JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, PLANT_NODE, MessageRejected,
+    RejectCounter, diagnostics_qos,
 )
-from pprobot_interfaces.cdr import RawJointState, joint_state_template, point_template
+from pprobot_interfaces.cdr import RawImage, RawJointState, joint_state_template, point_template
 from pprobot_interfaces.contract import CLOCK, END_EFFECTOR_PX, clock_qos, stream_qos, torque_qos
 from pprobot_interfaces.node_main import run_polled_node
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
@@ -64,11 +63,12 @@ _STATS_WINDOW = 2000
 
 
 class _ImageSlot(FrameSlot):
-    """A frame buffer that is the data of a preallocated ``sensor_msgs/Image``."""
+    """A frame buffer that is the data of a serialized ``sensor_msgs/Image``
+    (:class:`~pprobot_interfaces.cdr.RawImage`: published raw, no message conversion)."""
 
     def __init__(self, width: int, height: int):
-        self.msg = make_image_buffer(width, height)
-        super().__init__(np.frombuffer(self.msg.data, dtype=np.uint8).reshape(height, width))
+        self.raw = RawImage(width, height, CAMERA_FRAME)
+        super().__init__(self.raw.pixels)
 
 
 class PlantNode(PolledNode):
@@ -194,11 +194,11 @@ class PlantNode(PolledNode):
         self.counts['ground_truth'] += 1
 
     def publish_released(self) -> list:
-        """Publish the frames released at the end of the tick; returns their messages."""
+        """Publish the frames released at the end of the tick; returns them serialized."""
         clock, out = self.clock, []
         while (frame := clock.pop_released()) is not None:
             exposure_ns = self.ros_t0_ns + frame.exposure_tick * clock.schedule.period_ns
-            msg = fill_image(frame.slot.msg, frame.slot.pixels, exposure_ns)
+            msg = frame.slot.raw.fill(exposure_ns)
             self.pub_image.publish(msg)
             out.append(msg)
             self.counts['camera_image'] += 1

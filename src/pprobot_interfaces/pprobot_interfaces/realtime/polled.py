@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import gc
 import threading
+import time
 from typing import Any, Iterator, Sequence
 
 from rclpy.callback_groups import CallbackGroup
@@ -31,6 +32,9 @@ from rclpy.node import Node
 
 from ..contract import NAMESPACE
 from .scheduling import apply_cpu_affinity, apply_realtime_priority, set_timer_slack_ns
+
+CONTEXT_POLL_NS = 10_000_000
+"""How often :attr:`PolledNode.running` asks the rclpy context whether it is still up [ns]."""
 
 __all__ = ['PolledCallbackGroup', 'Waiter', 'PolledNode']
 
@@ -108,6 +112,8 @@ class PolledNode(Node):
         self.config: Any = None
         self._config_next: Any = None
         self._stop = threading.Event()
+        self._context_due_ns = 0
+        self._context_ok = True
         self.waiter: Waiter | None = None
         self._diag_job: Iterator | None = None
 
@@ -152,8 +158,17 @@ class PolledNode(Node):
 
     @property
     def running(self) -> bool:
-        """Neither :meth:`stop` asked nor the context shut down."""
-        return not self._stop.is_set() and self.context.ok()
+        """Neither :meth:`stop` asked nor the context shut down.
+
+        A stop is seen at once; the context (behind rclpy's lock, a few µs a call: 4 % of the
+        plant's loop thread when asked every tick) at most :data:`CONTEXT_POLL_NS` late."""
+        if self._stop.is_set():
+            return False
+        now = time.monotonic_ns()
+        if now >= self._context_due_ns:
+            self._context_due_ns = now + CONTEXT_POLL_NS
+            self._context_ok = self.context.ok()
+        return self._context_ok
 
     # --- configuration handed over between ticks ------------------------------------------------
     def offer_config(self, config: Any) -> None:
