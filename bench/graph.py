@@ -6,23 +6,26 @@ repository's configuration (``config/*.yaml`` and ``config/experiments/<--experi
 each in its own process group on a ROS_DOMAIN_ID of its own with discovery on the local host;
 once the controller runs eq. 44 it waits ``--warmup`` s, measures for ``--duration`` s, stops
 everything by process id (SIGINT, SIGTERM, SIGKILL) and runs ``pprobot report`` on the bag.
-This process is a probe: it polls ``joint_states``, ``joint_states_absolute``,
-``end_effector_px``, ``motor_torques`` and ``/diagnostics`` raw, with the middleware's receive
-stamps.  The figures (``bench/README.md`` says how to read each):
+This process polls only ``/diagnostics``; the streams' figures come from the bag afterwards
+(``joint_states``, ``joint_states_absolute``, ``end_effector_px``, ``motor_torques``, each
+message with the recorder's middleware receive stamp, the bag's timestamp), so the nodes
+publish to no reader the rig would not have.  The figures (``bench/README.md`` says how to read
+each):
 
 - ``controller_loop``: from the controller's own ``/diagnostics`` (``bench/controller.py``'s
   ``loop_figures``): mean rate, period deviation p50/p99/p99.9/max, overruns (periods > 1 ms)
   and per 10^5 ticks, compute time, lateness;
 - ``cpu_percent``: per process over the window (``/proc/<pid>/stat`` utime + stime, all
   threads, % of one core), the four nodes' total and with the recorder;
-- ``joint_states_hop_us``: header stamp (the plant's tick) to receipt in this process, p50/p99
-  (the controller does not report its own receive times; the hop to this probe is the same
-  kind of hop, plant -> another process);
+- ``joint_states_hop_us``: header stamp (the plant's tick) to receipt by the recorder,
+  p50/p99 (the controller does not report its own receive times; the hop to the recorder is
+  the same kind of hop, plant -> another process);
 - ``exposure_to_torque_ms``: exposure stamp of a camera frame to the first torque that used its
   measurement, found by matching the jump of the torque to the one eq. 44 predicts for the
   change of the measured pixel, ``(S^T)^+ K_P R^T (Xi_prev - Xi)`` (frames whose jump is too
   small to stand out, or ambiguous, are not matched; ``matched`` says how many were);
-  ``exposure_to_measurement_ms``: exposure stamp to the receipt of its ``end_effector_px`` here;
+  ``exposure_to_measurement_ms``: exposure stamp to the receipt of its ``end_effector_px`` by
+  the recorder;
 - ``tracker``: its processing time and image age (exposure to the end of processing), medians of
   its diagnostics windows, lost frames and rejected images;
 - ``recorder``: messages and drops (sequence-number gaps) per topic, from its closing summary;
@@ -99,6 +102,28 @@ def joint_state_values(raw: bytes, field: int) -> tuple[float, ...]:
 
     m = RawJointState.parse(raw)
     return (m.position, m.velocity, m.effort)[field]
+
+
+BAG_STREAMS = {'joint_states': '/pprobot/joint_states', 'absolute': '/pprobot/joint_states_absolute',
+               'vision': '/pprobot/end_effector_px', 'torques': '/pprobot/motor_torques'}
+"""The streams the figures read from the bag: name -> topic."""
+
+
+def streams_from_bag(bag: Path) -> dict[str, list]:
+    """``{name: [(receive ns, bytes), ...]}`` of :data:`BAG_STREAMS` in a recorded bag: the
+    bag's timestamp of a message is the recorder's middleware receive stamp."""
+    from pprobot_tools.bagfile import open_reader
+
+    topics = {topic: name for name, topic in BAG_STREAMS.items()}
+    out: dict[str, list] = {name: [] for name in BAG_STREAMS}
+    reader = open_reader(bag)
+    try:
+        connections = [c for c in reader.connections if c.topic in topics]
+        for connection, stamp, data in reader.messages(connections=connections):
+            out[topics[connection.topic]].append((stamp, bytes(data)))
+    finally:
+        reader.close()
+    return out
 
 
 # --- the run ----------------------------------------------------------------------------------
@@ -519,7 +544,8 @@ def measure(args) -> dict:
     setup = load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml')
     work = Path(tempfile.mkdtemp(prefix='bench_graph_'))
     bag = work / 'bag'
-    run = GraphRun(args.experiment, args.domain_id, work, bag, node_params=node_params(args.param))
+    run = GraphRun(args.experiment, args.domain_id, work, bag, streams=(),
+                   node_params=node_params(args.param))
     out: dict = {'log_dir': str(work)}
     if args.param:
         out['node_params'] = list(args.param)
@@ -558,6 +584,7 @@ def measure(args) -> dict:
         loop['ticks'] = int(ticks)
         loop['overruns_per_1e5_ticks'] = round(loop['overruns_period_gt_1ms'] * 1e5 / ticks, 2)
     out['controller_loop'] = loop
+    run.raw = streams_from_bag(bag)
     out['joint_states_hop_us'] = hop_figures(run.raw['joint_states'], t0, t1)
     out.update(exposure_to_torque(run, setup, t0, t1))
     out['tracker'] = tracker_figures([s for s in run.statuses if t0 <= s['rx_ns'] <= t1])
