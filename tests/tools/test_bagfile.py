@@ -5,6 +5,7 @@ import os
 import shutil
 import struct
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message, serialize_message
@@ -206,6 +207,78 @@ def test_given_garbage_instead_of_an_mcap_file_then_repair_refuses(torn_source, 
     storage_files(bag)[0].write_bytes(b'not an mcap file at all' * 10)
     with pytest.raises(ValueError, match='not an MCAP file'):
         repair(bag)
+
+
+def _bag_written(path, storage, batches, many, checkpoint_every=50):
+    """Storage file bytes and metadata.yaml of a bag of two topics written in ``batches`` (lists
+    of (topic index, timestamp, data)) by write_many or by write, checkpointed every
+    ``checkpoint_every`` batches."""
+    writer = CheckpointWriter(path, storage)
+    writer.open()
+    conns = []
+    for name, cls in (('/pprobot/joint_states', JointState), ('/pprobot/camera/image_raw', Image)):
+        msgtype = msgtype_of(cls)
+        msgdef, digest = msgdef_of(msgtype)
+        conns.append(writer.add_connection(name, msgtype, msgdef=msgdef, rihs01=digest,
+                                           offered_qos_profiles=[qos_to_bag(sensor_qos())]))
+    for b, batch in enumerate(batches):
+        items = [(conns[i], t, data) for i, t, data in batch]
+        if many:
+            writer.write_many(items)
+        else:
+            for item in items:
+                writer.write(*item)
+        if b % checkpoint_every == checkpoint_every - 1:
+            writer.checkpoint()
+    writer.close()
+    return storage_files(path)[0].read_bytes(), (path / 'metadata.yaml').read_text()
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_given_batches_then_write_many_writes_the_bag_write_would_byte_for_byte(tmp_path, storage):
+    rng = np.random.default_rng(3)
+    image = serialize_message(Image(height=128, width=128, encoding='mono8', step=128,
+                                    data=bytes(rng.integers(0, 256, 128 * 128, dtype=np.uint8))))
+    batches, t = [], 10**18
+    for b in range(100):                # ~2.5 MB, a checkpoint every ~1.25 MB: chunks close when full
+        batch = []
+        for j in range(int(rng.integers(0, 12))):
+            t += int(rng.integers(-300_000, 600_000))       # receive times out of order too
+            if j % 3 == 2:
+                batch.append((1, t, image))
+            else:
+                batch.append((0, t, serialize_message(JointState(name=['theta1'], position=[t * 1e-9]))))
+        batches.append(batch)
+    many = _bag_written(tmp_path / 'many' / 'bag', storage, batches, True)
+    one = _bag_written(tmp_path / 'one' / 'bag', storage, batches, False)
+    assert many == one
+    if storage == 'mcap':
+        chunks = [at for at, op, end in records(many[0]) if op == CHUNK]
+        assert len(chunks) > 2                               # 2 checkpoints and 1 MiB chunks
+    read = []
+    for path in (tmp_path / 'many' / 'bag', tmp_path / 'one' / 'bag'):
+        reader = open_reader(path)
+        read.append([(c.topic, t, bytes(d)) for c, t, d in reader.messages()])
+        reader.close()
+    assert read[0] == read[1] and len(read[0]) == sum(map(len, batches))
+
+
+def test_given_a_connection_of_another_bag_then_write_many_refuses_and_writes_nothing(tmp_path):
+    from rosbags.rosbag2 import WriterError
+
+    writer, other = CheckpointWriter(tmp_path / 'a'), CheckpointWriter(tmp_path / 'b')
+    writer.open()
+    other.open()
+    msgtype = msgtype_of(JointState)
+    msgdef, digest = msgdef_of(msgtype)
+    mine = writer.add_connection('/a', msgtype, msgdef=msgdef, rihs01=digest)
+    theirs = other.add_connection('/b', msgtype, msgdef=msgdef, rihs01=digest)
+    data = serialize_message(JointState())
+    with pytest.raises(WriterError, match='unknown connection'):
+        writer.write_many([(mine, 1, data), (theirs, 2, data)])
+    assert writer.counts[mine.id] == 0
+    writer.close()
+    other.close()
 
 
 def test_given_a_closed_bag_then_closed_state_and_no_repair(tmp_path):

@@ -37,7 +37,8 @@ from pathlib import Path
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
     QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 
@@ -81,8 +82,54 @@ def _pwrite_all(fd: int, data: bytes, offset: int) -> None:
         view, offset = view[n:], offset + n
 
 
+_MESSAGE_RECORD = struct.Struct('<BQHIQQ')
+"""An MCAP Message record before its data: opcode, record length, channel id, sequence, log time,
+publish time (what rosbags' ``McapWriter.write`` writes field by field)."""
+_CHUNK_LIMIT = 2**20
+"""rosbags closes a chunk once its records pass this many bytes."""
+
+
 class _McapCheckpointStorage(McapWriter):
     """rosbags' MCAP storage whose file is a complete MCAP file after every checkpoint."""
+
+    def write_many(self, items) -> None:
+        """``write(connection, timestamp, data)`` for each of ``items``, in order: the same
+        bytes, chunks and indexes as one call each, with one record header ``pack`` a message
+        and one buffer write per chunk."""
+        parts: list = []
+        start = end = None
+        pos = self.chunk.bio.tell()
+        msgs, stats, pack = self.chunk.msgs, self.channel_stats, _MESSAGE_RECORD.pack
+        for connection, timestamp, data in items:
+            cid = connection.id
+            stats[cid] += 1
+            msgs[cid].append((timestamp, pos))
+            if start is None:
+                start = end = timestamp
+            elif timestamp < start:
+                start = timestamp
+            elif timestamp > end:
+                end = timestamp
+            n = len(data)
+            parts.append(pack(_OP_MESSAGE, 22 + n, cid, 0, timestamp, timestamp))
+            parts.append(data)
+            pos += 31 + n
+            if pos > _CHUNK_LIMIT:
+                self._append(parts, start, end)
+                self.close_chunk()
+                parts, start, end = [], None, None
+                pos = self.chunk.bio.tell()
+                msgs = self.chunk.msgs
+        if parts:
+            self._append(parts, start, end)
+
+    def _append(self, parts: list, start: int, end: int) -> None:
+        chunk = self.chunk
+        chunk.bio.write(b''.join(parts))
+        self.message_start_time = min(start, self.message_start_time)
+        self.message_end_time = max(end, self.message_end_time)
+        chunk.message_start_time = min(start, chunk.message_start_time)
+        chunk.message_end_time = max(end, chunk.message_end_time)
 
     def __init__(self, path: Path, compression):
         super().__init__(path, compression)
@@ -182,6 +229,39 @@ class CheckpointWriter(Writer):
 
     def __init__(self, path, storage: str = 'mcap'):
         super().__init__(path, version=9, storage_plugin=storage_plugin(storage))
+
+    def write_many(self, items) -> None:
+        """:meth:`write` of each ``(connection, timestamp [ns], data)`` of ``items``, in order
+        (the same bag; mcap builds the records in one pass, sqlite3 writes them one by one).
+
+        Raises
+        ------
+        rosbags.rosbag2.WriterError
+            If the bag is not open or a connection is not the bag's.
+        """
+        storage = self.storage
+        batch = getattr(storage, 'write_many', None)
+        if batch is None or self.compression_mode == CompressionMode.MESSAGE:
+            for connection, timestamp, data in items:
+                self.write(connection, timestamp, data)
+            return
+        if not items:
+            return
+        known = {id(c) for c in self.connections}
+        for connection in {id(c): c for c, _, _ in items}.values():
+            if id(connection) not in known and connection not in self.connections:
+                raise WriterError(f'Tried to write to unknown connection {connection!r}.')
+        counts = self.counts
+        start = end = items[0][1]
+        for connection, timestamp, _ in items:
+            counts[connection.id] += 1
+            if timestamp < start:
+                start = timestamp
+            elif timestamp > end:
+                end = timestamp
+        batch(items)
+        self.min_timestamp = min(start, self.min_timestamp)
+        self.max_timestamp = max(end, self.max_timestamp)
 
     def open(self) -> None:
         """Create the bag directory and storage file, and write a first (empty) checkpoint."""

@@ -10,7 +10,8 @@ are recorded too when the rosbags type store knows their type.
 
 How it keeps up (docs/ARCHITECTURE.md §7: an executor costs far more than the work): no executor.  The loop
 sleeps to absolute 2 ms deadlines and drains every subscription with ``take_message``, sorts the
-batch by the DDS receive time (the bag's timestamps) and writes it.  Each subscription keeps
+batch by the DDS receive time (the bag's timestamps) and writes it in one call
+(:meth:`~pprobot_tools.bagfile.CheckpointWriter.write_many`).  Each subscription keeps
 ``0.5 s`` of messages in its history, so a stall of the loop (disk, CPU contention) loses nothing.
 Drops are counted from gaps in the publisher's sequence numbers (topics with one publisher).
 
@@ -27,6 +28,7 @@ complete bag.  ``OUT`` must not exist.  Progress (messages and rates per topic, 
 from __future__ import annotations
 
 import math
+import operator
 import signal
 import sys
 import time
@@ -44,6 +46,8 @@ BUFFER_S = 0.5
 """Each subscription's history holds this long of messages at the topic's nominal rate, s."""
 GRAPH_POLL_S = 1.0
 """Period of the graph look-up (new publishers and topics), s."""
+
+_receive_time = operator.itemgetter(0)
 
 
 @dataclass
@@ -253,13 +257,13 @@ class Recorder:
                 batch.append((stamp, rec, data, info.get('publication_sequence_number')))
         if not batch:
             return 0
-        batch.sort(key=lambda item: item[0])
-        write = self.writer.write
+        batch.sort(key=_receive_time)
+        items = []
         for stamp, rec, data, seq in batch:
             if rec.connection is None:
                 self._connect(rec, self._offered(rec.name))
             data = rec.canonical(data)
-            write(rec.connection, stamp, data)
+            items.append((rec.connection, stamp, data))
             rec.count += 1
             rec.bytes += len(data)
             if rec.first_ns is None:
@@ -270,6 +274,7 @@ class Recorder:
                 if rec.last_seq is not None and rec.single_publisher and seq > rec.last_seq + 1:
                     rec.drops += seq - rec.last_seq - 1
                 rec.last_seq = seq
+        self.writer.write_many(items)
         return len(batch)
 
     def run(self, duration_s: float | None = None) -> dict:
