@@ -17,7 +17,8 @@ from pprobot_interfaces import (ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, ROBOT_F
                                 check_stamp, joint_state_to_array, make_joint_state, ns_to_stamp,
                                 pixel_to_point, point_to_pixel, stamp_to_ns)
 from pprobot_interfaces.cdr import (RawImage, RawJointState, RawTemplate, header_stamp_ns,
-                                    joint_state_template, point_template, read_point_stamped)
+                                    joint_state_template, point_template, read_image,
+                                    read_point_stamped)
 
 names = st.lists(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=9),
                  min_size=0, max_size=7, unique=True)
@@ -311,6 +312,78 @@ def test_the_raw_image_is_the_bytes_rclpy_sends_for_the_same_image(width, height
         assert stamp_to_ns(msg.header.stamp) == stamp and msg.header.frame_id == CAMERA_FRAME
     raw.pixels[0, 0] = 255 - raw.pixels[0, 0]            # the view is the bytes sent next
     assert deserialize_message(raw.fill(1), Image).data[0] == raw.pixels[0, 0]
+
+
+def big_endian_image(msg) -> bytes:
+    """``msg`` (a sensor_msgs/Image) serialized as big-endian XCDR1."""
+    out = bytearray(b'\x00\x00\x00\x00')
+
+    def align(n):
+        out.extend(bytes(-(len(out) - 4) % n))
+
+    def string(text):
+        data = text.encode() + b'\x00'
+        align(4)
+        out.extend(struct.pack('>I', len(data)) + data)
+
+    out.extend(struct.pack('>iI', msg.header.stamp.sec, msg.header.stamp.nanosec))
+    string(msg.header.frame_id)
+    align(4)
+    out.extend(struct.pack('>II', msg.height, msg.width))
+    string(msg.encoding)
+    out.append(msg.is_bigendian)
+    align(4)
+    out.extend(struct.pack('>II', msg.step, len(msg.data)) + bytes(msg.data))
+    align(4)
+    return bytes(out)
+
+
+@given(frame=frames, width=st.integers(0, 40), height=st.integers(0, 9),
+       encoding=st.sampled_from(['mono8', 'rgb8', 'x', '']), step=st.integers(0, 200),
+       sec=st.integers(0, 2**31 - 1), big=st.booleans(), extra=st.integers(-3, 3))
+@settings(max_examples=80, deadline=None)
+def test_read_image_reads_what_rclpy_serializes_in_both_byte_orders(frame, width, height, encoding,
+                                                                    step, sec, big, extra):
+    from sensor_msgs.msg import Image
+
+    data = bytes(random.Random(sec).randrange(256) for _ in range(max(width * height + extra, 0)))
+    msg = Image(height=height, width=width, encoding=encoding, step=step, is_bigendian=int(big),
+                data=data)
+    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame, sec, 123
+    raw = big_endian_image(msg) if big else serialize_message(msg)
+    got = read_image(raw)
+    assert (got.height, got.width, got.encoding, got.step, got.is_bigendian) == \
+        (height, width, encoding, step, int(big))
+    assert bytes(got.data) == data and got.header.frame_id == frame
+    assert (got.header.stamp.sec, got.header.stamp.nanosec) == (sec, 123)
+
+
+def test_read_image_gives_the_contract_its_rejections():
+    from sensor_msgs.msg import Image
+
+    from pprobot_interfaces import array_to_image, image_to_array
+
+    pixels = np.arange(128 * 128, dtype=np.uint64).astype(np.uint8).reshape(128, 128)
+    raw = serialize_message(array_to_image(pixels, 5))
+    assert np.array_equal(image_to_array(read_image(raw)), pixels)
+    for cut in (3, 11, 40, len(raw) - 5):
+        with pytest.raises(MessageRejected) as info:
+            read_image(raw[:cut])
+        assert info.value.reason == 'wrong_length'
+    wrong = serialize_message(Image(height=128, width=128, encoding='rgb8', step=128,
+                                    data=bytes(128 * 128)))
+    with pytest.raises(MessageRejected) as info:
+        image_to_array(read_image(wrong))
+    assert info.value.reason == 'wrong_encoding'
+
+
+def test_the_pixel_template_is_a_camera_frame_point_and_nan_survives():
+    pixel = point_template(CAMERA_FRAME)
+    point = deserialize_message(pixel.fill(7, (64.25, 12.5, 0.0)), PointStamped)
+    assert point.header.frame_id == CAMERA_FRAME and (point.point.x, point.point.y) == (64.25, 12.5)
+    lost = read_point_stamped(pixel.fill(8, (math.nan, math.nan, 0.0)))
+    assert math.isnan(lost.point.x) and math.isnan(lost.point.y) and header_stamp_ns(
+        pixel.fill(8, (math.nan, math.nan, 0.0))) == 8
 
 
 def test_given_fields_that_do_not_write_the_values_then_the_template_refuses():

@@ -9,7 +9,8 @@ that knows the bytes:
 - :class:`RawJointState`: a ``sensor_msgs/JointState`` read by name, both byte orders, with a
   fast path for a publisher's fixed layout and ``deserialize_message`` for any layout the reader
   does not know (another encapsulation such as XCDR2);
-- :func:`read_point_stamped`: a ``geometry_msgs/PointStamped``;
+- :func:`read_point_stamped`: a ``geometry_msgs/PointStamped``; :func:`read_image`: a
+  ``sensor_msgs/Image`` (its pixels a view of the bytes);
 - :class:`RawTemplate`: a message serialized once, whose stamp and float64 values are patched in
   place (:func:`joint_state_template`, :func:`point_template`);
 - :class:`RawImage`: a mono8 ``sensor_msgs/Image`` serialized once, whose pixels are a numpy view
@@ -32,13 +33,14 @@ from array import array
 from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
+from .contract import ROBOT_FRAME
 from .joint_state import joint_state_to_array, make_joint_state
 from .point import position_to_point
 from .rejects import MessageRejected
 from .stamps import check_stamp
 
 __all__ = ['header_stamp_ns', 'RawJointState', 'read_point_stamped', 'RawTemplate',
-           'joint_state_template', 'point_template', 'RawImage']
+           'joint_state_template', 'point_template', 'RawImage', 'read_image']
 
 _NS = 1_000_000_000
 _STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
@@ -235,6 +237,45 @@ def read_point_stamped(raw: bytes) -> SimpleNamespace:
     return SimpleNamespace(header=header, point=SimpleNamespace(x=x, y=y, z=z))
 
 
+def read_image(raw: bytes) -> SimpleNamespace:
+    """The fields of a serialized ``sensor_msgs/Image``, as a light message.
+
+    The result has ``header.stamp.sec/nanosec``, ``header.frame_id``, ``height``, ``width``,
+    ``encoding``, ``is_bigendian``, ``step`` and ``data``, a memoryview of ``raw`` (no copy),
+    what :func:`~pprobot_interfaces.image.image_to_array` and ``check_stamp`` read.  XCDR1 in
+    either byte order is read directly, any other encapsulation through ``deserialize_message``.
+
+    Raises
+    ------
+    MessageRejected
+        ``'wrong_length'`` for bytes that are no Image (a count past the end included).
+    """
+    little = _order(raw)
+    if little is None:
+        from sensor_msgs.msg import Image
+        return _deserialized(raw, Image)
+    try:
+        o = '<' if little else '>'
+        sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
+        frame_id = bytes(raw[16:15 + n]).decode()
+        at = _align(16 + n, 4)
+        height, width, m = struct.unpack_from(o + '3I', raw, at)
+        encoding = bytes(raw[at + 12:at + 11 + m]).decode()
+        at += 12 + m
+        is_bigendian = raw[at]
+        at = _align(at + 1, 4)
+        step, count = struct.unpack_from(o + '2I', raw, at)
+        at += 8
+        if at + count > len(raw):
+            raise ValueError(f'{count} data bytes announced, {len(raw) - at} present')
+    except (struct.error, IndexError, UnicodeDecodeError, ValueError) as exc:
+        raise MessageRejected('wrong_length', f'malformed Image CDR ({exc})') from None
+    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return SimpleNamespace(header=header, height=height, width=width, encoding=encoding,
+                           is_bigendian=is_bigendian, step=step,
+                           data=memoryview(raw)[at:at + count])
+
+
 class RawTemplate:
     """A message serialized once, whose stamp and float64 fields are then patched in place.
 
@@ -289,13 +330,14 @@ def joint_state_template(names: Sequence[str], field: str = 'position') -> RawTe
     return RawTemplate(make_joint_state(0, names, **{field: (0.0,) * n}), set_field, n)
 
 
-def point_template() -> RawTemplate:
-    """A :class:`RawTemplate` of a PointStamped in the robot frame (``fill(stamp_ns, (x, y, z))``
-    [m]): the plant's ``ground_truth``."""
+def point_template(frame_id: str = ROBOT_FRAME) -> RawTemplate:
+    """A :class:`RawTemplate` of a PointStamped in ``frame_id`` (``fill(stamp_ns, (x, y, z))``):
+    the plant's ``ground_truth`` [m] in the robot frame, the tracker's ``end_effector_px`` [px]
+    in the camera frame."""
     def set_point(msg, values):
         msg.point.x, msg.point.y, msg.point.z = values
 
-    return RawTemplate(position_to_point((0.0, 0.0), 0), set_point, 3)
+    return RawTemplate(position_to_point((0.0, 0.0), 0, frame_id), set_point, 3)
 
 
 class RawImage:

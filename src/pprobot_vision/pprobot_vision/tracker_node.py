@@ -40,9 +40,10 @@ from pprobot_interfaces.contract import (
     diagnostics_qos, stream_qos,
 )
 from pprobot_interfaces import (
-    MessageRejected, RejectCounter, check_stamp, diagnostic_name, fill_point, image_to_array,
+    MessageRejected, RejectCounter, check_stamp, diagnostic_name, image_to_array,
     make_diagnostic_array, make_diagnostic_status,
 )
+from pprobot_interfaces.cdr import point_template, read_image
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParamSpec
 from pprobot_model.registry import TRACKER_EXECUTORS, node_params
@@ -62,7 +63,7 @@ node's own (:data:`pprobot_model.registry.TRACKER_NODE_OWN`)."""
 _READ_ONLY = ('diagnostics_period_s', 'executor', 'lockstep')
 _DEFAULTS = {**TrackerConfig().as_params(), 'diagnostics_period_s': 1.0,
              'warn_throttle_s': 5.0, 'executor': 'events', 'lockstep': False}
-_LOST = (math.nan, math.nan)
+_LOST = (math.nan, math.nan, 0.0)
 _SPIN_TIMEOUT_S = 0.5
 """Longest wait of one ``spin_once`` [s] (the loop re-checks ``rclpy.ok()`` after it)."""
 _STATS_WINDOW = 1000
@@ -100,9 +101,12 @@ class TrackerNode(Node):
         self._last_reason = ''
         self._frames_at_report = 0
         self._rejects_at_report = 0
-        self._clock = self.get_clock()
-        self._point = PointStamped()
-        self._point.header.frame_id = CAMERA_FRAME
+        clock = self.get_clock()
+        # without sim time the ROS clock is the system clock: time.time_ns() reads it faster
+        self._now_ns = ((lambda: clock.now().nanoseconds)
+                        if self.get_parameter('use_sim_time').value else time.time_ns)
+        self._point = point_template(CAMERA_FRAME)     # published raw: fill(stamp, (x, y, 0))
+        self._answer = None                            # the last bytes published
         self.lockstep = values['lockstep']
         self._last_stamp_ns = None
         self.repeats = 0
@@ -110,7 +114,7 @@ class TrackerNode(Node):
                                                 stream_qos(self.lockstep))
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._subscription = self.create_subscription(Image, CAMERA_IMAGE, self._on_image,
-                                                      stream_qos(self.lockstep, 100))
+                                                      stream_qos(self.lockstep, 100), raw=True)
         self._timer = self.create_timer(values['diagnostics_period_s'],
                                         self._publish_diagnostics)
         self.get_logger().info(
@@ -128,9 +132,10 @@ class TrackerNode(Node):
         self._rejects.throttle_s = self._lost.throttle_s = throttle_s
 
     # --- images -----------------------------------------------------------------------------------
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, raw: bytes) -> None:
         start = time.perf_counter()
         try:
+            msg = read_image(raw)
             pixels = image_to_array(msg)
             stamp_ns = check_stamp(msg.header.stamp)
         except MessageRejected as exc:
@@ -140,18 +145,18 @@ class TrackerNode(Node):
                     f'({self._rejects.count(exc.reason)} so far)')
             return
         if self.lockstep and stamp_ns == self._last_stamp_ns:
-            self._publisher.publish(self._point)      # the same answer again
+            self._publisher.publish(self._answer)     # the same answer again
             self.repeats += 1
             return
         self._last_stamp_ns = stamp_ns
         self._frames += 1
         result = self._tracker.update(pixels)
         if not result.found and self.lockstep:
-            fill_point(self._point, _LOST, msg.header.stamp)
-            self._publisher.publish(self._point)
+            self._answer = self._point.fill(stamp_ns, _LOST)
+            self._publisher.publish(self._answer)
         if result.found:
-            fill_point(self._point, (result.x_px, result.y_px), msg.header.stamp)
-            self._publisher.publish(self._point)
+            self._answer = self._point.fill(stamp_ns, (result.x_px, result.y_px, 0.0))
+            self._publisher.publish(self._answer)
             self._fixes += 1
             self._last_reason = ''
             if result.reacquired:
@@ -163,7 +168,7 @@ class TrackerNode(Node):
                     f'marker lost: {result.reason} '
                     f'({self._lost.count(result.reason)} frames so far)')
         self._processing.add(time.perf_counter() - start)
-        self._age.add((self._clock.now().nanoseconds - stamp_ns) * 1e-9)
+        self._age.add((self._now_ns() - stamp_ns) * 1e-9)
 
     # --- diagnostics ------------------------------------------------------------------------------
     def diagnostic_values(self) -> dict[str, object]:
