@@ -157,3 +157,51 @@ def test_given_a_marker_partly_or_wholly_outside_then_it_is_clipped_without_erro
         np.testing.assert_array_equal(img, big)
     else:
         assert np.all(img == NOISELESS['camera.background_level'])
+
+
+def _numpy_render(renderer: MarkerRenderer, Xi_px, rng) -> np.ndarray:
+    """The renderer's image as numpy passes over a float64 frame (its form before the compiled
+    ``kernel.compose_image``), drawing its noise window from ``rng`` as the renderer does."""
+    r = renderer
+    h, w = r.height, r.width
+    img = np.full((h, w), float(r.background_level))
+    cx, cy = float(Xi_px[0]), float(Xi_px[1])
+    if math.isfinite(cx) and math.isfinite(cy) and -r._half < cx < w + r._half \
+            and -r._half < cy < h + r._half:
+        ci, ri, n = int(round(cx)), int(round(cy)), r._half
+        offs = np.arange(-n, n + 1, dtype=np.float64)
+        dist = np.sqrt((offs + (ri - cy))[:, None] ** 2 + (offs + (ci - cx))[None, :] ** 2)
+        cover = np.clip(r.radius_px + 0.5 - dist, 0.0, 1.0)
+        if r._blur_matrix is not None:
+            cover = r._blur_matrix @ cover @ r._blur_matrix.T
+        r0, r1, c0, c1 = max(ri - n, 0), min(ri + n + 1, h), max(ci - n, 0), min(ci + n + 1, w)
+        if r0 < r1 and c0 < c1:
+            img[r0:r1, c0:c1] += (r.marker_level - r.background_level) * \
+                cover[r0 - (ri - n):r1 - (ri - n), c0 - (ci - n):c1 - (ci - n)]
+    if r.noise_std > 0.0:
+        off = int(rng.integers(0, len(r._bank) - h * w + 1))
+        img += r.noise_std * r._bank[off:off + h * w].reshape(h, w)
+    np.clip(img, 0.0, 255.0, out=img)
+    np.rint(img, out=img)
+    return img.astype(np.uint8)
+
+
+@pytest.mark.parametrize('overrides', [{}, {'camera__blur_sigma_px': 0.0}, {'camera__noise_std': 0.0},
+                                       {'camera__noise_std': 40.0, 'camera__marker_level': 250.0}])
+def test_given_any_position_then_the_compiled_composition_is_the_numpy_passes_bit_for_bit(overrides):
+    import copy
+
+    rig = RIG.replace(**overrides)
+    renderer = MarkerRenderer(rig, seed=5)
+    twin = copy.deepcopy(renderer._rng)       # the same noise windows, drawn beside it
+    rng = np.random.default_rng(9)
+    positions = [(64.5, 64.5), (0.0, 0.0), (-3.7, 60.0), (130.2, 127.9), (math.nan, 3.0), (-50.0, 10.0)]
+    positions += [tuple(p) for p in rng.uniform(-8.0, 136.0, (300, 2))]
+    for Xi in positions:
+        assert np.array_equal(renderer.render(Xi), _numpy_render(renderer, Xi, twin)), Xi
+
+
+def test_given_an_out_array_of_another_shape_then_render_refuses():
+    renderer = MarkerRenderer(Rig.default())
+    with pytest.raises(ValueError, match='uint8'):
+        renderer.render((10.0, 10.0), np.empty((4, 4), dtype=np.uint8))

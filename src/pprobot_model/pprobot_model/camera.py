@@ -116,7 +116,9 @@ class MarkerRenderer:
         self.blur_sigma_px = rig['camera.blur_sigma_px']
         self._seed = rig['camera.seed'] if seed is None else seed
         self._half = int(math.ceil(self.radius_px + 1.0 + 3.0 * self.blur_sigma_px)) + 1
-        self._image = np.empty((self.height, self.width), dtype=np.float64)
+        from .kernel import compose_image      # numba: only what renders imports it
+        self._compose = compose_image
+        self._no_patch = (np.zeros((1, 1)), 0, 0, 0, 0, 0, 0)
         self._blur_matrix = None
         if self.blur_sigma_px >= 1e-3:          # below a thousandth of a pixel a blur is a no-op
             # separable Gaussian as a (2n+1)^2 matrix: blurred = B @ patch @ B.T (zero outside)
@@ -130,7 +132,7 @@ class MarkerRenderer:
         self._rng = np.random.default_rng(self._seed if seed is None else seed)
         n = self.width * self.height
         self._bank = (self._rng.standard_normal(max(NOISE_BANK_SIZE, 2 * n), dtype=np.float32)
-                      if self.noise_std > 0.0 else None)
+                      if self.noise_std > 0.0 else np.empty(0, dtype=np.float32))
 
     def render(self, Xi_px, out: np.ndarray | None = None) -> np.ndarray:
         """Image of the marker centred at ``Xi_px`` = (column, row) [px].
@@ -139,8 +141,7 @@ class MarkerRenderer:
         partly or wholly outside the field of view is clipped: the image shows what is visible.
         """
         h, w = self.height, self.width
-        img = self._image
-        img.fill(self.background_level)
+        cover, r0, r1, c0, c1, pr, pc = self._no_patch
         cx, cy = float(Xi_px[0]), float(Xi_px[1])
         if math.isfinite(cx) and math.isfinite(cy) and -self._half < cx < w + self._half \
                 and -self._half < cy < h + self._half:
@@ -153,19 +154,18 @@ class MarkerRenderer:
             cover = np.clip(self.radius_px + 0.5 - dist, 0.0, 1.0)
             if self._blur_matrix is not None:
                 cover = self._blur_matrix @ cover @ self._blur_matrix.T
-            # blit the visible part of the (2n+1)^2 patch centred on pixel (ri, ci)
+            # the visible part of the (2n+1)^2 patch centred on pixel (ri, ci)
             r0, r1 = max(ri - n, 0), min(ri + n + 1, h)
             c0, c1 = max(ci - n, 0), min(ci + n + 1, w)
-            if r0 < r1 and c0 < c1:
-                img[r0:r1, c0:c1] += (self.marker_level - self.background_level) * \
-                    cover[r0 - (ri - n):r1 - (ri - n), c0 - (ci - n):c1 - (ci - n)]
-        if self._bank is not None:
-            n = h * w
-            off = int(self._rng.integers(0, len(self._bank) - n + 1))
-            img += self.noise_std * self._bank[off:off + n].reshape(h, w)
+            pr, pc = ri - n, ci - n
+        off = 0
+        if self._bank.size:
+            off = int(self._rng.integers(0, len(self._bank) - h * w + 1))
         if out is None:
             out = np.empty((h, w), dtype=np.uint8)
-        np.clip(img, 0.0, 255.0, out=img)
-        np.rint(img, out=img)
-        out[...] = img
+        elif out.shape != (h, w) or out.dtype != np.uint8:
+            raise ValueError(f'out must be ({h}, {w}) uint8, got {out.shape} {out.dtype}')
+        self._compose(out, float(self.background_level),
+                      float(self.marker_level - self.background_level), cover, r0, r1, c0, c1,
+                      pr, pc, self._bank, off, float(self.noise_std))
         return out

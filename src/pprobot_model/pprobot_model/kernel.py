@@ -12,7 +12,7 @@ once, per leg (``_leg_frame``, ``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inl
 are used): from :data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over
 the runs that the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`,
 :func:`rk4_runs`), below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the
-floats are the same.
+floats are the same.  :func:`compose_image` is the camera's image, composed in one pass.
 
 Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add
 but the explicit ones of :func:`_tanh`, so every operation is the IEEE double operation Python's
@@ -52,7 +52,7 @@ from numba import config, njit, types
 from numba.extending import intrinsic
 
 __all__ = ['constants', 'accel_runs', 'rk4_runs', 'geometry_runs', 'plant_runs', 'accel', 'rk4', 'geometry',
-           'plant_tick', 'step_runs', 'law_constants', 'tick_runs', 'ensemble_ticks', 'N_CONSTANTS', 'N_STATE',
+           'plant_tick', 'compose_image', 'step_runs', 'law_constants', 'tick_runs', 'ensemble_ticks', 'N_CONSTANTS', 'N_STATE',
            'N_LAW', 'N_EVENTS', 'SAT_CODES', 'UNREACHABLE', 'SINGULAR', 'FLAG_STOP', 'FLAG_SINGULAR',
            'FLAG_DIVERGED', 'FLAG_NON_FINITE']
 
@@ -663,6 +663,35 @@ def geometry(C, x, y):
     k2, ux2, uy2, sa2, ca2 = _leg_geometry(C2, C_LEG + 4, 0, x, y)
     k3, ux3, uy3, sa3, ca3 = _leg_geometry(C2, C_LEG + 8, 0, x, y)
     return (0 if (k1 and k2 and k3) else UNREACHABLE), (ux1, uy1, ux2, uy2, ux3, uy3, sa1, sa2, sa3, ca1, ca2, ca3)
+
+
+@jit
+def compose_image(out, background, gain, cover, r0, r1, c0, c1, pr, pc, bank, off, noise_std):
+    """The camera image :class:`~pprobot_model.camera.MarkerRenderer` composes, in one pass.
+
+    ``out`` (h, w) uint8 gets, per pixel, ``background`` [grey levels] plus ``gain * cover[r -
+    pr, c - pc]`` inside rows ``r0:r1`` and columns ``c0:c1`` (the visible part of the marker
+    patch), plus ``float32(noise_std) * bank[off + r w + c]`` (a float32 product, as numpy forms
+    a Python float times a float32 array; no noise when ``bank`` is empty), clipped to [0, 255]
+    and rounded half to even: the same operations, in the same order, as the renderer's numpy
+    passes (tests/model/test_camera.py compares them).
+    """
+    h, w = out.shape
+    noisy = bank.size > 0
+    ns = np.float32(noise_std)
+    for r in range(h):
+        inside = r0 <= r < r1
+        for c in range(w):
+            v = background
+            if inside and c0 <= c < c1:
+                v = v + gain * cover[r - pr, c - pc]
+            if noisy:
+                v = v + np.float64(ns * bank[off + r * w + c])
+            if v < 0.0:
+                v = 0.0
+            elif v > 255.0:
+                v = 255.0
+            out[r, c] = np.uint8(np.rint(v))
 
 
 @jit
