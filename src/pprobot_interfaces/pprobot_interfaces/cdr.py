@@ -228,13 +228,19 @@ def read_point_stamped(raw: bytes) -> SimpleNamespace:
         return _deserialized(raw, PointStamped)
     try:
         o = '<' if little else '>'
-        sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
-        frame_id = bytes(raw[16:15 + n]).decode()
-        x, y, z = struct.unpack_from(o + '3d', raw, _align(16 + n, 8))
+        header, at = _header(raw, o)
+        x, y, z = struct.unpack_from(o + '3d', raw, _align(at, 8))
     except (struct.error, IndexError, UnicodeDecodeError) as exc:
         raise MessageRejected('wrong_length', f'malformed PointStamped CDR ({exc})') from None
-    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
     return SimpleNamespace(header=header, point=SimpleNamespace(x=x, y=y, z=z))
+
+
+def _header(raw: bytes, o: str) -> tuple[SimpleNamespace, int]:
+    """The ``std_msgs/Header`` at the start of ``raw`` (byte order ``o``) as a light message,
+    and the offset after its ``frame_id``."""
+    sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
+    frame_id = bytes(raw[16:15 + n]).decode()
+    return SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id), 16 + n
 
 
 def read_image(raw: bytes) -> SimpleNamespace:
@@ -256,9 +262,8 @@ def read_image(raw: bytes) -> SimpleNamespace:
         return _deserialized(raw, Image)
     try:
         o = '<' if little else '>'
-        sec, nanosec, n = struct.unpack_from(o + 'iII', raw, 4)
-        frame_id = bytes(raw[16:15 + n]).decode()
-        at = _align(16 + n, 4)
+        header, at = _header(raw, o)
+        at = _align(at, 4)
         height, width, m = struct.unpack_from(o + '3I', raw, at)
         encoding = bytes(raw[at + 12:at + 11 + m]).decode()
         at += 12 + m
@@ -270,7 +275,6 @@ def read_image(raw: bytes) -> SimpleNamespace:
             raise ValueError(f'{count} data bytes announced, {len(raw) - at} present')
     except (struct.error, IndexError, UnicodeDecodeError, ValueError) as exc:
         raise MessageRejected('wrong_length', f'malformed Image CDR ({exc})') from None
-    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
     return SimpleNamespace(header=header, height=height, width=width, encoding=encoding,
                            is_bigendian=is_bigendian, step=step,
                            data=memoryview(raw)[at:at + count])
