@@ -43,6 +43,11 @@ bench/graph.py [--duration 60] [--experiment paper] [--domain-id N]``.  Exit cod
 after a complete run (targets met or not), 2 when a process failed or a figure could not be
 measured.  Needs the project's .venv (scripts/setup.sh).
 
+``--platform-during CPU`` also runs the empty loop on that CPU (the controller's is 1) at
+SCHED_FIFO 49 during the window: ``platform_during`` and ``versus_platform_during`` (the same
+two loop ratios against it) are the platform as the graph loads it, beside the targets, which
+stay against the loop run alone.
+
 ``--view`` also starts ``robot_markers_node``, ``pprobot view`` and a client subscribed to
 every channel (``bench/view_client.py``); ``cpu_percent`` then has ``robot_markers``,
 ``viewer`` and ``view_client`` (not counted in ``graph_total``) and ``view`` what the client got.
@@ -475,18 +480,32 @@ PLATFORM_TARGETS = {
 + 30 µs, and the four nodes with the recorder on at most one core."""
 
 
+DURING_PRIORITY = 49
+"""SCHED_FIFO priority of ``--platform-during``'s empty loop: under the nodes' loops (50), so it
+never delays them, above every other thread of the graph."""
+
+
 def empty_loop(duration_s: float, priority: int = 50) -> dict:
     """``bench/floor.py --mode sleep``: the empty 2 kHz loop at the nodes' SCHED_FIFO
     ``priority``, in a process of its own for ``duration_s``; its figures and the load average.
 
     Raises RuntimeError when it fails.
     """
+    proc = subprocess.run(_floor_argv(duration_s, priority), capture_output=True, text=True,
+                          timeout=duration_s + 60.0)
+    return _floor_figures(proc.returncode, proc.stdout, proc.stderr)
+
+
+def _floor_argv(duration_s: float, priority: int, cpu: int | None = None) -> list[str]:
     argv = [sys.executable, str(BENCH / 'floor.py'), '--mode', 'sleep',
             '--duration', str(duration_s), '--priority', str(priority)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 60.0)
-    if proc.returncode != 0:
-        raise RuntimeError(f'floor.py exited {proc.returncode}: {proc.stderr[-1000:]}')
-    out = json.loads(proc.stdout)
+    return argv if cpu is None else ['taskset', '-c', str(cpu)] + argv
+
+
+def _floor_figures(returncode: int, stdout: str, stderr: str) -> dict:
+    if returncode != 0:
+        raise RuntimeError(f'floor.py exited {returncode}: {stderr[-1000:]}')
+    out = json.loads(stdout)
     loop = out['sleep']
     return {'scheduling': out['scheduling'], 'ticks': loop['ticks'],
             'periods_gt_1ms': loop['periods_gt_1ms'],
@@ -549,6 +568,7 @@ def measure(args) -> dict:
     out: dict = {'log_dir': str(work)}
     if args.param:
         out['node_params'] = list(args.param)
+    during = None
     try:
         run.start()
         if args.view:
@@ -557,12 +577,23 @@ def measure(args) -> dict:
             raise RuntimeError('the controller never reached running')
         run.run_for(args.warmup)
         run.check_alone()
+        if args.platform_during is not None:    # the empty loop beside the graph, in the window
+            during = subprocess.Popen(
+                _floor_argv(args.duration, DURING_PRIORITY, args.platform_during),
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         cpu0, wall0, t0 = run.cpu(), time.monotonic(), time.time_ns()
         run.run_for(args.duration)
         cpu1, wall1, t1 = run.cpu(), time.monotonic(), time.time_ns()
         run.check_alive()
         run.check_alone()
+        if during is not None:
+            stdout, stderr = during.communicate(timeout=60.0)
+            out['platform_during'] = _floor_figures(during.returncode, stdout, stderr)
+            out['platform_during']['cpu'] = args.platform_during
     finally:
+        if during is not None and during.poll() is None:
+            from benchproc import stop as stop_group
+            stop_group(during)
         view = stop_view(run) if args.view else None
         codes = run.stop()
     out['exit_codes'] = codes
@@ -649,6 +680,10 @@ def main(argv=None) -> int:
     parser.add_argument('--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
                         help='a node parameter (-p) for one run, e.g. controller:busy_wait_s:=5e-05 '
                              '(repeatable; a value the node\'s parameter file sets needs a file)')
+    parser.add_argument('--platform-during', type=int, default=None, metavar='CPU',
+                        help='also the empty loop on CPU during the window, at SCHED_FIFO '
+                             f'{DURING_PRIORITY} (below the loops): the platform as loaded by '
+                             'the graph (a figure beside the targets, not one of them)')
     parser.add_argument('--platform-duration', type=float, default=10.0,
                         help='the empty 2 kHz loop (bench/floor.py) before and after the graph, '
                              'each this long; 0: not run [s]')
@@ -670,6 +705,13 @@ def main(argv=None) -> int:
             result['platform'] = floor
             result['versus_platform'] = versus_platform(
                 result['controller_loop'], result['cpu_percent'], floor)
+        if 'platform_during' in result:
+            during = result['platform_during']
+            loaded = versus_platform(result['controller_loop'], result['cpu_percent'], {
+                'overruns_per_1e5_ticks': during['overruns_per_1e5_ticks'],
+                'period_deviation_p99_us': during['period_deviation_us'].get('window_p99_median')})
+            result['versus_platform_during'] = {k: loaded[k] for k in (
+                'overruns_vs_empty_loop', 'period_deviation_p99_excess_us')}
     except (RuntimeError, OSError, ValueError) as exc:
         result['error'] = str(exc)
         print(json.dumps(result, indent=2))
