@@ -169,7 +169,7 @@ def pick_domain(tries: int = 8) -> int:
 
 
 class GraphRun:
-    """The rig's processes and a polling probe of its topics, on a domain of their own.
+    """The rig's processes and a probe polling their ``/diagnostics``, on a domain of their own.
 
     Parameters
     ----------
@@ -181,23 +181,17 @@ class GraphRun:
         One log file per process.
     bag : Path or None
         Record into this bag (``pprobot record``), or no recorder.
-    streams : iterable of str
-        Streams the probe keeps: ``joint_states``, ``absolute``, ``vision``, ``torques``
-        (diagnostics always).
     node_params : dict of str to list of str
         Extra ``name:=value`` per node (``-p``; a value the node's own file sets needs a file).
     """
 
     def __init__(self, experiment: str, domain_id: int, log_dir: Path, bag: Path | None,
-                 streams=('joint_states', 'absolute', 'vision', 'torques'), node_params=None):
+                 node_params=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PointStamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
 
-        from pprobot_interfaces import (DIAGNOSTICS, END_EFFECTOR_PX, JOINT_STATES,
-                                        JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE)
+        from pprobot_interfaces import DIAGNOSTICS, NAMESPACE
 
         self.experiment = CONFIG / 'experiments' / f'{experiment}.yaml'
         self.bag = bag
@@ -211,18 +205,11 @@ class GraphRun:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node('graph_bench', namespace=NAMESPACE, context=self.context,
                                       start_parameter_services=False)
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
-                          reliability=ReliabilityPolicy.BEST_EFFORT)
-        table = {'joint_states': (JointState, JOINT_STATES), 'absolute': (JointState, JOINT_STATES_ABSOLUTE),
-                 'vision': (PointStamped, END_EFFECTOR_PX), 'torques': (JointState, MOTOR_TORQUES)}
-        self.subs = {name: (table[name][0], self.node.create_subscription(
-            table[name][0], table[name][1], lambda _: None, deep, raw=True)) for name in streams}
         self.diag_sub = self.node.create_subscription(
             DiagnosticArray, DIAGNOSTICS, lambda _: None,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
                        reliability=ReliabilityPolicy.RELIABLE))
         self._diag_type = DiagnosticArray
-        self.raw: dict[str, list] = {name: [] for name in self.subs}   # (receive ns, bytes)
         self.statuses: list[dict] = []     # {'name', 'stamp_ns', 'rx_ns', 'values'}
 
     def start(self) -> None:
@@ -267,11 +254,7 @@ class GraphRun:
             raise RuntimeError(f'the domain is shared with another graph (publishers: {foreign})')
 
     def poll(self) -> None:
-        """Take everything pending."""
-        for name, (msg_type, sub) in self.subs.items():
-            take, out = sub.handle.take_message, self.raw[name]
-            while (r := take(msg_type, True)) is not None:
-                out.append((r[1]['received_timestamp'], r[0]))
+        """Take every pending ``/diagnostics`` message."""
         while (r := self.diag_sub.handle.take_message(self._diag_type, False)) is not None:
             msg, rx = r[0], time.time_ns()
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -346,18 +329,19 @@ def hop_figures(raw, t0_ns: int, t1_ns: int) -> dict:
     return out
 
 
-def exposure_to_torque(run: GraphRun, setup, t0_ns: int, t1_ns: int) -> dict:
-    """Exposure -> first torque using the frame (see the module doc), and exposure -> receipt."""
+def exposure_to_torque(raw: dict, setup, t0_ns: int, t1_ns: int) -> dict:
+    """Exposure -> first torque using the frame (see the module doc), and exposure -> receipt,
+    from :func:`streams_from_bag`'s ``raw``."""
     import numpy as np
 
     from pprobot_model.control_law import PseudoInverses, jacobian_from_angles, rotated_error
     from pprobot_model.kinematics import SingularityError
 
     law = setup.controller
-    vision = sorted((_stamp_of_cdr(b), rx, _point_from_cdr(b)[1:]) for rx, b in run.raw['vision'])
+    vision = sorted((_stamp_of_cdr(b), rx, _point_from_cdr(b)[1:]) for rx, b in raw['vision'])
     vision = [v for v in vision if t0_ns <= v[1] < t1_ns]
-    absolute = sorted((rx, joint_state_values(b, 0)) for rx, b in run.raw['absolute'])
-    taus = sorted((_stamp_of_cdr(b), joint_state_values(b, 2)) for _, b in run.raw['torques'])
+    absolute = sorted((rx, joint_state_values(b, 0)) for rx, b in raw['absolute'])
+    taus = sorted((_stamp_of_cdr(b), joint_state_values(b, 2)) for _, b in raw['torques'])
     t_tau = np.array([t for t, _ in taus], dtype=np.int64)
     tau = np.array([v for _, v in taus])
     d_tau = np.diff(tau, axis=0)             # d_tau[i] = tau[i + 1] - tau[i], at t_tau[i + 1]
@@ -563,8 +547,7 @@ def measure(args) -> dict:
     setup = load_experiment(CONFIG / 'experiments' / f'{args.experiment}.yaml')
     work = Path(tempfile.mkdtemp(prefix='bench_graph_'))
     bag = work / 'bag'
-    run = GraphRun(args.experiment, args.domain_id, work, bag, streams=(),
-                   node_params=node_params(args.param))
+    run = GraphRun(args.experiment, args.domain_id, work, bag, node_params=node_params(args.param))
     out: dict = {'log_dir': str(work)}
     if args.param:
         out['node_params'] = list(args.param)
@@ -615,9 +598,9 @@ def measure(args) -> dict:
         loop['ticks'] = int(ticks)
         loop['overruns_per_1e5_ticks'] = round(loop['overruns_period_gt_1ms'] * 1e5 / ticks, 2)
     out['controller_loop'] = loop
-    run.raw = streams_from_bag(bag)
-    out['joint_states_hop_us'] = hop_figures(run.raw['joint_states'], t0, t1)
-    out.update(exposure_to_torque(run, setup, t0, t1))
+    raw = streams_from_bag(bag)
+    out['joint_states_hop_us'] = hop_figures(raw['joint_states'], t0, t1)
+    out.update(exposure_to_torque(raw, setup, t0, t1))
     out['tracker'] = tracker_figures([s for s in run.statuses if t0 <= s['rx_ns'] <= t1])
     out['recorder'] = recorder_summary(run.procs.log('recorder'))
     out['recorder']['bag_mb'] = round(sum(f.stat().st_size for f in bag.rglob('*')) / 1e6, 1)

@@ -181,7 +181,7 @@ def main(argv=None) -> int:
               'recording': args.record, 'domain_id': args.domain_id, 'log_dir': str(work)}
     machine = Machine()
     result['machine'] = machine.figures
-    run = GraphRun(args.experiment, args.domain_id, work, bag, streams=())
+    run = GraphRun(args.experiment, args.domain_id, work, bag)
     code = 0
     try:
         run.start()

@@ -252,16 +252,12 @@ class CheckpointWriter(Writer):
             if id(connection) not in known and connection not in self.connections:
                 raise WriterError(f'Tried to write to unknown connection {connection!r}.')
         counts = self.counts
-        start = end = items[0][1]
-        for connection, timestamp, _ in items:
+        for connection, _, _ in items:
             counts[connection.id] += 1
-            if timestamp < start:
-                start = timestamp
-            elif timestamp > end:
-                end = timestamp
         batch(items)
-        self.min_timestamp = min(start, self.min_timestamp)
-        self.max_timestamp = max(end, self.max_timestamp)
+        # the storage's span covers every message it holds: the bag's, as write keeps it
+        self.min_timestamp = min(storage.message_start_time, self.min_timestamp)
+        self.max_timestamp = max(storage.message_end_time, self.max_timestamp)
 
     def open(self) -> None:
         """Create the bag directory and storage file, and write a first (empty) checkpoint."""
