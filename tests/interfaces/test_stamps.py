@@ -55,3 +55,20 @@ def test_check_stamp_rejects_stamps_far_from_now(offset_s):
 def test_check_stamp_tolerance_is_a_parameter():
     stamp = ns_to_stamp(NOW_NS - 2 * NS_PER_S)
     assert check_stamp(stamp, NOW_NS, tolerance_s=3.0) == NOW_NS - 2 * NS_PER_S
+
+
+@pytest.mark.parametrize('sim_time', [False, True])
+def test_the_node_clock_reader_is_the_system_clock_unless_the_node_runs_on_sim_time(sim_time):
+    import time
+    from types import SimpleNamespace
+
+    from pprobot_interfaces.stamps import node_clock_ns
+
+    sim_now = SimpleNamespace(nanoseconds=123)
+    node = SimpleNamespace(get_parameter=lambda name: SimpleNamespace(value=sim_time),
+                           get_clock=lambda: SimpleNamespace(now=lambda: sim_now))
+    read = node_clock_ns(node)
+    if sim_time:
+        assert read() == 123
+    else:
+        assert read is time.time_ns

@@ -45,6 +45,7 @@ from pprobot_interfaces import ACTIVE_JOINTS, CONTROLLER_NODE, DIAGNOSTICS, MOTO
     diagnostics_qos
 from pprobot_interfaces.cdr import joint_state_template
 from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos, stream_qos, torque_qos
+from pprobot_interfaces.stamps import node_clock_ns
 from pprobot_interfaces.node_main import run_polled_node
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_interfaces.realtime import DeadlineClock, LoopStats, PolledCallbackGroup, PolledNode
@@ -103,7 +104,6 @@ class ControllerNode(PolledNode):
         self.period_ns = int(round(values['timing.control_period_s'] * 1e9))
         self.diagnostics_period_s = values['diagnostics_period_s']
         self.check_gains_at_start = values['check_gains_at_start']
-        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self.pacer = DeadlineClock(self.period_ns, self.config[2])
         self.lockstep = lockstep = values['lockstep']
         polled = PolledCallbackGroup()
@@ -196,9 +196,7 @@ class ControllerNode(PolledNode):
         if self.lockstep:
             return self._run_lockstep()
         core, pacer, inputs = self.core, self.pacer, self.inputs
-        clock = self.get_clock()
-        # without sim time the ROS clock is the system clock: time.time_ns() reads it faster
-        clock_ns = (lambda: clock.now().nanoseconds) if self._sim_time else time.time_ns
+        clock_ns = node_clock_ns(self)
         period_ns = self.period_ns
         T_s = period_ns * 1e-9
         pub, raw = self._pub_torque, self._torque_raw

@@ -5,13 +5,15 @@ A ``stamp`` argument of the writers is an ``int`` of nanoseconds, a ``builtin_in
 or an ``rclpy.time.Time``.
 """
 
+import time
+
 import numpy as np
 from builtin_interfaces.msg import Time
 
 from .rejects import MessageRejected
 
 __all__ = ['NS_PER_S', 'DEFAULT_STAMP_TOLERANCE_S', 'stamp_to_ns', 'ns_to_stamp', 'check_stamp',
-           'write_stamp']
+           'write_stamp', 'node_clock_ns']
 
 
 NS_PER_S = 1_000_000_000
@@ -19,6 +21,16 @@ DEFAULT_STAMP_TOLERANCE_S = 1.0
 """Default largest |stamp - now| accepted by :func:`check_stamp`, s."""
 
 _INT32_MAX = 2**31 - 1
+
+
+def node_clock_ns(node):
+    """A reader of ``node``'s ROS clock [ns]: ``time.time_ns`` unless the node runs on sim time
+    (without it the ROS clock is the system clock, and ``time.time_ns()`` reads it faster than
+    ``get_clock().now()``)."""
+    if node.get_parameter('use_sim_time').value:
+        clock = node.get_clock()
+        return lambda: clock.now().nanoseconds
+    return time.time_ns
 
 
 def stamp_to_ns(stamp: Time) -> int:

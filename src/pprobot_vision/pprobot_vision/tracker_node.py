@@ -44,6 +44,7 @@ from pprobot_interfaces import (
     make_diagnostic_array, make_diagnostic_status,
 )
 from pprobot_interfaces.cdr import point_template, read_image
+from pprobot_interfaces.stamps import node_clock_ns
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParamSpec
 from pprobot_model.registry import TRACKER_EXECUTORS, node_params
@@ -101,10 +102,7 @@ class TrackerNode(Node):
         self._last_reason = ''
         self._frames_at_report = 0
         self._rejects_at_report = 0
-        clock = self.get_clock()
-        # without sim time the ROS clock is the system clock: time.time_ns() reads it faster
-        self._now_ns = ((lambda: clock.now().nanoseconds)
-                        if self.get_parameter('use_sim_time').value else time.time_ns)
+        self._now_ns = node_clock_ns(self)
         self._point = point_template(CAMERA_FRAME)     # published raw: fill(stamp, (x, y, 0))
         self._answer = None                            # the last bytes published
         self.lockstep = values['lockstep']
