@@ -62,7 +62,7 @@ def test_the_node_clock_reader_is_the_system_clock_unless_the_node_runs_on_sim_t
     import time
     from types import SimpleNamespace
 
-    from pprobot_interfaces.stamps import node_clock_ns
+    from pprobot_interfaces import node_clock_ns
 
     sim_now = SimpleNamespace(nanoseconds=123)
     node = SimpleNamespace(get_parameter=lambda name: SimpleNamespace(value=sim_time),

@@ -42,10 +42,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces import ACTIVE_JOINTS, CONTROLLER_NODE, DIAGNOSTICS, MOTOR_TORQUES, \
-    diagnostics_qos
+    diagnostics_qos, node_clock_ns
 from pprobot_interfaces.cdr import joint_state_template
 from pprobot_interfaces.contract import SIM_EPOCH_NS, reference_qos, stream_qos, torque_qos
-from pprobot_interfaces.stamps import node_clock_ns
 from pprobot_interfaces.node_main import run_polled_node
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_interfaces.realtime import DeadlineClock, LoopStats, PolledCallbackGroup, PolledNode

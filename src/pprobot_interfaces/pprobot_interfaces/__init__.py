@@ -29,8 +29,8 @@ from .contract import (
 )
 from . import contract, diagnostics, image, joint_state, point, rejects, stamps
 from .rejects import REASONS, MessageRejected, RejectCounter
-from .stamps import (DEFAULT_STAMP_TOLERANCE_S, NS_PER_S, check_stamp, ns_to_stamp, stamp_to_ns,
-                     write_stamp)
+from .stamps import (DEFAULT_STAMP_TOLERANCE_S, NS_PER_S, check_stamp, node_clock_ns, ns_to_stamp,
+                     stamp_to_ns, write_stamp)
 from .joint_state import fill_joint_state, joint_state_to_array, make_joint_state
 from .image import array_to_image, fill_image, image_to_array, make_image_buffer
 from .point import fill_point, pixel_to_point, point_to_pixel, point_to_position, position_to_point

@@ -41,10 +41,9 @@ from pprobot_interfaces.contract import (
 )
 from pprobot_interfaces import (
     MessageRejected, RejectCounter, check_stamp, diagnostic_name, image_to_array,
-    make_diagnostic_array, make_diagnostic_status,
+    make_diagnostic_array, make_diagnostic_status, node_clock_ns,
 )
 from pprobot_interfaces.cdr import point_template, read_image
-from pprobot_interfaces.stamps import node_clock_ns
 from pprobot_interfaces.parameters import ParameterGuard, declare_and_read
 from pprobot_model.params import ParamSpec
 from pprobot_model.registry import TRACKER_EXECUTORS, node_params
