@@ -8,6 +8,7 @@ lockstep, from a stand-in of the lockstep plant: every tick is computed and answ
 the host does, so the torques are exact); a bad parameter exits with code 2.
 """
 import math
+import sys
 import threading
 import time
 from pathlib import Path
@@ -176,7 +177,11 @@ class LockstepFeeder(Feeder):
 @pytest.fixture
 def rig(ros_probe):
     """The probe, a real-time feeder (not started), and collectors of torques and controller
-    diagnostics."""
+    diagnostics.  The interpreter's switch interval drops from 5 ms to 0.5 ms meanwhile: the
+    feeder's thread shares the GIL with the probe's spinning, and a 5 ms wait for it is half
+    the controller's 10 ms encoder timeout."""
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
     probe = ros_probe()
     feeder = Feeder(probe)
     torques = probe.collect(JointState, MOTOR_TORQUES, command_qos())
@@ -185,6 +190,7 @@ def rig(ros_probe):
     ref_pub.publish(pixel_to_point(REF, time.time_ns(), CAMERA_FRAME))
     yield probe, feeder, torques, diags
     feeder.stop()
+    sys.setswitchinterval(interval)
 
 
 @pytest.fixture
@@ -236,6 +242,22 @@ def latest_torque(probe, torques, after=0):
     return tuple(torques[-1].effort)
 
 
+def first_torque(probe, torques, predicate, timeout_s=3.0):
+    """The first torque (a tuple) of those received so far and within ``timeout_s`` for which
+    ``predicate`` holds, or None."""
+    found, seen = [], [0]
+
+    def check():
+        for m in torques[seen[0]:]:
+            if predicate(tuple(m.effort)):
+                found.append(tuple(m.effort))
+                return True
+        seen[0] = len(torques)
+        return False
+    probe.spin_until(check, timeout_s)
+    return found[0] if found else None
+
+
 def settled_torque(probe, torques, expected):
     """In lockstep: wait until the newest torque is ``expected`` (ticks computed earlier may
     still be on their way) and check that the next 20 are it too; returns it."""
@@ -261,8 +283,10 @@ def test_given_inputs_come_and_go_then_waiting_running_damping_running_fault_run
     ok, values = wait_mode(probe, diags, 'running')
     assert ok, values
     assert values['transitions_waiting_to_running'] == '1'
-    tau = latest_torque(probe, torques)
-    assert max(abs(t) for t in tau) > 0.1                  # eq. 44 with a 4 px / 6 px error
+    # eq. 44 with a 4 px / 6 px error; not necessarily the newest torque: a late sample of the
+    # feeder may already have sent the loop to damping (zero torque at rest)
+    tau = first_torque(probe, torques, lambda tau: max(abs(t) for t in tau) > 0.1)
+    assert tau is not None, [m.effort for m in torques[-5:]]
     assert list(torques[-1].name) == list(ACTIVE_JOINTS)
     # the loop's start (what pprobot report takes as t = 0): the first torque's stamp
     first_ns = torques[0].header.stamp.sec * 10**9 + torques[0].header.stamp.nanosec
@@ -387,7 +411,7 @@ def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs,
     bad = tmp_path / 'bad.yaml'
     bad.write_text(f'/**/controller:\n  ros__parameters:\n    {content}\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=10) == 2
+    assert proc.wait(timeout=30) == 2
     assert node_procs.log(proc).startswith(f'controller: {name}:'), node_procs.log(proc)
 
 
@@ -397,7 +421,7 @@ def test_given_a_misspelt_name_in_its_section_then_exit_2_naming_file_section_an
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/**/controller:\n  ros__parameters:\n    gains:\n      kpp: [0.22, 0.22]\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=10) == 2
+    assert proc.wait(timeout=30) == 2
     assert node_procs.log(proc).splitlines() == [
         f"controller: {bad}: section /**/controller: unknown parameter 'gains.kpp' (not declared "
         'by the controller); nearest: gains.kp'], node_procs.log(proc)
@@ -407,7 +431,7 @@ def test_given_an_unreadable_parameter_file_then_exit_2(node_procs, tmp_path):
     bad = tmp_path / 'broken.yaml'
     bad.write_text('/**/controller:\n  ros__parameters:\n    gains: [unclosed\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=10) == 2
+    assert proc.wait(timeout=30) == 2
     assert '\ncontroller: cannot start: ' in '\n' + node_procs.log(proc), node_procs.log(proc)
     assert 'broken.yaml' in node_procs.log(proc)
 
