@@ -177,8 +177,14 @@ def test_given_the_default_then_the_reference_starts_with_the_first_motor_torque
     assert len(got) == 1, [xy(m) for m in got]            # held: no loop yet
     assert probe.wait_for_match(torques, 1, 5.0)
     msg = make_joint_state(0, ACTIVE_JOINTS, effort=(0.0, 0.0, 0.0))
-    sent_ns = time.time_ns()
-    torques.publish(msg)
+    # best effort: a command sent before the node's reader has matched the probe's writer (the
+    # probe sees only its own side) is lost; sent again after 1 s without a change (more than
+    # the 0.625 s bound below), the time of the one the node took is the last one sent
+    for _ in range(5):
+        sent_ns = time.time_ns()
+        torques.publish(msg)
+        if probe.wait_for_messages(got, 2, 1.0):
+            break
     assert probe.wait_for_messages(got, 4, 3.0), node_procs.log(proc)
     ref = Reference(ReferenceConfig.from_params(
         merge_params_files([CONFIG / 'reference.yaml', f], 'reference')))

@@ -45,10 +45,23 @@ def test_given_joint_states_when_one_is_bad_then_it_is_counted_and_drawing_goes_
     alpha = passive_angles(rig, theta, X)
     ref.publish(pixel_to_point((70.0, 60.0), time.time_ns()))
     bad = make_joint_state(time.time_ns(), ALL_JOINTS[:3], position=theta)      # no alpha
-    probe.spin_until(lambda: False, 0.3)
+
+    def rejected():
+        return int(_rejected(diags).get('rejected_missing_name', 0))
+    # best effort: until the node's reader has matched the probe's writer (the probe sees only
+    # its own side), a sample is lost, so the bad one is sent until one is counted ...
+    deadline = time.monotonic() + 10.0
+    while rejected() == 0 and time.monotonic() < deadline:
+        joints.publish(bad)
+        probe.spin_until(lambda: rejected() > 0, 0.5)
+    assert rejected() > 0, node_procs.log(proc)
+    # ... and then once more: one bad sample, counted once
+    probe.spin_until(lambda: False, 0.5)      # a sample of the loop above still on its way
+    n = rejected()
     joints.publish(bad)
-    assert probe.spin_until(lambda: _rejected(diags).get('rejected_missing_name') == '1', 5.0), \
-        node_procs.log(proc)
+    assert probe.spin_until(lambda: rejected() == n + 1, 5.0), (n, _rejected(diags))
+    probe.spin_until(lambda: False, 0.5)
+    assert rejected() == n + 1, _rejected(diags)
     assert markers == []                  # nothing to draw yet
     good = make_joint_state(time.time_ns(), ALL_JOINTS, position=np.concatenate([theta, alpha]))
     joints.publish(good)
