@@ -263,6 +263,69 @@ def test_given_batches_then_write_many_writes_the_bag_write_would_byte_for_byte(
     assert read[0] == read[1] and len(read[0]) == sum(map(len, batches))
 
 
+def _snapshots(path, storage, data):
+    """Storage bytes and metadata.yaml after open, after each checkpoint and after close, of a
+    bag of messages ``data`` whose connections (three QoS kinds) and custom data change between
+    checkpoints."""
+    from pprobot_interfaces.contract import command_qos, latched_qos
+    writer = CheckpointWriter(path, storage)
+    writer.open()
+    out = []
+
+    def snap():
+        out.append((storage_files(path)[0].read_bytes(), (path / 'metadata.yaml').read_text()))
+    snap()
+    conns = []
+    t = 1_797_000_000_000_000_000
+    for k, (name, qos) in enumerate((('/pprobot/joint_states', sensor_qos()),
+                                     ('/pprobot/motor_torques', command_qos()),
+                                     ('/pprobot/reference_px', latched_qos()))):
+        msgtype = msgtype_of(JointState)
+        msgdef, digest = msgdef_of(msgtype)
+        conns.append(writer.add_connection(name, msgtype, msgdef=msgdef, rihs01=digest,
+                                           offered_qos_profiles=[qos_to_bag(qos)]))
+        if k == 1:
+            writer.set_custom_data('pprobot.note', 'a second key')
+        for _ in range(2):
+            writer.write_many([(c, t + 500_000 * j, data) for j, c in enumerate(conns * 7)])
+            t += 10**9
+            writer.checkpoint()
+            snap()
+    writer.close()
+    snap()
+    return out
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_given_checkpoints_then_the_metadata_texts_are_rosbags_own_byte_for_byte(
+        tmp_path, storage, monkeypatch):
+    """The checkpoint fills a template instead of dumping YAML (bagfile._MetadataTexts): every
+    checkpoint's storage file and metadata.yaml are those of rosbags' Writer.close."""
+    from pprobot_tools import bagfile
+    # serialized once: rclpy leaves its padding bytes as they were in memory
+    data = serialize_message(JointState(name=['theta1'], position=[0.5]))
+    fast = _snapshots(tmp_path / 'fast' / 'bag', storage, data)
+    dumps = []
+    original = bagfile._MetadataTexts.texts
+
+    def counted(self, writer):
+        texts = original(self, writer)
+        dumps.append((self._key, texts is not None))
+        return texts
+    monkeypatch.setattr(bagfile._MetadataTexts, 'texts', counted)
+    _snapshots(tmp_path / 'counted' / 'bag', storage, data)
+    # 8 closes from 5 templates (open, a connection, a second one and a key, a third, closed)
+    assert len(dumps) == 8 and all(ok for _, ok in dumps) and len({k for k, _ in dumps}) == 5
+    monkeypatch.setattr(bagfile._MetadataTexts, 'texts', lambda self, writer: None)
+    slow = _snapshots(tmp_path / 'slow' / 'bag', storage, data)
+    assert len(fast) == len(slow) == 8
+    for (fb, fm), (sb, sm) in zip(fast, slow):
+        assert fm == sm
+        if storage == 'mcap':       # sqlite3 keeps the metadata in the file only when closed
+            assert fb == sb
+    assert 'message_count: 42' in fast[-1][1] and 'pprobot.note: a second key' in fast[-1][1]
+
+
 def test_given_a_connection_of_another_bag_then_write_many_refuses_and_writes_nothing(tmp_path):
     from rosbags.rosbag2 import WriterError
 

@@ -30,17 +30,20 @@ from __future__ import annotations
 import importlib
 import io
 import os
+import re
 import sqlite3
 import struct
 from collections import defaultdict
 from pathlib import Path
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
-    QosTime
+from rosbags.interfaces import ConnectionExtRosbag2, Qos, QosDurability, QosHistory, \
+    QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
+from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from ruamel.yaml import YAML
 
 __all__ = [
     'STATE_KEY', 'STATE_RECORDING', 'STATE_CLOSED', 'CheckpointWriter', 'storage_plugin',
@@ -206,6 +209,94 @@ def storage_plugin(name: str) -> StoragePlugin:
         raise ValueError(f'storage {name!r} not in {sorted(_PLUGINS)}') from None
 
 
+class _MetadataTexts:
+    """The two metadata texts of rosbags' ``Writer.close`` (``metadata.yaml`` and the storage's
+    copy) without dumping YAML at every checkpoint.
+
+    ``Writer.close`` dumps the bag's metadata with ruamel twice (8-20 ms a checkpoint, most of
+    the recorder's checkpoint, bench/README.md).  Between two checkpoints only integers change
+    (the counts, the start and the duration).  So the texts are dumped once for each set of
+    connections, custom data and storage file, with a sentinel integer in place of each of
+    those, in the layout ``Writer.close`` builds; a checkpoint then writes the integers into
+    the gaps.  ``texts`` returns None when a sentinel does not appear as often as it was put
+    in (the caller then lets ``Writer.close`` dump); tests compare the bags byte for byte with
+    that path.
+    """
+
+    _SENTINEL = 7_919_000_000_000_000_000
+    """The first sentinel (19 digits; the i-th is this + i)."""
+    _TOKEN = re.compile(r'(?<![0-9])7919[0-9]{15}(?![0-9])')
+
+    def __init__(self):
+        self._key = None
+        self._parts = None
+
+    def texts(self, writer: Writer) -> tuple[str, str] | None:
+        """``(storage text, metadata.yaml text)`` of ``writer``'s current state, or None."""
+        conns = [c for c in writer.connections if isinstance(c.ext, ConnectionExtRosbag2)]
+        key = (writer.version, writer.storage_plugin, writer.storage.path.name,
+               tuple((c.id, c.topic, c.msgtype, c.ext.serialization_format,
+                      repr(c.ext.offered_qos_profiles), c.digest) for c in conns),
+               tuple(writer.custom_data.items()))
+        if key != self._key:
+            self._parts = self._template(writer, conns)
+            self._key = key
+        if self._parts is None:
+            return None
+        count = sum(writer.counts.values())
+        values = [max(0, writer.max_timestamp - writer.min_timestamp), writer.min_timestamp,
+                  count] + [writer.counts[c.id] for c in conns]
+        return tuple(''.join(p if isinstance(p, str) else str(values[p]) for p in parts)
+                     for parts in self._parts)
+
+    def _template(self, writer: Writer, conns: list) -> tuple[list, list] | None:
+        S = self._SENTINEL
+        duration, start, count = S, S + 1, S + 2
+        dump_qos = dump_qos_v9 if writer.version >= 9 else dump_qos_v8
+        name = writer.storage.path.name
+        info = {
+            'version': writer.version,
+            'storage_identifier': writer.storage_plugin.name.lower(),
+            'relative_file_paths': [name],
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': count,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': c.topic, 'type': c.msgtype,
+                                    'serialization_format': c.ext.serialization_format,
+                                    'offered_qos_profiles': dump_qos(c.ext.offered_qos_profiles),
+                                    'type_description_hash': c.digest},
+                 'message_count': S + 3 + i}
+                for i, c in enumerate(conns)],
+            'compression_format': '',
+            'compression_mode': '',
+            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration}, 'message_count': count}],
+            'custom_data': dict(writer.custom_data) or None,
+            'ros_distro': 'rosbags',
+        }
+        yaml = YAML(typ='safe')
+        yaml.default_flow_style = False
+        texts = []
+        for tree in (info, {'rosbag2_bagfile_information': info}):
+            out = io.StringIO()
+            yaml.dump(tree, out)
+            texts.append(out.getvalue())
+        texts[0] = texts[0].strip()
+        expected = {S: 2, S + 1: 2, S + 2: 2, **{S + 3 + i: 1 for i in range(len(conns))}}
+        parts = []
+        for text in texts:
+            found = [int(t) for t in self._TOKEN.findall(text)]
+            if {v: found.count(v) for v in set(found)} != expected:
+                return None
+            pieces = self._TOKEN.split(text)
+            out = [pieces[0]]
+            for token, piece in zip(found, pieces[1:]):
+                out += [token - S, piece]
+            parts.append(out)
+        return parts[0], parts[1]
+
+
 class CheckpointWriter(Writer):
     """A rosbags rosbag2 writer (format version 9) whose bag is readable after every checkpoint.
 
@@ -229,6 +320,7 @@ class CheckpointWriter(Writer):
 
     def __init__(self, path, storage: str = 'mcap'):
         super().__init__(path, version=9, storage_plugin=storage_plugin(storage))
+        self._metadata = _MetadataTexts()
 
     def write_many(self, items) -> None:
         """:meth:`write` of each ``(connection, timestamp [ns], data)`` of ``items``, in order
@@ -272,7 +364,7 @@ class CheckpointWriter(Writer):
             raise RuntimeError(f'bag {self.path} is not open')
         storage.checkpointing = True
         try:
-            super().close()                    # storage checkpoint, then metadata.yaml (atomic)
+            self._close()                      # storage checkpoint, then metadata.yaml (atomic)
         finally:
             storage.checkpointing = False
             self.storage = storage
@@ -280,7 +372,22 @@ class CheckpointWriter(Writer):
     def close(self) -> None:
         """Write everything, mark the bag closed and close it."""
         self.set_custom_data(STATE_KEY, STATE_CLOSED)
-        super().close()
+        self._close()
+
+    def _close(self) -> None:
+        """rosbags' ``Writer.close``, its metadata texts from :class:`_MetadataTexts` (the
+        same bytes); ``Writer.close`` itself with compression or when the template fails."""
+        texts = (self._metadata.texts(self) if self.storage is not None
+                 and self.compression_mode == CompressionMode.NONE else None)
+        if texts is None:
+            super().close()
+            return
+        info, full = texts
+        self.storage.close(self.version, info)
+        self.storage = None
+        tmp = self.metapath.with_suffix('.yaml.tmp')
+        tmp.write_text(full, 'utf8')
+        tmp.replace(self.metapath)
 
 
 # --- QoS and types ----------------------------------------------------------------------------
