@@ -150,6 +150,11 @@ def test_given_a_bad_runtime_change_then_refused_naming_it_and_the_old_value_kep
     after = monitor.wait_status('controller', 'control', timeout_s=5.0)
     assert after is not None and after.values['mode'] == 'running', graph.logs()
     if node == 'controller' and 'read-only' not in result.reason:
-        # the node's own refusals (rclpy refuses read-only ones before the node sees them)
-        assert num(after.values, 'refused_parameter_changes') >= refused_before + 1
+        # the node's own refusals (rclpy refuses read-only ones before the node sees them); the
+        # next status may still be one whose values were taken before the refusal (the
+        # diagnostics are built in chunks over several ticks)
+        after = monitor.wait_status(
+            'controller', 'control',
+            lambda v: num(v, 'refused_parameter_changes') >= refused_before + 1, timeout_s=5.0)
+        assert after is not None and after.values['mode'] == 'running', graph.logs()
     assert all(graph.alive().values()), graph.logs()
