@@ -13,7 +13,9 @@ without closing the bag:
   process, not against a power cut); dirty pages are never spilled to the database file between
   commits, so a read-only reader sees the last commit.
 - both: ``metadata.yaml`` is rewritten atomically (temporary file + rename) with the counts so far
-  and ``custom_data`` ``pprobot.state: recording`` (``closed`` after :meth:`close`).
+  and ``custom_data`` ``pprobot.state: recording`` (``closed`` after :meth:`close`), its text (and
+  the storage's copy) the one rosbags' ``Writer.close`` dumps, filled into a template instead of
+  dumped at every checkpoint (:class:`_MetadataTexts`).
 
 After a SIGKILL the bag therefore holds everything up to the last checkpoint.  The one unsafe
 instant is a kill during the checkpoint's write itself (about a millisecond every checkpoint): the
