@@ -215,8 +215,8 @@ class _MetadataTexts:
     """The two metadata texts of rosbags' ``Writer.close`` (``metadata.yaml`` and the storage's
     copy) without dumping YAML at every checkpoint.
 
-    ``Writer.close`` dumps the bag's metadata with ruamel twice (8-20 ms a checkpoint, most of
-    the recorder's checkpoint, bench/README.md).  Between two checkpoints only integers change
+    ``Writer.close`` dumps the bag's metadata with ruamel twice (8 ms a checkpoint hot, 22 ms in
+    the graph, most of the recorder's checkpoint, bench/README.md).  Between two checkpoints only integers change
     (the counts, the start and the duration).  So the texts are dumped once for each set of
     connections, custom data and storage file, with a sentinel integer in place of each of
     those, in the layout ``Writer.close`` builds; a checkpoint then writes the integers into
@@ -292,10 +292,10 @@ class _MetadataTexts:
             if {v: found.count(v) for v in set(found)} != expected:
                 return None
             pieces = self._TOKEN.split(text)
-            out = [pieces[0]]
+            filled = [pieces[0]]                 # text, value index, text, ...
             for token, piece in zip(found, pieces[1:]):
-                out += [token - S, piece]
-            parts.append(out)
+                filled += [token - S, piece]
+            parts.append(filled)
         return parts[0], parts[1]
 
 
