@@ -26,10 +26,11 @@ if sys.version_info < (3, 11):
     sys.exit(f"setup.sh: Python >= 3.11 needed, found {sys.version.split()[0]}")
 PY
 
-# Compiles the plant's numba kernel (pprobot_model.kernel) into its cache next to
-# the sources (src/pprobot_model/pprobot_model/__pycache__/*.nbi, *.nbc), so that no node or test
-# process compiles it at start (about 25 s once after a fresh clone or a change of the kernel's
-# source; a second when the cache is valid).
+# Compiles the numba kernels, the plant's (pprobot_model.kernel) and the tracker's
+# (pprobot_vision.tracker_kernel, for writable and read-only frames), into their caches next to
+# the sources (src/pprobot_*/pprobot_*/__pycache__/*.nbi, *.nbc), so that no node or test process
+# compiles them at start (about 30 s once after a fresh clone or a change of a kernel's source; a
+# second when the caches are valid).
 warm_kernel() {
     "$venv/bin/python" - <<'PY'
 import time
@@ -40,7 +41,14 @@ from pprobot_model.experiment import load_experiment, run_experiment
 setup = load_experiment(Path('config/experiments/paper.yaml'))
 run_experiment(setup, 0.05)
 run_ensemble([setup, setup.replace(seed=1)], 0.05)
-print(f'setup.sh: plant kernel compiled or loaded from its cache in {time.perf_counter() - t0:.1f} s')
+from pprobot_model.camera import MarkerRenderer
+from pprobot_vision.tracker import MarkerTracker
+frame = MarkerRenderer(setup.rig, seed=0).render((64.0, 64.0))
+tracker = MarkerTracker()
+tracker.update(frame)                  # the whole frame, then the window, writable
+frame.setflags(write=False)
+tracker.update(frame)                  # read-only, as the node's frames
+print(f'setup.sh: kernels compiled or loaded from their caches in {time.perf_counter() - t0:.1f} s')
 PY
 }
 

@@ -35,3 +35,18 @@ print('ok')
 def test_blocker_really_blocks_rclpy():
     proc = run('import rclpy')
     assert proc.returncode != 0 and 'blocked: rclpy' in proc.stderr
+
+
+def test_tracker_runs_without_opencv():
+    proc = run('''
+import numpy as np
+from pprobot_vision.tracker import MarkerTracker
+image = np.full((32, 32), 20, np.uint8)
+image[10:14, 20:24] = 220
+result = MarkerTracker().update(image)
+assert result.found and (result.x_px, result.y_px) == (21.5, 11.5), result
+assert 'cv2' not in sys.modules
+print('ok')
+''')
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == 'ok'

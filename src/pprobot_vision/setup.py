@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer='pprobot developers',
     maintainer_email='pprobot@example.com',
-    description='Marker tracker of the pprobot rig: ROS-free OpenCV sub-pixel tracker and its node.',
+    description='Marker tracker of the pprobot rig: ROS-free sub-pixel tracker (compiled by numba) and its node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

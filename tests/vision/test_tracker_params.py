@@ -13,12 +13,12 @@ def test_given_the_tracker_then_its_specs_are_those_of_tracker_params_one_per_co
     assert set(tracker.TrackerConfig().as_params()) == fields
 
 
-def test_given_no_opencv_then_the_specs_and_the_registry_still_import():
+def test_given_no_opencv_and_no_numba_then_the_specs_and_the_registry_still_import():
     code = '''
 import sys, importlib.abc
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name.split('.')[0] in ('cv2', 'rclpy'):
+        if name.split('.')[0] in ('cv2', 'rclpy', 'numba'):
             raise ImportError('blocked: ' + name)
 sys.meta_path.insert(0, Block())
 from pprobot_vision.tracker_params import TRACKER_PARAMS

@@ -1,4 +1,4 @@
-"""ROS-free sub-pixel tracker of the bright end-effector marker (OpenCV + numpy).
+"""ROS-free sub-pixel tracker of the bright end-effector marker (numpy, compiled by numba).
 
 The paper's vision computer measures the end-effector position ``Xi`` in pixels in every 5 ms
 camera frame.  :class:`MarkerTracker` does the same on a mono8 image: it finds the one bright
@@ -18,9 +18,11 @@ One frame, step by step:
 2. Background ``b`` = median of the window's border pixels, peak ``p`` = brightest pixel.
    More than ``max_area_px`` pixels at or above ``saturation_level`` → ``'saturated'``;
    ``p - b < min_contrast`` → ``'no_marker'`` (blank frame).
-3. Blobs: 8-connected regions above ``b + threshold_fraction (p - b)``.  Regions smaller than
-   ``min_area_px`` are specks and ignored; two or more others → ``'several_blobs'``; none, or
-   one larger than ``max_area_px`` → ``'implausible_area'``.
+3. Blobs: 8-connected regions above ``b + threshold_fraction (p - b)`` that lie in no hole of
+   another region (OpenCV's external contours); a blob's area is the count of pixels above the
+   threshold in its bounding box.  Blobs smaller than ``min_area_px`` are specks and ignored;
+   two or more others → ``'several_blobs'``; none, or one larger than ``max_area_px`` →
+   ``'implausible_area'``.
 4. Centre: moments of ``max(I - f, 0)`` over the blob's bounding box grown by ``margin_px``,
    with the floor ``f = b' + weight_floor_fraction (p' - b')`` from that patch's own border
    median ``b'`` and peak ``p'``.  Any monotonic weighting of a symmetric spot keeps its centre,
@@ -31,6 +33,10 @@ Nothing is extrapolated: a lost frame yields no position, and the first frame in
 marker is visible again yields one.  On the plant's renderer (disc of radius 2.5 px, contrast
 210 grey levels) the error is about 0.014 px RMS without noise and 0.016 px RMS with Gaussian
 noise of 2 grey levels; a frame costs a few tens of microseconds (``bench/tracker.py``).
+
+Steps 2-4 are one compiled call (:mod:`pprobot_vision.tracker_kernel`), tested bit for bit
+against the OpenCV calls that did them before (``cv2.threshold``, ``findContours``,
+``boundingRect``, ``countNonZero``, ``moments``); the tracker no longer needs OpenCV.
 """
 from __future__ import annotations
 
@@ -38,11 +44,12 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
-import cv2
 import numpy as np
 
 from pprobot_model.params import ParameterError
 
+from . import tracker_kernel as _kernel
+from .tracker_kernel import FOUND, search
 from .tracker_params import TRACKER_PARAMS
 
 __all__ = [
@@ -62,6 +69,10 @@ AT_BORDER = 'at_border'
 """Lost: the marker's measurement patch is cut by the image edge (its centre would be biased)."""
 LOST_REASONS = (NO_MARKER, SATURATED, SEVERAL_BLOBS, IMPLAUSIBLE_AREA, AT_BORDER)
 """Every ``TrackResult.reason`` of a lost frame."""
+
+_REASONS = {FOUND: '', _kernel.NO_MARKER: NO_MARKER, _kernel.SATURATED: SATURATED,
+            _kernel.SEVERAL_BLOBS: SEVERAL_BLOBS, _kernel.IMPLAUSIBLE_AREA: IMPLAUSIBLE_AREA,
+            _kernel.AT_BORDER: AT_BORDER}
 
 _SPECS = {spec.name: spec for spec in TRACKER_PARAMS}
 
@@ -176,17 +187,6 @@ class TrackResult:
         return np.array((self.x_px, self.y_px))
 
 
-def _border_median(win: np.ndarray) -> float:
-    """Median grey level of the outermost rows and columns of ``win`` (h, w >= 2), uint8."""
-    ring = np.concatenate((win[0], win[-1], win[1:-1, 0], win[1:-1, -1]))
-    k = ring.size // 2
-    if ring.size % 2:
-        ring.partition(k)  # in place: ring is already a copy
-        return float(ring[k])
-    ring.partition((k - 1, k))
-    return 0.5 * (float(ring[k - 1]) + float(ring[k]))
-
-
 class MarkerTracker:
     """Sub-pixel tracker of one bright marker in mono8 images (the steps are in the module doc).
 
@@ -294,62 +294,14 @@ class MarkerTracker:
 
     def _search(self, image: np.ndarray, x0: int, y0: int, x1: int, y1: int,
                 roi: bool) -> TrackResult:
-        """Find and measure the marker in ``image[y0:y1, x0:x1]`` (steps 2-4 of the module doc).
+        """Find and measure the marker in ``image[y0:y1, x0:x1]`` (steps 2-4 of the module doc,
+        compiled: :func:`pprobot_vision.tracker_kernel.search`).
 
         A blob touching a side of the ROI that is not the image edge may be cut by the window:
         the ROI search then reports the frame lost so that :meth:`update` searches it whole.
         """
         cfg = self._config
-        nan = math.nan
-        win = image[y0:y1, x0:x1]
-        _, peak, _, _ = cv2.minMaxLoc(win)
-        peak = int(peak)
-        b = _border_median(win)
-        if peak >= cfg.saturation_level:
-            n_saturated = int(np.count_nonzero(win >= cfg.saturation_level))
-            if n_saturated > cfg.max_area_px:
-                return TrackResult(False, nan, nan, n_saturated, peak, b, SATURATED, roi)
-        contrast = peak - b
-        if contrast < cfg.min_contrast:
-            return TrackResult(False, nan, nan, 0, peak, b, NO_MARKER, roi)
-        _, binary = cv2.threshold(win, b + cfg.threshold_fraction * contrast, 255,
-                                  cv2.THRESH_BINARY)
-        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        blob = None
-        largest_speck = 0
-        for contour in contours:
-            bx, by, bw, bh = cv2.boundingRect(contour)
-            area = cv2.countNonZero(binary[by:by + bh, bx:bx + bw])
-            if area < cfg.min_area_px:
-                largest_speck = max(largest_speck, area)
-                continue
-            if blob is not None:
-                return TrackResult(False, nan, nan, area, peak, b, SEVERAL_BLOBS, roi)
-            blob = (bx, by, bw, bh, area)
-        if blob is None:
-            return TrackResult(False, nan, nan, largest_speck, peak, b, IMPLAUSIBLE_AREA, roi)
-        bx, by, bw, bh, area = blob
-        if area > cfg.max_area_px:
-            return TrackResult(False, nan, nan, area, peak, b, IMPLAUSIBLE_AREA, roi)
-        if roi and ((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
-                    or (bx + bw == x1 - x0 and x1 < image.shape[1])
-                    or (by + bh == y1 - y0 and y1 < image.shape[0])):
-            return TrackResult(False, nan, nan, area, peak, b, AT_BORDER, roi)
-        m = cfg.margin_px
-        gx0, gy0 = x0 + bx - m, y0 + by - m
-        gx1, gy1 = x0 + bx + bw + m, y0 + by + bh + m
-        if gx0 < 0 or gy0 < 0 or gx1 > image.shape[1] or gy1 > image.shape[0]:
-            return TrackResult(False, nan, nan, area, peak, b, AT_BORDER, roi)
-        patch = image[gy0:gy1, gx0:gx1]
-        patch_peak = int(cv2.minMaxLoc(patch)[1])
-        local_b = _border_median(patch)
-        weights = patch.astype(np.float32)
-        weights -= local_b + cfg.weight_floor_fraction * (patch_peak - local_b)
-        np.maximum(weights, 0.0, out=weights)
-        moments = cv2.moments(weights)
-        m00 = moments['m00']
-        if not m00 > 0.0:
-            # the patch's own background reaches its peak: no spot left to measure
-            return TrackResult(False, nan, nan, area, patch_peak, b, NO_MARKER, roi)
-        return TrackResult(True, gx0 + moments['m10'] / m00, gy0 + moments['m01'] / m00,
-                           area, patch_peak, b, '', roi)
+        code, x_px, y_px, area, peak, b = search(
+            image, x0, y0, x1, y1, roi, cfg.saturation_level, cfg.max_area_px, cfg.min_contrast,
+            cfg.threshold_fraction, cfg.min_area_px, cfg.margin_px, cfg.weight_floor_fraction)
+        return TrackResult(code == FOUND, x_px, y_px, area, peak, b, _REASONS[code], roi)

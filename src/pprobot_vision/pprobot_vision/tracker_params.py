@@ -1,8 +1,9 @@
-"""The tracker's parameters, without OpenCV: :data:`TRACKER_PARAMS`.
+"""The tracker's parameters, without the tracker: :data:`TRACKER_PARAMS`.
 
 The specs of :class:`~pprobot_vision.tracker.TrackerConfig`, in a module of their own so the
-graph-wide parameter registry (:mod:`pprobot_model.registry`) reads them without importing
-``cv2`` (every node and the offline tools check their parameter files against it).
+graph-wide parameter registry (:mod:`pprobot_model.registry`) reads them without importing the
+tracker and its compiled kernel (every node and the offline tools check their parameter files
+against it).
 :mod:`pprobot_vision.tracker` re-exports them.
 """
 from __future__ import annotations
