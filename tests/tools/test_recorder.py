@@ -209,3 +209,39 @@ def test_given_a_sqlite_bag_killed_after_a_checkpoint_then_rosbags_reads_the_che
 
     with Reader(bag) as reader:
         assert sum(1 for _ in reader.messages()) == 2000
+
+
+# --- one drain's bookkeeping of a topic (no ROS) ---------------------------------------------------
+
+def _topic_record(**kwargs):
+    from pprobot_tools.recorder import TopicRecord
+    return TopicRecord('/pprobot/joint_states', 'sensor_msgs/msg/JointState', None, **kwargs)
+
+
+def test_given_drains_with_gaps_then_drops_are_the_missing_sequence_numbers_across_drains():
+    rec = _topic_record()
+    rec.account([10, 20, 30], [1, 2, 5], [b'ab', b'c', b'def'])
+    assert (rec.count, rec.bytes, rec.drops, rec.last_seq) == (3, 6, 2, 5)
+    rec.account([40, 50], [9, 10], [b'x', b'y'])           # 6, 7, 8 lost between the drains
+    assert (rec.count, rec.drops, rec.first_ns, rec.last_ns) == (5, 5, 10, 50)
+
+
+def test_given_receive_times_out_of_order_then_drops_follow_the_order_written():
+    rec = _topic_record()
+    # written by receive time: seq 2 (t 10), 3 (t 20), 4 (t 30): no gap although taken 3, 2, 4
+    rec.account([20, 10, 30], [3, 2, 4], [b'', b'', b''])
+    assert (rec.drops, rec.last_seq, rec.first_ns, rec.last_ns) == (0, 4, 10, 30)
+    rec = _topic_record()
+    rec.account([10, 20, 30], [3, 2, 4], [b'', b'', b''])   # as written: 3, 2, then 4 after 2
+    assert (rec.drops, rec.last_seq) == (1, 4)
+    rec.account([40], [7], [b''])
+    assert rec.drops == 3
+
+
+def test_given_no_sequence_numbers_or_several_publishers_then_no_drops_are_counted():
+    rec = _topic_record()
+    rec.account([10, 20], [None, None], [b'', b''])
+    assert (rec.count, rec.drops, rec.last_seq) == (2, 0, None)
+    rec = _topic_record(single_publisher=False)
+    rec.account([10, 20, 30], [1, 7, 3], [b'', b'', b''])
+    assert (rec.drops, rec.last_seq) == (0, 3)

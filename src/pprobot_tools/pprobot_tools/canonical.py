@@ -150,7 +150,11 @@ def canonical_length(data, msgtype: str) -> int | None:
     ValueError
         If rosbags' Jazzy type store does not know ``msgtype``.
     """
-    walk = _walker(msgtype)
+    return _end(data, _walker(msgtype))
+
+
+def _end(data, walk) -> int | None:
+    """:func:`canonical_length` with the type's walker."""
     if data[:4] != _CDR_LE:
         return None
     try:
@@ -199,11 +203,11 @@ class Canonicalizer:
     kept: int = 0
 
     def __post_init__(self):
-        _walker(self.msgtype)                  # an unknown type fails here, not per message
+        self._walk = _walker(self.msgtype)     # an unknown type fails here, not per message
 
     def __call__(self, data: bytes) -> bytes:
         """The canonical form of ``data`` (see :func:`canonicalize`)."""
-        end = canonical_length(data, self.msgtype)
+        end = _end(data, self._walk)
         n = len(data)
         if end == n:
             return data

@@ -33,6 +33,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 
 from .bagfile import CheckpointWriter, msg_class_of, msgdef_of, msgtype_of, qos_to_bag
@@ -48,7 +49,9 @@ BUFFER_S = 0.5
 GRAPH_POLL_S = 1.0
 """Period of the graph look-up (new publishers and topics), s."""
 
-_receive_time = operator.itemgetter(0)
+_first = operator.itemgetter(0)
+_receive_time = operator.itemgetter(1)
+"""The receive time of a ``(connection, time, data)`` item."""
 
 
 @dataclass
@@ -88,6 +91,28 @@ class TopicRecord:
     def __post_init__(self):
         if self.canonical is None:
             self.canonical = Canonicalizer(self.msgtype)
+
+    def account(self, stamps: list, seqs: list, datas: list) -> None:
+        """Count one drain's messages of the topic: their receive times [ns] and publication
+        sequence numbers (None where the middleware gives none) in the order taken, and the
+        bytes written.  The drops are counted in the order the messages are written (by receive
+        time)."""
+        self.count += len(stamps)
+        self.bytes += sum(map(len, datas))
+        if self.first_ns is None:
+            self.first_ns = min(stamps)
+        self.last_ns = max(stamps)
+        if any(map(operator.gt, stamps, stamps[1:])):
+            seqs = [seq for _, seq in sorted(zip(stamps, seqs), key=_first)]
+        last, drops, single = self.last_seq, 0, self.single_publisher
+        for seq in seqs:
+            if seq is None:
+                continue
+            if last is not None and single and seq > last + 1:
+                drops += seq - last - 1
+            last = seq
+        self.last_seq = last
+        self.drops += drops
 
 
 def _qos(spec, lockstep: bool):
@@ -244,39 +269,31 @@ class Recorder:
         self._stop = True
 
     def _drain(self) -> int:
-        batch = []
-        for rec in self.records.values():
-            handle = rec.subscription.handle
-            take = handle.take_message
-            msg_type = rec.msg_class
-            while True:
-                taken = take(msg_type, True)
-                if taken is None:
-                    break
-                data, info = taken
-                stamp = info.get('received_timestamp') or time.time_ns()
-                batch.append((stamp, rec, data, info.get('publication_sequence_number')))
-        if not batch:
-            return 0
-        batch.sort(key=_receive_time)
+        """Take every queued message of every topic and write them in one batch, in the order
+        of their receive times; returns how many."""
         items = []
-        for stamp, rec, data, seq in batch:
+        time_ns = time.time_ns
+        for rec in self.records.values():
+            take, msg_type = rec.subscription.handle.take_message, rec.msg_class
+            taken = []
+            while (message := take(msg_type, True)) is not None:
+                taken.append(message)
+            if not taken:
+                continue
             if rec.connection is None:
                 self._connect(rec, self._offered(rec.name))
-            data = rec.canonical(data)
-            items.append((rec.connection, stamp, data))
-            rec.count += 1
-            rec.bytes += len(data)
+            infos = [info for _, info in taken]
+            stamps = [info.get('received_timestamp') or time_ns() for info in infos]
+            datas = list(map(rec.canonical, [data for data, _ in taken]))
             if rec.first_ns is None:
-                rec.first_ns = stamp
                 print(f'record: first message on {rec.name}', file=self.stream, flush=True)
-            rec.last_ns = stamp
-            if seq is not None:
-                if rec.last_seq is not None and rec.single_publisher and seq > rec.last_seq + 1:
-                    rec.drops += seq - rec.last_seq - 1
-                rec.last_seq = seq
+            rec.account(stamps, [info.get('publication_sequence_number') for info in infos], datas)
+            items.extend(zip(repeat(rec.connection), stamps, datas))
+        if not items:
+            return 0
+        items.sort(key=_receive_time)          # stable: a topic's messages keep their order
         self.writer.write_many(items)
-        return len(batch)
+        return len(items)
 
     def run(self, duration_s: float | None = None) -> dict:
         """Record until :meth:`stop` (SIGINT/SIGTERM) or ``duration_s``; close the bag.
