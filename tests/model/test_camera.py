@@ -161,7 +161,8 @@ def test_given_a_marker_partly_or_wholly_outside_then_it_is_clipped_without_erro
 
 def _numpy_render(renderer: MarkerRenderer, Xi_px, rng) -> np.ndarray:
     """The renderer's image as numpy passes over a float64 frame (its form before the compiled
-    ``kernel.compose_image``), drawing its noise window from ``rng`` as the renderer does."""
+    ``kernel.marker_cover`` and ``kernel.compose_image``), drawing its noise window from ``rng``
+    as the renderer does."""
     r = renderer
     h, w = r.height, r.width
     img = np.full((h, w), float(r.background_level))
@@ -199,6 +200,25 @@ def test_given_any_position_then_the_compiled_composition_is_the_numpy_passes_bi
     positions += [tuple(p) for p in rng.uniform(-8.0, 136.0, (300, 2))]
     for Xi in positions:
         assert np.array_equal(renderer.render(Xi), _numpy_render(renderer, Xi, twin)), Xi
+
+
+@pytest.mark.parametrize('blur_sigma_px', [0.0, 0.5, 1.7])
+def test_given_any_offset_then_the_compiled_marker_patch_is_numpys(blur_sigma_px):
+    from pprobot_model.kernel import marker_cover
+
+    r = MarkerRenderer(RIG.replace(camera__blur_sigma_px=blur_sigma_px))
+    n = r._half
+    offs = np.arange(-n, n + 1, dtype=np.float64)
+    for dc, dr in np.random.default_rng(2).uniform(-0.5, 0.5, (200, 2)):
+        want = np.clip(r.radius_px + 0.5 - np.sqrt((offs + dr)[:, None] ** 2 + (offs + dc)[None, :] ** 2),
+                       0.0, 1.0)
+        got = np.empty_like(want)
+        marker_cover(got, dc, dr, r.radius_px + 0.5, r._blur, np.empty_like(want))
+        if r._blur_matrix is None:
+            assert np.array_equal(got, want)           # the same operations: the same floats
+        else:                                          # summed in index order, not the BLAS's
+            np.testing.assert_allclose(got, r._blur_matrix @ want @ r._blur_matrix.T,
+                                       rtol=0.0, atol=1e-15)
 
 
 def test_given_an_out_array_of_another_shape_then_render_refuses():

@@ -16,6 +16,8 @@ __all__ = ['rotation', 'camera_terms', 'project_xy', 'project', 'unproject', 'im
 
 NOISE_BANK_SIZE = 1 << 20
 """Standard normal samples a renderer draws once and takes each frame's noise from."""
+_OFFSET_BLOCK = 256
+"""Noise-window offsets a renderer draws at once (one call to the generator every 256 frames)."""
 
 
 def rotation(beta_rad: float) -> np.ndarray:
@@ -116,15 +118,18 @@ class MarkerRenderer:
         self.blur_sigma_px = rig['camera.blur_sigma_px']
         self._seed = rig['camera.seed'] if seed is None else seed
         self._half = int(math.ceil(self.radius_px + 1.0 + 3.0 * self.blur_sigma_px)) + 1
-        from .kernel import compose_image      # numba: only what renders imports it
-        self._compose = compose_image
+        from .kernel import compose_image, marker_cover   # numba: only what renders imports it
+        self._compose, self._marker_cover = compose_image, marker_cover
         self._no_patch = (np.zeros((1, 1)), 0, 0, 0, 0, 0, 0)
+        m = 2 * self._half + 1
+        self._cover, self._cover_tmp = np.empty((m, m)), np.empty((m, m))
         self._blur_matrix = None
         if self.blur_sigma_px >= 1e-3:          # below a thousandth of a pixel a blur is a no-op
             # separable Gaussian as a (2n+1)^2 matrix: blurred = B @ patch @ B.T (zero outside)
-            i = np.arange(2 * self._half + 1, dtype=np.float64)
+            i = np.arange(m, dtype=np.float64)
             B = np.exp(-0.5 * ((i[:, None] - i[None, :]) / self.blur_sigma_px) ** 2)
             self._blur_matrix = B / B.sum(axis=1, keepdims=True).max()
+        self._blur = self._blur_matrix if self._blur_matrix is not None else np.empty((0, 0))
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -133,6 +138,7 @@ class MarkerRenderer:
         n = self.width * self.height
         self._bank = (self._rng.standard_normal(max(NOISE_BANK_SIZE, 2 * n), dtype=np.float32)
                       if self.noise_std > 0.0 else np.empty(0, dtype=np.float32))
+        self._offsets: list[int] = []           # the next frames' noise windows, last first
 
     def render(self, Xi_px, out: np.ndarray | None = None) -> np.ndarray:
         """Image of the marker centred at ``Xi_px`` = (column, row) [px].
@@ -147,20 +153,21 @@ class MarkerRenderer:
                 and -self._half < cy < h + self._half:
             ci, ri = int(round(cx)), int(round(cy))
             n = self._half
-            offs = np.arange(-n, n + 1, dtype=np.float64)
-            cols = offs + (ci - cx)
-            rows = offs + (ri - cy)
-            dist = np.sqrt(rows[:, None] ** 2 + cols[None, :] ** 2)
-            cover = np.clip(self.radius_px + 0.5 - dist, 0.0, 1.0)
-            if self._blur_matrix is not None:
-                cover = self._blur_matrix @ cover @ self._blur_matrix.T
+            cover = self._cover
+            self._marker_cover(cover, ci - cx, ri - cy, self.radius_px + 0.5, self._blur,
+                               self._cover_tmp)
             # the visible part of the (2n+1)^2 patch centred on pixel (ri, ci)
             r0, r1 = max(ri - n, 0), min(ri + n + 1, h)
             c0, c1 = max(ci - n, 0), min(ci + n + 1, w)
             pr, pc = ri - n, ci - n
         off = 0
         if self._bank.size:
-            off = int(self._rng.integers(0, len(self._bank) - h * w + 1))
+            if not self._offsets:
+                # drawn _OFFSET_BLOCK at a time: the same numbers, in the same order, as one
+                # draw a frame (numpy's bounded integers), for a fraction of the calls
+                self._offsets = self._rng.integers(
+                    0, len(self._bank) - h * w + 1, size=_OFFSET_BLOCK).tolist()[::-1]
+            off = self._offsets.pop()
         if out is None:
             out = np.empty((h, w), dtype=np.uint8)
         elif out.shape != (h, w) or out.dtype != np.uint8:

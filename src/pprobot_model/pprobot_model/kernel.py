@@ -666,6 +666,41 @@ def geometry(C, x, y):
 
 
 @jit
+def marker_cover(cover, dc, dr, edge, B, tmp):
+    """The marker patch :class:`~pprobot_model.camera.MarkerRenderer` draws, into ``cover``
+    (m, m), m = 2 n + 1, centred on pixel (n, n): ``clip(edge - sqrt(row^2 + col^2), 0, 1)`` with
+    ``row = (i - n) + dr`` and ``col = (j - n) + dc`` [px] (the disc of radius ``edge - 0.5``
+    with its one-pixel ramp; ``dr``, ``dc`` the pixel centre's offset from the marker's centre),
+    the same operations as the renderer's numpy passes; then, when ``B`` (m, m) is not empty, the
+    separable blur ``B @ cover @ B.T`` through ``tmp`` (m, m), summed in index order (numpy's
+    matrix product sums in the BLAS's order: the floats may differ in the last bits; the
+    images, rounded to grey levels, were the same in every frame compared, tests/model/test_camera.py).
+    """
+    m = cover.shape[0]
+    n = (m - 1) // 2
+    for i in range(m):
+        row = float(i - n) + dr
+        rr = row * row
+        for j in range(m):
+            col = float(j - n) + dc
+            v = edge - math.sqrt(rr + col * col)
+            cover[i, j] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+    if B.shape[0]:
+        for i in range(m):
+            for j in range(m):
+                acc = 0.0
+                for k in range(m):
+                    acc += B[i, k] * cover[k, j]
+                tmp[i, j] = acc
+        for i in range(m):
+            for j in range(m):
+                acc = 0.0
+                for k in range(m):
+                    acc += tmp[i, k] * B[j, k]
+                cover[i, j] = acc
+
+
+@jit
 def compose_image(out, background, gain, cover, r0, r1, c0, c1, pr, pc, bank, off, noise_std):
     """The camera image :class:`~pprobot_model.camera.MarkerRenderer` composes, in one pass.
 
