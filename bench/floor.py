@@ -17,6 +17,15 @@ them at 2 kHz and subscribes to the four streams (as the controller and the reco
 dynamics, no rendering.  Its ``cpu_percent`` (all threads) is what rclpy and the DDS cost the
 plant before it computes anything: the plant node's CPU minus it is the simulation's share.
 
+``--graph-io`` adds ``graph_io``: the whole graph's middleware work and nothing else, each part
+in a process of its own as on the rig — the plant's in this process's loop (as ``plant_io``, on
+CPU 0 as the plant node), the controller's in a 2 kHz loop at the same scheduling on CPU 1
+(every queued ``joint_states`` taken, the absolute encoders, pixels and reference polled, one
+torque published a tick), the tracker's (the events executor taking each image, publishing a
+pixel) and the real ``pprobot record`` of everything: ``cpu_percent`` per process and
+``cores_with_recorder``, the floor of ``graph.py``'s figure of the same name (``readers``: the
+subscriptions each plant stream had matched when the run began).
+
 Per mode: ``lateness_us`` (wake-up minus deadline: p50, p99, p99_9, max), ``period_deviation_us``
 (``|period - 0.5 ms|``: p50, p99, p99_9, max over the run, and ``window_p99_median``, the median
 of each 1 s window's p99, as the controller's diagnostics report it), ``periods_gt_1ms`` and
@@ -33,6 +42,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 from benchproc import Machine, StealWindow  # bench/ is on sys.path
 from pprobot_interfaces.realtime import percentile, set_timer_slack_ns, sleep_until
@@ -70,10 +80,83 @@ rclpy.try_shutdown()
 '''
 
 
-class PlantIO:
-    """The plant node's per-tick middleware work (see the module docstring), in this process."""
+_CONTROLLER_IO = r"""
+import os, sys, time, rclpy
+from rclpy.node import Node
+from geometry_msgs.msg import PointStamped
+from sensor_msgs.msg import JointState
+from pprobot_interfaces import (ACTIVE_JOINTS, END_EFFECTOR_PX, JOINT_STATES,
+    JOINT_STATES_ABSOLUTE, MOTOR_TORQUES, NAMESPACE, REFERENCE_PX, command_qos, sensor_qos)
+from pprobot_interfaces.cdr import joint_state_template
+from pprobot_interfaces.contract import reference_qos
+from pprobot_interfaces.realtime import set_timer_slack_ns, sleep_until
+from pprobot_interfaces.realtime.scheduling import thread_ids
+duration_s, priority, cpu = float(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+rclpy.init()
+node = Node('controller_io', namespace=NAMESPACE)
+subs = [(node.create_subscription(t, n, lambda _: None, q, raw=True).handle, t) for t, n, q in (
+    (JointState, JOINT_STATES, sensor_qos()), (JointState, JOINT_STATES_ABSOLUTE, sensor_qos()),
+    (PointStamped, END_EFFECTOR_PX, sensor_qos()), (PointStamped, REFERENCE_PX, reference_qos(False)))]
+pub = node.create_publisher(JointState, MOTOR_TORQUES, command_qos())
+torque = joint_state_template(ACTIVE_JOINTS, 'effort')
+set_timer_slack_ns(1)
+if priority > 0:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+if cpu >= 0:
+    for tid in thread_ids():
+        os.sched_setaffinity(tid, {cpu})
+deadline = time.monotonic_ns()
+end = deadline + int(duration_s * 1e9)
+while deadline < end:
+    deadline += 500_000
+    sleep_until(deadline)
+    for handle, msg_type in subs:
+        while handle.take_message(msg_type, True) is not None:
+            pass
+    pub.publish(torque.fill(deadline, (0.0, 0.0, 0.0)))
+node.destroy_node()
+rclpy.try_shutdown()
+"""
 
-    def __init__(self, duration_s: float):
+_TRACKER_IO = r"""
+import sys, time, rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from geometry_msgs.msg import PointStamped
+from sensor_msgs.msg import Image
+from pprobot_interfaces import (CAMERA_FRAME, CAMERA_IMAGE, END_EFFECTOR_PX, NAMESPACE,
+    check_stamp, sensor_qos)
+from pprobot_interfaces.cdr import point_template, read_image
+rclpy.init()
+node = Node('tracker_io', namespace=NAMESPACE)
+point = point_template(CAMERA_FRAME)
+pub = node.create_publisher(PointStamped, END_EFFECTOR_PX, sensor_qos())
+
+def on_image(raw):
+    pub.publish(point.fill(check_stamp(read_image(raw).header.stamp), (64.0, 64.0, 0.0)))
+
+node.create_subscription(Image, CAMERA_IMAGE, on_image, sensor_qos(), raw=True)
+executor = EventsExecutor()
+executor.add_node(node)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    executor.spin_once(timeout_sec=0.5)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+class PlantIO:
+    """The plant node's per-tick middleware work (see the module docstring), in this process.
+
+    ``graph``: instead of the one peer, the rest of the graph's middleware work, each in its
+    process as on the rig (``--graph-io``): the controller's (``_CONTROLLER_IO``: a 2 kHz loop
+    at the same scheduling and CPU as the controller node taking its four inputs and publishing
+    one torque), the tracker's (``_TRACKER_IO``: the events executor taking each image and
+    publishing a pixel) and the real ``pprobot record`` of everything into a bag.
+    """
+
+    def __init__(self, duration_s: float, graph: bool = False, priority: int = 0,
+                 workdir: str | None = None):
         import subprocess
 
         import rclpy
@@ -91,9 +174,18 @@ class PlantIO:
         domain = 141 + os.getpid() % 9             # free of the tests (1-100) and other benches
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         env.pop('ROS_LOCALHOST_ONLY', None)
-        self.peer = subprocess.Popen([sys.executable, '-c', _PEER, str(duration_s + 20.0)], env=env,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+        lasting = str(duration_s + 20.0)
+        if graph:
+            commands = {
+                'controller': [sys.executable, '-c', _CONTROLLER_IO, lasting, str(priority), '1'],
+                'tracker': [sys.executable, '-c', _TRACKER_IO, lasting],
+                'recorder': [str(Path(sys.executable).parent / 'pprobot'), 'record',
+                             str(Path(workdir) / 'bag'), '--progress', '0', '--duration', lasting]}
+        else:
+            commands = {'peer': [sys.executable, '-c', _PEER, lasting]}
+        self.peers = {name: subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                             stderr=subprocess.DEVNULL, start_new_session=True)
+                      for name, argv in commands.items()}
         os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         os.environ.pop('ROS_LOCALHOST_ONLY', None)
         rclpy.init(domain_id=domain)
@@ -119,6 +211,13 @@ class PlantIO:
         deadline = time.monotonic() + 20.0          # the peer publishes, discovery is done
         while time.monotonic() < deadline and self.sub.handle.take_message(JointState, True) is None:
             time.sleep(0.01)
+        # every reader the graph has: the controller and the recorder on each stream, and the
+        # tracker on the images
+        readers = (2, 1, 2, 2) if graph else (1, 1, 1, 1)
+        while time.monotonic() < deadline and any(
+                pub.get_subscription_count() < n for pub, n in zip(self.pubs, readers)):
+            time.sleep(0.05)
+        self.readers = [pub.get_subscription_count() for pub in self.pubs]
 
     def tick(self, stamp_ns: int) -> None:
         if self.sub.handle.take_message(self.msg_type, True) is not None:
@@ -139,7 +238,13 @@ class PlantIO:
         from benchproc import stop
         self.node.destroy_node()
         rclpy.try_shutdown()
-        stop(self.peer)
+        for peer in self.peers.values():
+            stop(peer)
+
+    def peers_cpu_s(self) -> dict:
+        """CPU time of each peer process (all its threads) so far [s]."""
+        from benchproc import cpu_s
+        return {name: cpu_s(peer.pid) for name, peer in self.peers.items()}
 
 
 def run(duration_s: float, spin_ns: int, work=None) -> dict:
@@ -190,6 +295,33 @@ def run(duration_s: float, spin_ns: int, work=None) -> dict:
             'cpu_percent': round(cpu, 1), 'steal_percent': steal.percent()}
 
 
+def graph_io(duration_s: float, priority: int) -> dict:
+    """The graph_io mode (module docstring): the plant's middleware work in this process's loop
+    on CPU 0 (the plant node's CPU), the others' in theirs; CPU of each over the loop's run."""
+    import tempfile
+
+    from pprobot_interfaces.realtime.scheduling import thread_ids
+
+    cpus = os.sched_getaffinity(0)
+    with tempfile.TemporaryDirectory(prefix='floor_graph_io_') as work:
+        io = PlantIO(duration_s, graph=True, priority=priority, workdir=work)
+        try:
+            for tid in thread_ids():            # as the plant node's cpu_affinity 0
+                os.sched_setaffinity(tid, {0})
+            before, t0 = io.peers_cpu_s(), time.monotonic()
+            loop = run(duration_s, 0, io.tick)
+            after, wall_s = io.peers_cpu_s(), time.monotonic() - t0
+        finally:
+            io.close()
+            os.sched_setaffinity(0, cpus)
+    cpu = {'plant': loop['cpu_percent'],
+           **{name: round(100.0 * (after[name] - before[name]) / wall_s, 1) for name in after}}
+    return {'cpu_percent': cpu, 'cores_with_recorder': round(sum(cpu.values()) / 100.0, 3),
+            'readers': dict(zip(('joint_states', 'ground_truth', 'joint_states_absolute',
+                                 'camera_image'), io.readers)),
+            'commands_taken_hz': round(io.taken / duration_s, 1), 'plant_loop': loop}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--duration', type=float, default=30.0, help='per mode [s]')
@@ -197,6 +329,9 @@ def main(argv=None) -> int:
     parser.add_argument('--spin-us', type=float, default=100.0, help='spin tail of --mode spin [µs]')
     parser.add_argument('--io', action='store_true',
                         help='also the plant_io mode: the plant node\'s middleware work, no simulation')
+    parser.add_argument('--graph-io', action='store_true',
+                        help='also the graph_io mode: the whole graph\'s middleware work and the '
+                             'recorder, no simulation, no control, no tracking')
     parser.add_argument('--priority', type=int, default=50,
                         help='SCHED_FIFO priority (0: normal scheduling; the nodes use 50)')
     args = parser.parse_args(argv)
@@ -222,6 +357,8 @@ def main(argv=None) -> int:
                                    commands_taken_hz=round(io.taken / args.duration, 1))
         finally:
             io.close()
+    if args.graph_io:
+        out['graph_io'] = graph_io(args.duration, args.priority)
     machine.finish()
     print(json.dumps(out, indent=2))
     return 0

@@ -41,3 +41,18 @@ def test_platform_prints_the_floor_of_an_empty_loop():
         assert len(m['worst_gaps']) == min(m['periods_gt_1ms'], 5)
         assert m['steal_percent'] >= 0
     assert out['spin']['spin_us'] == 100.0 and out['sleep']['spin_us'] == 0.0
+
+
+def test_graph_io_runs_every_part_of_the_graphs_middleware_in_its_own_process():
+    proc = subprocess.run([sys.executable, str(BENCH / 'floor.py'), '--duration', '1',
+                           '--mode', 'sleep', '--priority', '0', '--graph-io'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    g = json.loads(proc.stdout)['graph_io']
+    # the controller and the recorder read every plant stream, the tracker the images too
+    assert g['readers'] == {'joint_states': 2, 'ground_truth': 1, 'joint_states_absolute': 2,
+                            'camera_image': 2}
+    assert set(g['cpu_percent']) == {'plant', 'controller', 'tracker', 'recorder'}
+    assert all(v > 0 for v in g['cpu_percent'].values()), g['cpu_percent']
+    assert g['cores_with_recorder'] == round(sum(g['cpu_percent'].values()) / 100.0, 3)
+    assert g['commands_taken_hz'] > 0 and g['plant_loop']['ticks'] > 0
