@@ -12,7 +12,8 @@ once, per leg (``_leg_frame``, ``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inl
 are used): from :data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over
 the runs that the compiler vectorises (AVX2: four runs an instruction; :func:`accel_runs`,
 :func:`rk4_runs`), below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the
-floats are the same.  :func:`compose_image` is the camera's image, composed in one pass.
+floats are the same.  :func:`marker_cover` is the camera's marker patch and :func:`compose_image`
+its image, composed in one pass.
 
 Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add
 but the explicit ones of :func:`_tanh`, so every operation is the IEEE double operation Python's
@@ -52,7 +53,7 @@ from numba import config, njit, types
 from numba.extending import intrinsic
 
 __all__ = ['constants', 'accel_runs', 'rk4_runs', 'geometry_runs', 'plant_runs', 'accel', 'rk4', 'geometry',
-           'plant_tick', 'compose_image', 'step_runs', 'law_constants', 'tick_runs', 'ensemble_ticks', 'N_CONSTANTS', 'N_STATE',
+           'plant_tick', 'marker_cover', 'compose_image', 'step_runs', 'law_constants', 'tick_runs', 'ensemble_ticks', 'N_CONSTANTS', 'N_STATE',
            'N_LAW', 'N_EVENTS', 'SAT_CODES', 'UNREACHABLE', 'SINGULAR', 'FLAG_STOP', 'FLAG_SINGULAR',
            'FLAG_DIVERGED', 'FLAG_NON_FINITE']
 
