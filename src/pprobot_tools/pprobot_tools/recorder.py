@@ -9,7 +9,7 @@ sqlite3 on request).  Without ``--topics``, other topics that appear under ``/pp
 are recorded too when the rosbags type store knows their type.
 
 How it keeps up (docs/ARCHITECTURE.md §7: an executor costs far more than the work): no executor.  The loop
-sleeps to absolute 10 ms deadlines and drains every subscription with ``take_message``, sorts the
+sleeps to absolute 50 ms deadlines and drains every subscription with ``take_message``, sorts the
 batch by the DDS receive time (the bag's timestamps) and writes it in one call
 (:meth:`~pprobot_tools.bagfile.CheckpointWriter.write_many`).  Each subscription keeps
 ``0.5 s`` of messages in its history, so a stall of the loop (disk, CPU contention) loses nothing.
@@ -41,9 +41,11 @@ from .canonical import Canonicalizer
 
 __all__ = ['TopicRecord', 'Recorder', 'resolve_topics', 'add_arguments', 'cmd_record']
 
-POLL_PERIOD_S = 0.01
-"""Period of the take loop, s: 10 ms, ~70 messages a batch at the graph's rates (2 ms took 27.5 %
-of a core against 24.4 % in bench/recorder.py, 4 alternating runs each, 2026-12-21)."""
+POLL_PERIOD_S = 0.05
+"""Period of the take loop, s: 50 ms, ~330 messages a batch at the graph's rates (each wake-up
+starts with cold caches; bench/recorder.py, alternating runs, 2026-12-21: 2 ms took 27.5 % of a
+core against 24.4 % at 10 ms, 4 runs each; 10 ms 26.3 % against 22.1 % at 50 ms, 5 runs each).
+Well inside the subscriptions' :data:`BUFFER_S`."""
 BUFFER_S = 0.5
 """Each subscription's history holds this long of messages at the topic's nominal rate, s."""
 GRAPH_POLL_S = 1.0
