@@ -687,18 +687,20 @@ def marker_cover(cover, dc, dr, edge, B, tmp):
             v = edge - math.sqrt(rr + col * col)
             cover[i, j] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
     if B.shape[0]:
-        for i in range(m):
-            for j in range(m):
-                acc = 0.0
-                for k in range(m):
-                    acc += B[i, k] * cover[k, j]
-                tmp[i, j] = acc
-        for i in range(m):
-            for j in range(m):
-                acc = 0.0
-                for k in range(m):
-                    acc += tmp[i, k] * B[j, k]
-                cover[i, j] = acc
+        _product(B, cover, tmp)
+        _product(tmp, B.T, cover)
+
+
+@_inline
+def _product(a, b, out):
+    """``out = a @ b`` for square matrices, each element summed in index order."""
+    m = a.shape[0]
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
 
 
 @jit
