@@ -16,8 +16,10 @@ random images of specks, rings, nested and touching blobs):
 - ``cv2.moments`` of the float32 weights ``max(I - f, 0)``: a row's sums in double, then the
   rows', in OpenCV's order.
 
-Why compiled: in the node each frame comes 5 ms after the last, with cold caches, and those calls
-took about 300 µs a frame there (about 50 µs compiled; ``bench/tracker.py``, ``roi_paced_us``).
+Why compiled: in the node each frame comes 5 ms after the last, with cold caches.  Paced so, in
+process, those calls took about 300 µs a window search and the compiled search about 50; the
+whole :meth:`~pprobot_vision.tracker.MarkerTracker.update` 107 µs against 274
+(``bench/tracker.py``, ``roi_paced_us``, 2026-12-21; bench/README.md).
 The machine code is cached next to this file like the plant's kernel
 (:func:`pprobot_model.kernel.jit`); ``scripts/setup.sh`` compiles it once.
 """
