@@ -101,8 +101,11 @@ pub = node.create_publisher(JointState, MOTOR_TORQUES, command_qos())
 torque = joint_state_template(ACTIVE_JOINTS, 'effort')
 set_timer_slack_ns(1)
 if priority > 0:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-if cpu >= 0:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:             # as the node: normal scheduling then
+        pass
+if cpu in os.sched_getaffinity(0):
     for tid in thread_ids():
         os.sched_setaffinity(tid, {cpu})
 deadline = time.monotonic_ns()
@@ -306,7 +309,7 @@ def graph_io(duration_s: float, priority: int) -> dict:
     with tempfile.TemporaryDirectory(prefix='floor_graph_io_') as work:
         io = PlantIO(duration_s, graph=True, priority=priority, workdir=work)
         try:
-            for tid in thread_ids():            # as the plant node's cpu_affinity 0
+            for tid in thread_ids() if 0 in cpus else ():   # as the plant node's cpu_affinity 0
                 os.sched_setaffinity(tid, {0})
             before, t0 = io.peers_cpu_s(), time.monotonic()
             loop = run(duration_s, 0, io.tick)
