@@ -42,12 +42,9 @@ setup = load_experiment(Path('config/experiments/paper.yaml'))
 run_experiment(setup, 0.05)
 run_ensemble([setup, setup.replace(seed=1)], 0.05)
 from pprobot_model.camera import MarkerRenderer
-from pprobot_vision.tracker import MarkerTracker
-frame = MarkerRenderer(setup.rig, seed=0).render((64.0, 64.0))
-tracker = MarkerTracker()
-tracker.update(frame)                  # the whole frame, then the window, writable
-frame.setflags(write=False)
-tracker.update(frame)                  # read-only, as the node's frames
+from pprobot_vision.tracker_kernel import warm_up
+MarkerRenderer(setup.rig, seed=0).render((64.0, 64.0))
+warm_up()                              # the tracker's search, writable and read-only frames
 print(f'setup.sh: kernels compiled or loaded from their caches in {time.perf_counter() - t0:.1f} s')
 PY
 }
