@@ -130,6 +130,12 @@ class MarkerRenderer:
             B = np.exp(-0.5 * ((i[:, None] - i[None, :]) / self.blur_sigma_px) ** 2)
             self._blur_matrix = B / B.sum(axis=1, keepdims=True).max()
         self._blur = self._blur_matrix if self._blur_matrix is not None else np.empty((0, 0))
+        # numba loads a compiled function's machine code on its first call (0.2 s from the
+        # cache, more on a busy machine): here, not in the first frame, where it would stall the
+        # plant node's loop; no noise is drawn
+        marker_cover(self._cover, 0.0, 0.0, 1.0, self._blur, self._cover_tmp)
+        compose_image(np.empty((1, 1), dtype=np.uint8), 0.0, 0.0, self._no_patch[0], 0, 0, 0, 0,
+                      0, 0, np.empty(0, dtype=np.float32), 0, 0.0)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
