@@ -42,9 +42,9 @@ setup = load_experiment(Path('config/experiments/paper.yaml'))
 run_experiment(setup, 0.05)
 run_ensemble([setup, setup.replace(seed=1)], 0.05)
 from pprobot_model.camera import MarkerRenderer
-from pprobot_vision.tracker_kernel import warm_up
-MarkerRenderer(setup.rig, seed=0).render((64.0, 64.0))
-warm_up()                              # the tracker's search, writable and read-only frames
+from pprobot_vision.tracker import MarkerTracker
+MarkerRenderer(setup.rig, seed=0)      # each loads its compiled passes at construction: the
+MarkerTracker()                        # renderer's, the tracker's for writable and read-only frames
 print(f'setup.sh: kernels compiled or loaded from their caches in {time.perf_counter() - t0:.1f} s')
 PY
 }

@@ -198,14 +198,16 @@ def test_given_an_overexposed_window_then_both_count_the_same_saturated_pixels()
     assert compiled_search(image, 0, 0, 40, 40, False, TrackerConfig())[3] == 625
 
 
-def test_warm_up_loads_the_search_for_writable_and_read_only_frames():
-    """What the node calls before it subscribes (in a fresh process: nothing is loaded before)."""
+def test_a_new_tracker_loads_the_search_for_writable_and_read_only_frames():
+    """The node builds its tracker before it subscribes (in a fresh process: nothing is loaded
+    before)."""
     import subprocess
     import sys
 
     code = ('from pprobot_vision import tracker_kernel as k\n'
+            'from pprobot_vision.tracker import MarkerTracker\n'
             'assert not k.search.signatures\n'
-            'k.warm_up()\n'
+            'MarkerTracker()\n'
             'print(sorted(sig[0].mutable for sig in k.search.signatures))\n')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

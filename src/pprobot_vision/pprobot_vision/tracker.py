@@ -206,6 +206,14 @@ class MarkerTracker:
     def __init__(self, config: TrackerConfig | None = None):
         self._config = (config or TrackerConfig()).validate()
         self.reset()
+        # numba loads the compiled search's machine code on its first call with each kind of
+        # frame (0.2-0.6 s from the cache): here, for writable and read-only frames (the
+        # offline experiment's and the node's), not on the first image, while the node's
+        # five-image queue would overflow; as the renderer loads its passes
+        blank = np.zeros((3, 3), np.uint8)
+        for writable in (True, False):
+            blank.setflags(write=writable)
+            self._search(blank, 0, 0, 3, 3, False)
 
     @property
     def config(self) -> TrackerConfig:

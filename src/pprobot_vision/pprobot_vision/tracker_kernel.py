@@ -32,7 +32,7 @@ import numpy as np
 from pprobot_model.kernel import jit
 
 __all__ = ['FOUND', 'SATURATED', 'NO_MARKER', 'SEVERAL_BLOBS', 'IMPLAUSIBLE_AREA', 'AT_BORDER',
-           'search', 'warm_up']
+           'search']
 
 FOUND, SATURATED, NO_MARKER, SEVERAL_BLOBS, IMPLAUSIBLE_AREA, AT_BORDER = range(6)
 """Codes of :func:`search`'s outcome (the reasons of :mod:`pprobot_vision.tracker`)."""
@@ -214,16 +214,3 @@ def search(image, x0, y0, x1, y1, roi, saturation_level, max_area_px, min_contra
         return NO_MARKER, nan, nan, area, patch_peak, b
     return FOUND, gx0 + m10 / m00, gy0 + m01 / m00, area, patch_peak, b
 
-
-def warm_up() -> None:
-    """Load :func:`search`'s machine code (compiling it if its cache is stale) for writable and
-    read-only frames, the two kinds the offline experiment and the node pass.
-
-    numba does it on a function's first call with each kind: 0.2-0.6 s from the cache.  The node
-    calls this before it subscribes, so that the first image is not the one that waits (at
-    200 Hz the subscription's five images would overflow meanwhile).
-    """
-    image = np.zeros((3, 3), np.uint8)
-    for writable in (True, False):
-        image.setflags(write=writable)
-        search(image, 0, 0, 3, 3, False, 250, 400, 40.0, 0.5, 4, 2, 0.05)

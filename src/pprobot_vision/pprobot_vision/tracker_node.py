@@ -50,7 +50,6 @@ from pprobot_model.registry import TRACKER_EXECUTORS, node_params
 from pprobot_interfaces.realtime import LoopStats
 
 from .tracker import LOST_REASONS, MarkerTracker, TrackerConfig
-from .tracker_kernel import warm_up
 
 __all__ = ['TrackerNode', 'NODE_PARAMS', 'EXECUTORS', 'main']
 
@@ -90,8 +89,7 @@ class TrackerNode(Node):
         super().__init__(TRACKER_NODE, namespace=NAMESPACE, **kwargs)
         values = declare_and_read(self, NODE_PARAMS, _DEFAULTS, read_only=_READ_ONLY)
         self.executor_kind: str = values['executor']
-        self._tracker = MarkerTracker(TrackerConfig.from_params(values))
-        warm_up()                      # the compiled search loaded now, not on the first image
+        self._tracker = MarkerTracker(TrackerConfig.from_params(values))   # loads its search
         self._rejects = RejectCounter(throttle_s=values['warn_throttle_s'])
         self._lost = RejectCounter(throttle_s=values['warn_throttle_s'])
         self._guard = ParameterGuard(self, NODE_PARAMS, values, self._build, self._apply)
