@@ -382,7 +382,11 @@ def test_given_bad_messages_then_they_are_rejected_and_counted_by_reason(node_pr
         lambda: all(control_values(diags).get(k) == v for k, v in expected.items()), 3.0)
     assert ok, control_values(diags)
     values = control_values(diags)
-    assert values['mode'] == 'running' and values['transitions_waiting_to_running'] == '1', values
+    # the state in one short line (pytest cuts a long dict): mode, ages, the lockstep counters
+    state = {k: v for k, v in values.items() if k == 'mode' or k.endswith('_age_ms')
+             or k.startswith(('lockstep_', 'transitions_'))}
+    assert values['mode'] == 'running' and values['transitions_waiting_to_running'] == '1', \
+        ' '.join(f'{k}={v}' for k, v in state.items())
     assert all(math.isfinite(t) for m in torques for t in m.effort)
     assert 'dropped' in node_procs.log(proc) and 'non_finite' in node_procs.log(proc)
     assert node_procs.stop(proc) == 0, node_procs.log(proc)

@@ -19,7 +19,7 @@ from pprobot_model.experiment import core_config, load_experiment, run_experimen
 from pprobot_model.lockstep import SIM_EPOCH_NS, LockstepInputs
 from pprobot_model.reference import Reference, set_points
 from pprobot_model.rig_clock import RigClock
-from pprobot_model.schedule import ABSOLUTE
+from pprobot_model.schedule import ABSOLUTE, DELIVERY
 
 ROOT = Path(__file__).resolve().parents[2]
 T_NS = 500_000
@@ -158,8 +158,38 @@ def test_given_the_plant_went_on_without_a_tick_then_the_tick_is_abandoned(setup
     gate.offer_reference((64.0, 64.0), SIM_EPOCH_NS)
     gate.offer_joint_state(theta, SIM_EPOCH_NS)          # tick 0 lacks its absolute sample
     gate.offer_joint_state(theta, SIM_EPOCH_NS + T_NS)   # the plant timed out and went on
-    assert gate.next_tick == 1 and gate.counters['abandoned_ticks'] == 1
     assert gate.ready()
+    assert gate.next_tick == 1 and gate.counters['abandoned_ticks'] == 1
+
+
+def test_given_a_batch_with_the_next_ticks_encoder_samples_first_then_no_tick_is_abandoned(setup):
+    """The node takes every queued encoder sample, then every absolute one, then every pixel:
+    when it fell behind a plant that did not wait, an absolute or delivery tick's sample comes
+    after later ticks' encoder samples in one batch, and the tick must still be computed."""
+    gate = _gate(setup)
+    schedule = gate.schedule
+    theta, alpha = (1.0, 2.0, 3.0), (-1.0,) * 3
+    gate.offer_reference((64.0, 64.0), SIM_EPOCH_NS)
+
+    def batch(ticks):
+        for k in ticks:
+            gate.offer_joint_state(theta, SIM_EPOCH_NS + k * T_NS)
+        for k in ticks:
+            if schedule.events(k) & ABSOLUTE:
+                gate.offer_absolute(theta, alpha, SIM_EPOCH_NS + k * T_NS)
+        for k in ticks:
+            if schedule.events(k) & DELIVERY:
+                gate.offer_vision((60.0, 70.0), SIM_EPOCH_NS + (k - schedule.delivery_ticks) * T_NS)
+        computed = []
+        while gate.ready():
+            computed.append(gate.step()[0])
+        return computed
+
+    ab = next(k for k in range(1, 100) if schedule.events(k) & ABSOLUTE)
+    dl = next(k for k in range(ab + 2, 200) if schedule.events(k) & DELIVERY)
+    assert batch(range(ab - 1)) == list(range(ab - 1))
+    assert batch(range(ab - 1, dl + 3)) == list(range(ab - 1, dl + 3))
+    assert gate.counters['abandoned_ticks'] == 0 and gate.counters['ticks'] == dl + 3
 
 
 def test_given_stamps_off_the_tick_grid_then_they_are_ignored_and_counted(setup):

@@ -28,9 +28,13 @@ vision measurement, the set-points now in force), then the core ticks once with
   and counted in ``counters['late_references']``: the run is then no longer the offline one.
 
 While the core is waiting for its first inputs the torque is zero and is still answered (the
-plant needs an answer every tick).  A tick whose successor's encoder sample arrives before the
-tick could be computed (the plant gave up on it, ``lockstep_timeout_s``) is abandoned
-(``counters['abandoned_ticks']``).
+plant needs an answer every tick).  A tick that still cannot be computed while a later tick's
+encoder sample is held (the plant gave up on it, ``lockstep_timeout_s``) is abandoned
+(``counters['abandoned_ticks']``).  That is judged in :meth:`LockstepInputs.ready`, once the
+driver has offered everything it took, not as each sample is offered: a driver that takes its
+streams one after the other (the node: every queued encoder sample, then every absolute one)
+would otherwise give up a tick whose absolute sample is in the same batch, behind the next
+tick's encoder sample.
 """
 from __future__ import annotations
 
@@ -128,13 +132,7 @@ class LockstepInputs:
         if k is None or self._done(k):
             return None
         self._js[k] = (tuple(theta), int(stamp_ns))
-        if self.next_tick is None or (k > self.next_tick and not self._ready(self.next_tick)):
-            # the first sample sets the tick; a later one while the current tick cannot be
-            # computed means the plant went on without its torque
-            if self.next_tick is not None:
-                self.counters['abandoned_ticks'] += k - self.next_tick
-                for old in [j for j in self._js if j < k]:
-                    del self._js[old]
+        if self.next_tick is None:          # the first sample sets the tick
             self.next_tick = k
         return k
 
@@ -182,8 +180,25 @@ class LockstepInputs:
         return self.missing(k) == ''
 
     def ready(self) -> bool:
-        """True when :attr:`next_tick` can be computed."""
-        return self.next_tick is not None and self._ready(self.next_tick)
+        """True when :attr:`next_tick` can be computed.
+
+        Call it once the samples at hand are offered: while :attr:`next_tick` cannot be computed
+        and a later tick's encoder sample is held, the plant went on without its torque, and the
+        tick is abandoned for the next one held (module docstring).
+        """
+        k = self.next_tick
+        if k is None:
+            return False
+        while not self._ready(k):
+            later = [j for j in self._js if j > k]
+            if not later:
+                return False
+            j = min(later)
+            self.counters['abandoned_ticks'] += j - k
+            for old in [i for i in self._js if i < j]:
+                del self._js[old]
+            self.next_tick = k = j
+        return True
 
     def step(self) -> tuple[int, tuple[float, float, float]]:
         """Compute :attr:`next_tick`: feed its samples to the core, tick it; ``(k, tau)`` [N m].
