@@ -162,6 +162,20 @@ def test_given_the_plant_went_on_without_a_tick_then_the_tick_is_abandoned(setup
     assert gate.next_tick == 1 and gate.counters['abandoned_ticks'] == 1
 
 
+def test_given_abandoned_ticks_then_what_was_held_for_them_is_dropped(setup):
+    gate = _gate(setup)
+    schedule, theta = gate.schedule, (1.0, 2.0, 3.0)
+    gate.offer_reference((64.0, 64.0), SIM_EPOCH_NS)
+    dl = next(k for k in range(1, 100) if schedule.events(k) & DELIVERY)
+    gate.offer_joint_state(theta, SIM_EPOCH_NS)                   # tick 0: no absolute sample
+    gate.offer_vision((60.0, 70.0), SIM_EPOCH_NS)                 # for tick dl
+    gate.offer_absolute(theta, (-1.0,) * 3, SIM_EPOCH_NS + T_NS)  # off-schedule, for tick 1
+    gate.offer_joint_state(theta, SIM_EPOCH_NS + (dl + 1) * T_NS)  # the plant went on
+    assert gate.ready() and gate.next_tick == dl + 1
+    assert gate.counters['abandoned_ticks'] == dl + 1
+    assert (gate._js.keys(), gate._abs, gate._vision) == ({dl + 1}, {}, {})
+
+
 def test_given_a_batch_with_the_next_ticks_encoder_samples_first_then_no_tick_is_abandoned(setup):
     """The node takes every queued encoder sample, then every absolute one, then every pixel:
     when it fell behind a plant that did not wait, an absolute or delivery tick's sample comes

@@ -195,8 +195,11 @@ class LockstepInputs:
                 return False
             j = min(later)
             self.counters['abandoned_ticks'] += j - k
-            for old in [i for i in self._js if i < j]:
-                del self._js[old]
+            # what was held for the ticks given up will never be fed
+            for held, last in ((self._js, j - 1), (self._abs, j - 1),
+                               (self._vision, j - 1 - self.schedule.delivery_ticks)):
+                for old in [i for i in held if i <= last]:
+                    del held[old]
             self.next_tick = k = j
         return True
 
