@@ -24,7 +24,9 @@ CPU 0 as the plant node), the controller's in a 2 kHz loop at the same schedulin
 torque published a tick), the tracker's (the events executor taking each image, publishing a
 pixel) and the real ``pprobot record`` of everything: ``cpu_percent`` per process and
 ``cores_with_recorder``, the floor of ``graph.py``'s figure of the same name (``readers``: the
-subscriptions each plant stream had matched when the run began).
+subscriptions each plant stream had matched when the run began; ``images_published`` and
+``images_answered``: the tracker's share is a measurement only when it answered them all).  A
+peer that exits during the run fails the bench, named with the end of its output.
 
 Per mode: ``lateness_us`` (wake-up minus deadline: p50, p99, p99_9, max), ``period_deviation_us``
 (``|period - 0.5 ms|``: p50, p99, p99_9, max over the run, and ``window_p99_median``, the median
@@ -123,6 +125,7 @@ rclpy.try_shutdown()
 
 _TRACKER_IO = r"""
 import sys, time, rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from geometry_msgs.msg import PointStamped
@@ -135,15 +138,24 @@ node = Node('tracker_io', namespace=NAMESPACE)
 point = point_template(CAMERA_FRAME)
 pub = node.create_publisher(PointStamped, END_EFFECTOR_PX, sensor_qos())
 
+answered = 0
+
 def on_image(raw):
+    global answered
     pub.publish(point.fill(check_stamp(read_image(raw).header.stamp), (64.0, 64.0, 0.0)))
+    answered += 1
 
 node.create_subscription(Image, CAMERA_IMAGE, on_image, sensor_qos(), raw=True)
 executor = EventsExecutor()
 executor.add_node(node)
 end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    executor.spin_once(timeout_sec=0.5)
+try:
+    while time.monotonic() < end and rclpy.ok():
+        executor.spin_once(timeout_sec=0.5)
+except (KeyboardInterrupt, ExternalShutdownException):     # the bench's stop
+    pass
+finally:
+    print('answered', answered, flush=True)     # the images answered: the bench checks they came
 node.destroy_node()
 rclpy.try_shutdown()
 """
@@ -165,14 +177,13 @@ class PlantIO:
         import rclpy
         from geometry_msgs.msg import PointStamped
         from rclpy.node import Node
-        from rclpy.serialization import serialize_message
         from sensor_msgs.msg import Image, JointState
 
-        from pprobot_interfaces import (ACTIVE_JOINTS, ALL_JOINTS, CAMERA_IMAGE, GROUND_TRUTH,
-                                        JOINT_STATES, JOINT_STATES_ABSOLUTE, MOTOR_TORQUES,
-                                        NAMESPACE, command_qos, make_image_buffer,
-                                        make_joint_state, position_to_point, sensor_qos)
-        from pprobot_interfaces.cdr import RawTemplate
+        from pprobot_interfaces import (ACTIVE_JOINTS, ALL_JOINTS, CAMERA_FRAME, CAMERA_IMAGE,
+                                        GROUND_TRUTH, JOINT_STATES, JOINT_STATES_ABSOLUTE,
+                                        MOTOR_TORQUES, NAMESPACE, command_qos, make_joint_state,
+                                        position_to_point, sensor_qos)
+        from pprobot_interfaces.cdr import RawImage, RawTemplate
 
         domain = 141 + os.getpid() % 9             # free of the tests (1-100) and other benches
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -186,9 +197,15 @@ class PlantIO:
                              str(Path(workdir) / 'bag'), '--progress', '0', '--duration', lasting]}
         else:
             commands = {'peer': [sys.executable, '-c', _PEER, lasting]}
-        self.peers = {name: subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
-                                             stderr=subprocess.DEVNULL, start_new_session=True)
-                      for name, argv in commands.items()}
+        # each peer's output in a file of its own: a peer that died is named with its reason
+        self.logs = {name: (Path(workdir) / f'{name}.log') if workdir else None
+                     for name in commands}
+        self._outputs = [open(log, 'w') for log in self.logs.values() if log]
+        outputs = iter(self._outputs)
+        self.peers = {name: subprocess.Popen(
+            argv, env=env, stdout=next(outputs) if log else subprocess.DEVNULL,
+            stderr=subprocess.STDOUT if log else subprocess.DEVNULL, start_new_session=True)
+            for (name, argv), log in zip(commands.items(), self.logs.values())}
         os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         os.environ.pop('ROS_LOCALHOST_ONLY', None)
         rclpy.init(domain_id=domain)
@@ -207,10 +224,11 @@ class PlantIO:
         def set_point(m, v):
             m.point.x, m.point.y, m.point.z = v
         self.truth = RawTemplate(position_to_point((0.0, 0.0), 0), set_point, 3)
-        self.image = serialize_message(make_image_buffer(128, 128))
+        self.image = RawImage(128, 128, CAMERA_FRAME)        # stamped as the plant stamps it
         self.msg_type = JointState
         self.k = 0
         self.taken = 0
+        self.images = 0
         deadline = time.monotonic() + 20.0          # the peer publishes, discovery is done
         while time.monotonic() < deadline and self.sub.handle.take_message(JointState, True) is None:
             time.sleep(0.01)
@@ -232,7 +250,8 @@ class PlantIO:
         if k % 30 == 0:
             pub_a.publish(self.absolute.fill(stamp_ns, (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)))
         if k % 10 == 8:
-            pub_i.publish(bytes(self.image))
+            pub_i.publish(self.image.fill(stamp_ns))
+            self.images += 1
         self.k = k + 1
 
     def close(self) -> None:
@@ -243,6 +262,22 @@ class PlantIO:
         rclpy.try_shutdown()
         for peer in self.peers.values():
             stop(peer)
+        for output in self._outputs:
+            output.close()
+
+    def check_alive(self) -> None:
+        """Raise RuntimeError naming every peer that has exited, with the end of its output: its
+        CPU figure would be a dead process's."""
+        dead = [name for name, peer in self.peers.items() if peer.poll() is not None]
+        if dead:
+            raise RuntimeError('; '.join(
+                f'the {name} peer exited ({self.peers[name].returncode}) during the run: '
+                f'{self.output(name)[-400:]!r}' for name in dead))
+
+    def output(self, name: str) -> str:
+        """What peer ``name`` has written so far (graph mode), '' without a log."""
+        log = self.logs[name]
+        return log.read_text(errors='replace') if log and log.exists() else ''
 
     def peers_cpu_s(self) -> dict:
         """CPU time of each peer process (all its threads) so far [s]."""
@@ -314,15 +349,20 @@ def graph_io(duration_s: float, priority: int) -> dict:
             before, t0 = io.peers_cpu_s(), time.monotonic()
             loop = run(duration_s, 0, io.tick)
             after, wall_s = io.peers_cpu_s(), time.monotonic() - t0
+            io.check_alive()
         finally:
             io.close()
             os.sched_setaffinity(0, cpus)
+        answered = [line.split()[1] for line in io.output('tracker').splitlines()
+                    if line.startswith('answered ')]
     cpu = {'plant': loop['cpu_percent'],
            **{name: round(100.0 * (after[name] - before[name]) / wall_s, 1) for name in after}}
     return {'cpu_percent': cpu, 'cores_with_recorder': round(sum(cpu.values()) / 100.0, 3),
             'readers': dict(zip(('joint_states', 'ground_truth', 'joint_states_absolute',
                                  'camera_image'), io.readers)),
-            'commands_taken_hz': round(io.taken / duration_s, 1), 'plant_loop': loop}
+            'commands_taken_hz': round(io.taken / duration_s, 1),
+            'images_published': io.images, 'images_answered': int(answered[-1]) if answered else None,
+            'plant_loop': loop}
 
 
 def main(argv=None) -> int:
