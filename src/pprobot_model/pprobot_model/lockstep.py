@@ -233,7 +233,7 @@ class LockstepInputs:
             self._ref_in_force = True
         tau = core.tick(now, self.T_s)
         tau = _ZERO if tau is None else tau
-        for held in (self._js, self._abs):        # leftovers of abandoned ticks (rare)
+        for held in (self._js, self._abs):        # samples no tick asked for (off-schedule)
             if held and min(held) <= k:
                 for old in [j for j in held if j <= k]:
                     del held[old]
