@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
+from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 
 from pprobot_interfaces.contract import TOPICS
@@ -22,6 +23,7 @@ from pprobot_tools.synthetic import template_messages
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 JS = 'sensor_msgs/msg/JointState'
+PS = 'geometry_msgs/msg/PointStamped'
 
 
 def _check_same_decoding(msg, msgtype):
@@ -80,6 +82,42 @@ def test_given_a_corrupted_joint_state_then_the_fast_walk_agrees_with_rosbags(fl
         data[at] = value
     raw = bytes(data[:cut_at])
     assert canonical_length(raw, JS) == rosbags_canonical_length(raw, JS)
+
+
+@settings(max_examples=300, deadline=None)
+@given(flips=st.lists(st.tuples(st.integers(0, 51), st.integers(0, 255)), min_size=1,
+                      max_size=3), cut_at=st.integers(8, 52))
+def test_given_a_corrupted_point_stamped_then_the_fast_walk_agrees_with_rosbags(flips, cut_at):
+    data = bytearray(_point_stamped_bytes())
+    for at, value in flips:
+        data[at] = value
+    raw = bytes(data[:cut_at])
+    assert canonical_length(raw, PS) == rosbags_canonical_length(raw, PS)
+
+
+@settings(max_examples=200, deadline=None)
+@given(msgtype=st.sampled_from([JS, PS]), data=st.data())
+def test_given_a_stream_of_one_layout_then_the_canonicalizer_cuts_each_as_a_fresh_walk(msgtype,
+                                                                                      data):
+    # the canonicalizer does not walk again a message of the last layout it walked: a message
+    # of the same length whose frame id, names or sequence lengths differ must still be walked
+    base = _joint_state_bytes() if msgtype == JS else _point_stamped_bytes()
+    cut = Canonicalizer(msgtype)
+    for _ in range(data.draw(st.integers(2, 8))):
+        raw = bytearray(base)
+        for at, value in data.draw(st.lists(st.tuples(st.integers(0, len(base) - 1),
+                                                      st.integers(0, 255)), max_size=2)):
+            raw[at] = value
+        raw = bytes(raw)
+        assert cut(raw) == canonicalize(raw, msgtype)
+
+
+def _point_stamped_bytes():
+    msg = PointStamped()
+    msg.header.frame_id = 'robot_base'
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 123
+    msg.point.x, msg.point.y, msg.point.z = 0.1, -0.2, 0.0
+    return serialize_message(msg)
 
 
 def _joint_state_bytes():

@@ -13,8 +13,9 @@ more than 3 bytes longer than its fields ("CDR message size mismatch"); rclpy's
 :func:`canonical_length` walks the message's fields (the lengths of strings and sequences, their
 alignment: nothing is decoded) and returns the offset after the last field, which is also the
 length rosbags' own serializer writes.  The walk is rosbags' generated size walker of the type
-(``getsize_cdr_to_ros1``), except for JointState (4 kHz of the graph's 6.3 kHz), which has its
-own, twice as fast and tested equal to rosbags' on valid and on corrupted messages.
+(``getsize_cdr_to_ros1``), except for JointState and PointStamped (6 of the graph's 6.3 kHz),
+which have their own, faster and tested equal to rosbags' on valid and on corrupted messages;
+:class:`Canonicalizer` does not walk again a message of the layout it walked last.
 :func:`canonicalize` cuts a message there when that is safe:
 
 - little-endian plain CDR (encapsulation ``00 01 00 00``, what rclpy writes on x86_64); other
@@ -63,13 +64,16 @@ def _string_end(raw: bytes, pos: int) -> int:
     return end
 
 
-def _joint_state_end(raw: bytes) -> int:
-    """Offset after the last field of a little-endian CDR ``sensor_msgs/JointState`` [bytes].
+def _joint_state_walk(raw: bytes) -> tuple[int, tuple[tuple[int, int], ...]]:
+    """Offset after the last field of a little-endian CDR ``sensor_msgs/JointState`` [bytes], and
+    the spans ``[start, stop)`` of the bytes the walk reads (frame id, names, sequence lengths).
 
     The same walk as rosbags' for this type (``tests/tools/test_canonical.py`` checks it on any
     JointState), in a third of its time: JointState is 4 kHz of the graph's 6.3 kHz.  Alignment
     is relative to the end of the 4-byte encapsulation header; an empty sequence has no element
-    alignment.  Raises struct.error or ValueError if the message is truncated or malformed.
+    alignment.  The spans leave out the stamp and the float64 values, which the walk skips (see
+    :class:`Canonicalizer`).  Raises struct.error or ValueError if the message is truncated or
+    malformed.
     """
     u32 = _U32.unpack_from
     n = len(raw)
@@ -82,14 +86,33 @@ def _joint_state_end(raw: bytes) -> int:
     for _ in range(count):
         pos += -pos % 4
         pos = _string_end(raw, pos)
+    spans = [(12, pos)]
     for _ in range(3):                          # position, velocity, effort
         pos += -pos % 4
         count = u32(raw, pos)[0]
+        if pos - spans[-1][1] < 8:              # only alignment in between: one span
+            spans[-1] = (spans[-1][0], pos + 4)
+        else:
+            spans.append((pos, pos + 4))
         pos += 4
         if count:
             pos += -(pos - 4) % 8
             pos += 8 * count
-    return pos
+    return pos, tuple(spans)
+
+
+def _point_stamped_walk(raw: bytes) -> tuple[int, tuple[tuple[int, int], ...]]:
+    """:func:`_joint_state_walk` for a ``geometry_msgs/PointStamped`` (2 kHz of the graph: the
+    ground truth): the header's frame id, then three float64 (tested equal to rosbags' walk on
+    valid and on corrupted messages)."""
+    pos = _string_end(raw, 12)                  # header: stamp (8 bytes), frame_id
+    spans = ((12, pos),)
+    pos += -(pos - 4) % 8                       # point: x, y, z
+    return pos + 24, spans
+
+
+_SHAPED_WALKS = {_JOINT_STATE: _joint_state_walk, 'geometry_msgs/msg/PointStamped': _point_stamped_walk}
+"""The types with a walk of their own, which also says which bytes it read."""
 
 
 def _walker(msgtype: str):
@@ -111,7 +134,11 @@ def _walker(msgtype: str):
         def walk(raw, _walk=rosbags_walk, _store=_typestore):
             return 4 + _walk(memoryview(raw)[4:], 0, None, 0, _store)[0]
 
-        _walkers[msgtype] = walk = _joint_state_end if msgtype == _JOINT_STATE else walk
+        shaped = _SHAPED_WALKS.get(msgtype)
+        if shaped is not None:
+            def walk(raw, _walk=shaped):
+                return _walk(raw)[0]
+        _walkers[msgtype] = walk
     return walk
 
 
@@ -204,10 +231,40 @@ class Canonicalizer:
 
     def __post_init__(self):
         self._walk = _walker(self.msgtype)     # an unknown type fails here, not per message
+        self._shaped = _SHAPED_WALKS.get(self.msgtype)
+        # the last message a shaped walk walked: (its length, its canonical length,
+        # ((start, stop, bytes), ...) the bytes the walk read)
+        self._shape = None
+
+    def _length(self, data) -> int | None:
+        """:func:`canonical_length` of ``data``.  A publisher sends one layout: a message of the
+        previous one's length whose bytes the walk reads (encapsulation, frame id, names,
+        sequence lengths) are the previous one's would be walked the same way to the same
+        end, so it is not walked again (only the stamp and the values differ)."""
+        n = len(data)
+        shape = self._shape
+        if shape is not None and shape[0] == n:
+            for start, stop, read in shape[2]:
+                if data[start:stop] != read:
+                    break
+            else:
+                return shape[1]
+        if self._shaped is None:
+            return _end(data, self._walk)
+        if data[:4] != _CDR_LE:
+            return None
+        try:
+            end, spans = self._shaped(data)
+        except (struct.error, ValueError, IndexError):
+            return None
+        if end > n:
+            return None
+        self._shape = (n, end, tuple((a, b, bytes(data[a:b])) for a, b in ((0, 4),) + spans))
+        return end
 
     def __call__(self, data: bytes) -> bytes:
         """The canonical form of ``data`` (see :func:`canonicalize`)."""
-        end = _end(data, self._walk)
+        end = self._length(data)
         n = len(data)
         if end == n:
             return data
@@ -216,7 +273,6 @@ class Canonicalizer:
             return data
         self.cut += 1
         self.bytes_dropped += n - end
-        view = memoryview(data)
-        if any(view[end:]):
+        if any(data[end:]):
             self.nonzero_surplus += 1
-        return bytes(view[:end])
+        return bytes(data[:end])
