@@ -34,7 +34,8 @@ each):
 - ``platform``: the empty 2 kHz SCHED_FIFO loop (``bench/floor.py --mode sleep``) run in the
   same invocation just before and just after the graph (``--platform-duration`` s each), and
   ``versus_platform``: the controller's overruns per 10^5 ticks as a ratio to the empty loop's
-  (target <= 1.5), its period deviation p99 minus the empty loop's (target <= 30 µs) and the
+  (target <= 1.5, the empty loop's rate taken as at least one overrun in its ticks:
+  :func:`versus_platform`), its period deviation p99 minus the empty loop's (target <= 30 µs) and the
   nodes' and recorder's CPU in cores (target <= 1.0).
 
 The domain is checked to be free first (no node appears on it within 1.5 s), and again during
@@ -507,28 +508,40 @@ def platform_floor(before: dict, after: dict) -> dict:
     gaps = before['periods_gt_1ms'] + after['periods_gt_1ms']
     p99 = [r['period_deviation_us'].get('window_p99_median') for r in (before, after)]
     p99 = [v for v in p99 if v is not None]
-    return {'before': before, 'after': after,
+    return {'before': before, 'after': after, 'ticks': ticks,
             'overruns_per_1e5_ticks': round(1e5 * gaps / max(ticks, 1), 2),
             'period_deviation_p99_us': round(sum(p99) / len(p99), 1) if p99 else None}
 
 
 def versus_platform(loop: dict, cpu: dict, floor: dict) -> dict:
     """The controller's loop figures as ratios to the empty loop of the same run, and the CPU of
-    the nodes with the recorder, each with its target (:data:`PLATFORM_TARGETS`)."""
+    the nodes with the recorder, each with its target (:data:`PLATFORM_TARGETS`).
+
+    The empty loop's overruns are a count over its ``ticks``: one that saw none has a rate under
+    one per its ticks, not a rate of zero.  The overrun target is therefore judged against the
+    empty loop's rate or that resolution (one overrun in its ticks), whichever is larger:
+    ``resolution_per_1e5`` in the result (5 per 10^5 for 2 x 10 s; without ``ticks``, as for the
+    loop run beside the graph, the rate alone).  ``value`` stays the plain ratio (None for
+    overruns against none).
+    """
     overruns = loop.get('overruns_per_1e5_ticks')
     p99 = loop.get('period_deviation_us', {}).get('p99')
     f_over, f_p99 = floor['overruns_per_1e5_ticks'], floor['period_deviation_p99_us']
+    ticks = floor.get('ticks')
+    resolution = round(1e5 / ticks, 2) if ticks else 0.0
     ratio = None
     holds_over = None
     if overruns is not None:
         ratio = round(overruns / f_over, 2) if f_over > 0 else (0.0 if overruns == 0 else None)
-        holds_over = overruns <= PLATFORM_TARGETS['overruns_vs_empty_loop'] * f_over
+        holds_over = overruns <= PLATFORM_TARGETS['overruns_vs_empty_loop'] * max(f_over, resolution)
     excess = round(p99 - f_p99, 1) if p99 is not None and f_p99 is not None else None
     cores = round(cpu['with_recorder'] / 100.0, 3)
     return {
         'overruns_vs_empty_loop': {
             'value': ratio, 'controller': overruns, 'empty_loop': f_over,
-            'target': f'<= {PLATFORM_TARGETS["overruns_vs_empty_loop"]:g}', 'holds': holds_over},
+            'resolution_per_1e5': resolution,
+            'target': f'<= {PLATFORM_TARGETS["overruns_vs_empty_loop"]:g} x max(empty_loop, '
+                      f'resolution_per_1e5)', 'holds': holds_over},
         'period_deviation_p99_excess_us': {
             'value': excess, 'controller': p99, 'empty_loop': f_p99,
             'target': f'<= {PLATFORM_TARGETS["period_deviation_p99_excess_us"]:g}',

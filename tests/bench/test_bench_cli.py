@@ -60,3 +60,46 @@ def test_graph_io_runs_every_part_of_the_graphs_middleware_in_its_own_process():
     # stamp ended it at the first image.  How many it answers is a measurement (a loaded CI
     # host answered 154 of 180), not this test's business.
     assert g['images_published'] > 0 and g['images_answered'] > 0, g
+
+
+def _bench_module(name):
+    import importlib
+    sys.path.insert(0, str(BENCH))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(BENCH))
+
+
+def test_given_an_empty_loop_without_overruns_then_the_target_is_judged_at_its_resolution():
+    graph = _bench_module('graph')
+    loop = {'overruns_per_1e5_ticks': 2.5, 'period_deviation_us': {'p99': 40.0}}
+    floor = {'overruns_per_1e5_ticks': 0.0, 'period_deviation_p99_us': 30.0, 'ticks': 40_000}
+    v = graph.versus_platform(loop, {'with_recorder': 90.0}, floor)['overruns_vs_empty_loop']
+    # no overrun in 40 000 ticks: a rate under 2.5 per 10^5; one controller overrun in as many
+    # ticks is within 1.5 x that, two are not
+    assert (v['value'], v['resolution_per_1e5'], v['holds']) == (None, 2.5, True)
+    loop['overruns_per_1e5_ticks'] = 5.0
+    assert graph.versus_platform(loop, {'with_recorder': 90.0}, floor)[
+        'overruns_vs_empty_loop']['holds'] is False
+    # an empty loop that did overrun is judged by its rate: 1.5 x 10 per 10^5
+    floor['overruns_per_1e5_ticks'] = 10.0
+    for controller, holds in ((15.0, True), (15.1, False)):
+        loop['overruns_per_1e5_ticks'] = controller
+        v = graph.versus_platform(loop, {'with_recorder': 90.0}, floor)['overruns_vs_empty_loop']
+        assert v['holds'] is holds and v['value'] == round(controller / 10.0, 2)
+    # without its tick count (the loop run beside the graph) the rate alone
+    del floor['ticks']
+    floor['overruns_per_1e5_ticks'] = 0.0
+    loop['overruns_per_1e5_ticks'] = 2.5
+    assert graph.versus_platform(loop, {'with_recorder': 90.0}, floor)[
+        'overruns_vs_empty_loop']['holds'] is False
+
+
+def test_the_machine_figures_carry_its_speed_before_and_after():
+    benchproc = _bench_module('benchproc')
+    machine = benchproc.Machine()
+    figures = machine.finish()
+    for key in ('speed_before', 'speed_after'):
+        assert set(figures[key]) == {'python_loop_ms', 'clock_read_ns', 'syscall_ns'}
+        assert all(v > 0 for v in figures[key].values()), figures[key]
