@@ -68,7 +68,7 @@ def speed(repeats: int = 5) -> dict:
     - ``clock_read_ns``: one ``time.monotonic_ns()`` [ns];
     - ``syscall_ns``: one system call (``getppid``) [ns].
 
-    On the project's VM the same code's CPU figures move with the host by up to 2x within a day
+    On the project's VM the same code's CPU figures move with the host by 2-3x within hours
     (bench/README.md, "The host's speed"): compare CPU figures across runs only where these
     agree, or alternate the runs.  About 0.1 s.
     """
