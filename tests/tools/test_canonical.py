@@ -73,26 +73,17 @@ def test_given_any_joint_state_when_cut_then_every_field_decodes_the_same(names,
     _check_same_decoding(msg, JS)
 
 
-@settings(max_examples=300, deadline=None)
-@given(flips=st.lists(st.tuples(st.integers(0, 107), st.integers(0, 255)), min_size=1,
-                      max_size=3), cut_at=st.integers(60, 108))
-def test_given_a_corrupted_joint_state_then_the_fast_walk_agrees_with_rosbags(flips, cut_at):
-    data = bytearray(_joint_state_bytes())
-    for at, value in flips:
-        data[at] = value
-    raw = bytes(data[:cut_at])
-    assert canonical_length(raw, JS) == rosbags_canonical_length(raw, JS)
-
-
-@settings(max_examples=300, deadline=None)
-@given(flips=st.lists(st.tuples(st.integers(0, 51), st.integers(0, 255)), min_size=1,
-                      max_size=3), cut_at=st.integers(8, 52))
-def test_given_a_corrupted_point_stamped_then_the_fast_walk_agrees_with_rosbags(flips, cut_at):
-    data = bytearray(_point_stamped_bytes())
-    for at, value in flips:
-        data[at] = value
-    raw = bytes(data[:cut_at])
-    assert canonical_length(raw, PS) == rosbags_canonical_length(raw, PS)
+@settings(max_examples=600, deadline=None)
+@given(msgtype=st.sampled_from([JS, PS]), data=st.data())
+def test_given_a_corrupted_message_then_the_fast_walk_agrees_with_rosbags(msgtype, data):
+    # JointState and PointStamped have walks of their own; any bytes flipped, any cut short
+    good = _joint_state_bytes() if msgtype == JS else _point_stamped_bytes()
+    raw = bytearray(good)
+    for at, value in data.draw(st.lists(st.tuples(st.integers(0, len(good) - 1),
+                                                  st.integers(0, 255)), min_size=1, max_size=3)):
+        raw[at] = value
+    raw = bytes(raw[:data.draw(st.integers(8 if msgtype == PS else 60, len(good)))])
+    assert canonical_length(raw, msgtype) == rosbags_canonical_length(raw, msgtype)
 
 
 @settings(max_examples=200, deadline=None)
