@@ -67,7 +67,7 @@ def test_given_two_rigs_on_two_domains_then_neither_sees_the_other(
     assert np.linalg.norm(a_xy - B_START_M, axis=1).min() > 5e-3       # A never rests at B's start
     # A's loop closed on A's plant: its error fell to under half of what it was at the start
     # (stamps are simulated time; in real time a slow host left 3.3 px of 5.5 in the last 0.5 s
-    # of 5 s, a vision outage's transient: 2026-12-21, a clean-clone CI)
+    # of 5 s, the error swinging from 6.5 back to 1.8 px: 2026-12-21, a clean-clone CI)
     stamps = [st for _, st, _ in on_a.data['ground_truth']]
     first = max(min(stamps), min(st for _, st, _ in on_a.data['reference']))  # errors need a reference
     newest = max(stamps)
