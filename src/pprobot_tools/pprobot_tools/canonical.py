@@ -251,15 +251,16 @@ class Canonicalizer:
                 return shape[1]
         if self._shaped is None:
             return _end(data, self._walk)
-        if data[:4] != _CDR_LE:
-            return None
-        try:
-            end, spans = self._shaped(data)
-        except (struct.error, ValueError, IndexError):
-            return None
-        if end > n:
-            return None
-        self._shape = (n, end, tuple((a, b, bytes(data[a:b])) for a, b in ((0, 4),) + spans))
+        spans = []
+
+        def walk(raw, _walk=self._shaped):      # the shaped walk, keeping the spans it read
+            end, read = _walk(raw)
+            spans.extend(read)
+            return end
+
+        end = _end(data, walk)
+        if end is not None:
+            self._shape = (n, end, tuple((a, b, bytes(data[a:b])) for a, b in [(0, 4)] + spans))
         return end
 
     def __call__(self, data: bytes) -> bytes:
