@@ -153,3 +153,52 @@ def test_given_a_bag_without_ground_truth_when_reported_then_exit_2_naming_it(tm
                            str(tmp_path / 'out')], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert 'ground_truth' in proc.stderr
+
+
+def test_given_messages_of_every_header_type_then_their_stamp_is_read_from_the_bytes():
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PointStamped
+    from sensor_msgs.msg import Image, JointState
+
+    from pprobot_tools.bagfile import msgtype_of
+    from pprobot_tools.report import HEADER_TYPES, raw_stamp_ns
+
+    classes = (JointState, Image, PointStamped, DiagnosticArray)
+    assert {msgtype_of(c) for c in classes} == HEADER_TYPES
+    assert {msgtype_of(spec.msg_type) for spec in TOPICS.values()} <= HEADER_TYPES
+    for cls in classes:
+        msg = cls()
+        msg.header.frame_id = 'camera'
+        msg.header.stamp = Time(sec=1_797_868_158, nanosec=155_915_355)
+        assert raw_stamp_ns(serialize_message(msg)) == 1_797_868_158_155_915_355, cls
+    assert raw_stamp_ns(b'\x00\x01\x00\x00\x01') is None            # truncated
+    assert raw_stamp_ns(b'\x00\x02\x00\x00' + bytes(8)) is None      # not plain CDR
+
+
+def test_given_a_lockstep_bag_then_the_streams_are_scored_on_the_stamps_not_the_receive_times():
+    """A lockstep graph stamps simulated time and runs at a real-time factor (0.076 seen on a
+    slow host): every tick is in the bag, but the receive times (wall time) span 13x as long."""
+    from pprobot_tools.report import stream_summary
+
+    topic = TOPICS[GROUND_TRUTH].full_name
+    rtf = 0.076
+    sim_ns = np.arange(4001, dtype=np.int64) * 500_000                  # 2 s at 2 kHz
+    sim_ns = np.insert(sim_ns, 1000, sim_ns[1000])                      # one tick sent twice
+    receive_ns = T0_NS + (sim_ns / rtf).astype(np.int64) + np.arange(len(sim_ns))
+    types = {topic: 'geometry_msgs/msg/PointStamped'}
+
+    by_stamps = stream_summary({topic: receive_ns}, types, {topic: sim_ns})[topic]
+    assert by_stamps['clock'] == 'header stamps'
+    assert by_stamps['distinct_stamps'] == 4001 and by_stamps['count'] == 4002
+    assert by_stamps['stamp_span_s'] == pytest.approx(2.0)
+    assert by_stamps['fraction_of_nominal'] == pytest.approx(1.0, abs=1e-12)
+    assert by_stamps['rate_hz'] == pytest.approx(2000 * rtf, rel=1e-3)  # wall-clock throughput
+
+    by_receive = stream_summary({topic: receive_ns}, types)[topic]
+    assert by_receive['clock'] == 'receive times'
+    assert by_receive['fraction_of_nominal'] == pytest.approx(rtf, rel=1e-3)
+
+    kept = np.delete(np.arange(len(sim_ns)), np.arange(2000, 2020))      # 20 ticks lost
+    lossy = stream_summary({topic: receive_ns[kept]}, types, {topic: sim_ns[kept]})[topic]
+    assert lossy['fraction_of_nominal'] == pytest.approx(3981 / 4001, abs=1e-12)

@@ -19,7 +19,9 @@ From the bag (docs/ARCHITECTURE.md §6):
 
 Writes ``DIR/metrics.json``: the metrics of :func:`pprobot_model.metrics.compute_metrics`, plus
 ``streams`` (per topic: messages, first/last receive time, rate, the contract's nominal rate and
-the fraction of ``rate x duration`` received), ``diagnostics`` (per ``/diagnostics`` status:
+the fraction of ``rate x duration`` received, counted on the header stamps: the graph's own clock,
+which is simulated time in a lockstep bag, where the receive times are wall time and span
+1 / (real-time factor) as long), ``diagnostics`` (per ``/diagnostics`` status:
 level counts and, per numeric key, last / min / median / max over the run) and
 ``controller_loop`` (the same for the controller's statuses); and the plots ``positions.png``
 (Fig. 12: desired and measured x_i, y_i), ``errors.png`` (Fig. 13: x~_i, y~_i from the measured
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections import defaultdict
 from pathlib import Path
 
@@ -42,7 +45,7 @@ import numpy as np
 
 from .bagfile import open_reader, storage_files
 
-__all__ = ['BagSeries', 'read_series', 'loop_start_ns', 'diagnostics_summary', 'stream_summary',
+__all__ = ['BagSeries', 'HEADER_TYPES', 'raw_stamp_ns', 'read_series', 'loop_start_ns', 'diagnostics_summary', 'stream_summary',
            'verify_with_mcap', 'make_report', 'add_arguments', 'cmd_report']
 
 
@@ -63,6 +66,9 @@ class BagSeries:
         ``/diagnostics`` messages with their stamps.
     receive_ns : dict of str to ndarray
         Bag (receive) timestamps of every topic.
+    stamp_ns : dict of str to ndarray
+        Header stamps of every topic whose type starts with a ``std_msgs/Header``
+        (:data:`HEADER_TYPES`), in bag order.
     msgtypes : dict of str to str
         Type of every topic.
     """
@@ -73,11 +79,30 @@ class BagSeries:
         self.tau_nm = np.zeros((0, 3))
         self.diagnostics = []
         self.receive_ns = {}
+        self.stamp_ns = {}
         self.msgtypes = {}
 
 
 def _stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+HEADER_TYPES = frozenset({'sensor_msgs/msg/JointState', 'sensor_msgs/msg/Image',
+                          'geometry_msgs/msg/PointStamped', 'diagnostic_msgs/msg/DiagnosticArray'})
+"""The graph's message types (every topic of the contract) whose first field is a
+``std_msgs/Header``: their stamp is the 8 bytes after the 4-byte CDR encapsulation."""
+
+_STAMP = {b'\x00\x01': struct.Struct('<iI'), b'\x00\x00': struct.Struct('>iI')}
+
+
+def raw_stamp_ns(data) -> int | None:
+    """``header.stamp`` [ns] of a serialized message of a :data:`HEADER_TYPES` type, read from
+    its bytes (nothing is deserialized); None for another encapsulation or a message too short."""
+    layout = _STAMP.get(bytes(data[:2]))
+    if layout is None or len(data) < 12:
+        return None
+    sec, nanosec = layout.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def read_series(bag) -> BagSeries:
@@ -101,11 +126,16 @@ def read_series(bag) -> BagSeries:
     rows = defaultdict(list)
     stamps = defaultdict(list)
     receive = defaultdict(list)
+    header_stamps = defaultdict(list)
     reader = open_reader(bag)
     try:
         out.msgtypes = {c.topic: c.msgtype for c in reader.connections}
         for conn, t_ns, data in reader.messages():
             receive[conn.topic].append(t_ns)
+            if conn.msgtype in HEADER_TYPES:
+                stamp = raw_stamp_ns(data)
+                if stamp is not None:
+                    header_stamps[conn.topic].append(stamp)
             if conn.topic not in wanted:
                 continue
             kind, cls = wanted[conn.topic]
@@ -130,6 +160,7 @@ def read_series(bag) -> BagSeries:
         setattr(out, {'gt': 'gt_m', 'meas': 'meas_px', 'ref': 'ref_px', 'tau': 'tau_nm'}[kind],
                 v[order])
     out.receive_ns = {k: np.asarray(v, dtype=np.int64) for k, v in receive.items()}
+    out.stamp_ns = {k: np.asarray(v, dtype=np.int64) for k, v in header_stamps.items()}
     return out
 
 
@@ -195,10 +226,18 @@ def diagnostics_summary(diagnostics) -> dict:
     return out
 
 
-def stream_summary(receive_ns: dict, msgtypes: dict) -> dict:
+def stream_summary(receive_ns: dict, msgtypes: dict, stamp_ns: dict | None = None) -> dict:
     """Per topic: ``count``, ``msgtype``, ``first_s``/``last_s`` (receive times relative to the
-    bag's first message), ``rate_hz``, ``nominal_hz`` (contract; none for ``/diagnostics``, which
-    every node publishes) and ``fraction_of_nominal`` = count / (nominal x (last - first) + 1)."""
+    bag's first message), ``rate_hz`` (messages per second of receive time), ``nominal_hz``
+    (contract; none for ``/diagnostics``, which every node publishes), ``clock`` and
+    ``fraction_of_nominal``.
+
+    The fraction is counted on the graph's own clock: for a topic with header stamps in
+    ``stamp_ns`` it is (distinct stamps) / (nominal x (last - first stamp) + 1), so a lockstep
+    bag (stamps in simulated time, receive times in wall time) scores its ticks, not its
+    real-time factor, and a tick sent twice counts once; ``stamp_span_s`` is that span.  Without
+    stamps (``clock`` ``'receive times'``) it is count / (nominal x (last - first receive) + 1).
+    """
     from pprobot_interfaces.contract import TOPICS
 
     from pprobot_interfaces.contract import EVERY_NODE
@@ -206,20 +245,33 @@ def stream_summary(receive_ns: dict, msgtypes: dict) -> dict:
     # a topic every node publishes (/diagnostics) has no single nominal rate
     nominal = {spec.full_name: spec.rate_hz for spec in TOPICS.values()
                if spec.publisher != EVERY_NODE}
+    stamp_ns = stamp_ns or {}
     t0 = min((int(t[0]) for t in receive_ns.values() if len(t)), default=0)
     out = {}
     for topic in sorted(msgtypes):
         t = receive_ns.get(topic, np.zeros(0, dtype=np.int64))
         span = (int(t[-1]) - int(t[0])) / 1e9 if len(t) > 1 else 0.0
         nom = nominal.get(topic)
-        out[topic] = {
+        entry = {
             'msgtype': msgtypes[topic], 'count': int(len(t)),
             'first_s': (int(t[0]) - t0) / 1e9 if len(t) else None,
             'last_s': (int(t[-1]) - t0) / 1e9 if len(t) else None,
             'rate_hz': (len(t) - 1) / span if span > 0 else None,
             'nominal_hz': nom,
-            'fraction_of_nominal': len(t) / (nom * span + 1.0) if nom and span > 0 else None,
         }
+        stamps = stamp_ns.get(topic)
+        if stamps is not None and len(stamps) == len(t) and len(t):
+            distinct = np.unique(stamps)
+            stamp_span = (int(distinct[-1]) - int(distinct[0])) / 1e9
+            entry.update(clock='header stamps', distinct_stamps=int(len(distinct)),
+                         stamp_span_s=stamp_span,
+                         fraction_of_nominal=len(distinct) / (nom * stamp_span + 1.0)
+                         if nom and stamp_span > 0 else None)
+        else:
+            entry.update(clock='receive times',
+                         fraction_of_nominal=len(t) / (nom * span + 1.0) if nom and span > 0
+                         else None)
+        out[topic] = entry
     return out
 
 
@@ -334,7 +386,7 @@ def make_report(bag, out_dir, rig_files, warmup_s: float = 5.0,
     metrics.update({
         'bag': str(bag), 'rig_files': [str(f) for f in rig_files],
         'time_origin': origin, 'time_origin_ns': t0_ns,
-        'streams': stream_summary(s.receive_ns, s.msgtypes),
+        'streams': stream_summary(s.receive_ns, s.msgtypes, s.stamp_ns),
         'controller_loop': {k: v for k, v in diag.items() if k.startswith(prefix)},
         'diagnostics': diag,
     })
@@ -404,7 +456,8 @@ def cmd_report(a, summary_lines) -> int:
     print('\n'.join(summary_lines(_clean(metrics))))
     for topic, st in metrics['streams'].items():
         frac = st['fraction_of_nominal']
-        frac_s = f'{100 * frac:6.2f} % of nominal' if frac is not None else ''
+        frac_s = (f'{100 * frac:6.2f} % of nominal (by {st["clock"]})' if frac is not None
+                  else '')
         print(f'  stream {topic:38s} {st["count"]:8d}  {frac_s}')
     if 'bag_check' in metrics:
         print(f'  mcap reader decoded {sum(metrics["bag_check"]["decoded"].values())} messages '
