@@ -348,6 +348,23 @@ class Graph:
             self.procs[node] = self.node_procs(self.argv(node), env=self.envs.get(node, self.env),
                                                name=node)
 
+    def restart(self, node: str) -> None:
+        """Start ``node`` again after :meth:`kill`, over UDP only (``FASTDDS_BUILTIN_TRANSPORTS
+        =UDPv4``); the other nodes keep their transports.
+
+        Fast DDS 2.14.5 can leave a node restarted after a SIGKILL deaf on shared memory.  The
+        new participant takes the dead one's participant id and so its shared-memory port; it
+        finds the port abandoned ("zombie"), removes the segment and creates a new one, while
+        the other nodes' writers keep the removed segment mapped and write into it.  Nothing
+        tells them unless the dead reader was caught waiting or mid-message by their port
+        watchdog.  The fix (eProsima/Fast-DDS PR 4728) is in no 2.14 release; issue 5469 reports
+        this symptom after ``kill -9`` under load.  Seen once here, in a loaded CI run: the
+        restarted controller stayed ``waiting`` for 60 s with every input age -1, while its own
+        diagnostics reached the monitor.  A participant over UDP only has no shared-memory port.
+        """
+        env = {**self.envs.get(node, self.env), 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+        self.procs[node] = self.node_procs(self.argv(node), env=env, name=node)
+
     def kill(self, node: str) -> int:
         """SIGKILL ``node``'s process group; returns the wall-clock time of the kill [ns]."""
         proc = self.procs[node]

@@ -15,7 +15,8 @@ zero), the damping in the controller's torques (the torque that balances the loa
 collapses to ``-(S^T)^+ K_D Xdot``, which is zero at rest).  Runs use
 ``config/experiments/constant.yaml`` (regulation to (76, 54) px): after a kill the load drives
 the rig onto a mechanical stop (about 43 px away), from where the new process must bring it
-back.
+back.  The new process runs over UDP only (``faultlib.Graph.restart``: Fast DDS 2.14.5 can
+leave a process restarted after a SIGKILL deaf on shared memory).
 """
 from __future__ import annotations
 
@@ -112,11 +113,12 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     assert tripped is not None, graph.logs()
     assert tripped.level == 1 and 'watchdog' in tripped.message, tripped
     assert [num(tripped.values, f'tau{i}_nm') for i in (1, 2, 3)] == [0.0, 0.0, 0.0]
-    assert num(tripped.values, 'watchdog_trips') == num(before, 'watchdog_trips') + 1
+    # this kill tripped it (a host that starves the loop also trips it on late commands)
+    assert num(tripped.values, 'watchdog_trips') >= num(before, 'watchdog_trips') + 1
     assert num(tripped.values, 'command_age_s') > timeout_ms * 1e-3
 
     t_restart = time.time_ns()
-    graph.start('controller')
+    graph.restart('controller')
     assert graph.wait_running(mon, 60.0, after_ns=t_restart), graph.not_running(mon, t_restart)
     released = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'active'
                                and num(v, 'commands_hz') > 1000, 5.0)
@@ -175,7 +177,7 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
     assert held is not None and held.values['watchdog'] == 'active', held
 
     t_restart = time.time_ns()
-    graph.start('tracker')
+    graph.restart('tracker')
     back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 60.0,
                            after_ns=t_restart)
     assert back is not None, graph.not_running(mon, t_restart)
