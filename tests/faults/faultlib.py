@@ -42,6 +42,13 @@ FAST_PARAMS = {'plant': {'diagnostics_period_s': DIAG_PERIOD_S},
                'controller': {'diagnostics_period_s': DIAG_PERIOD_S, 'check_gains_at_start': False},
                'reference': {'diagnostics_period_s': DIAG_PERIOD_S}}
 """Parameters every node of a :class:`Graph` gets on top of the repository's files."""
+LOCKSTEP_DIAG_PERIOD_S = 0.1
+"""The nodes' /diagnostics period in a lockstep :class:`Graph` [s of simulated time].
+
+The nodes' diagnostics timers run on simulated time there, so :data:`DIAG_PERIOD_S` would be
+0.2 / (real-time factor) of wall time between two statuses: 2.7 s at the 0.073 of a slow host.
+A test waiting for a status after an event (test_hostile.py waits for two or three per kind)
+waited most of that for nothing; 0.1 s is the plant's smallest."""
 T_NS = 500_000
 """Master clock period [ns]."""
 
@@ -303,7 +310,8 @@ class Graph:
         ``config/experiments/<experiment>.yaml`` applied to every node after its own files.
     params : mapping of str to mapping, optional
         Extra parameters per node (``{'plant': {'watchdog_timeout_s': 0.05}}``), in an overlay
-        file applied last, with :data:`FAST_PARAMS`.
+        file applied last, with :data:`FAST_PARAMS` (in lockstep with the diagnostics period
+        :data:`LOCKSTEP_DIAG_PERIOD_S`).
     prefix : mapping of str to sequence of str, optional
         A command put before a node's executable (e.g. ``ip netns exec a``).
     envs : mapping of str to mapping, optional
@@ -323,7 +331,9 @@ class Graph:
         self.env = dict(env)
         self.work_dir = Path(work_dir)
         self.experiment = experiment
-        self.params = {n: {**FAST_PARAMS[n], **(params or {}).get(n, {})} for n in NODES}
+        fast = {n: {**FAST_PARAMS[n], 'diagnostics_period_s': LOCKSTEP_DIAG_PERIOD_S}
+                if lockstep else FAST_PARAMS[n] for n in NODES}
+        self.params = {n: {**fast[n], **(params or {}).get(n, {})} for n in NODES}
         self.prefix = dict(prefix or {})
         self.envs = dict(envs or {})
         self.procs: dict[str, subprocess.Popen] = {}
