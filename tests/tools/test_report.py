@@ -117,7 +117,8 @@ def test_given_a_bag_missing_the_loop_start_then_the_origin_is_the_controllers_f
     setup, result = run_result
     bag = tmp_path / 'bag'
     write_run_bag(bag, setup, result, first_reference=False, missed_s=1.5)
-    metrics, _ = make_report(bag, tmp_path / 'out', [ROOT / 'config' / 'rig.yaml'], warmup_s=5.0)
+    metrics, _ = make_report(bag, tmp_path / 'out', [ROOT / 'config' / 'rig.yaml'], warmup_s=5.0,
+                             pictures=False)      # the pictures: the first test
     assert metrics['time_origin_ns'] == T0_NS                  # from the controller's diagnostics
     assert 'loop_start_stamp_ns' in metrics['time_origin']
     expected = result.metrics
@@ -129,12 +130,13 @@ def test_given_a_bag_missing_the_loop_start_then_the_origin_is_the_controllers_f
 def test_given_the_cli_when_reporting_then_it_prints_the_metrics_and_paths(run_bag, tmp_path):
     bag, result = run_bag
     out = tmp_path / 'cli'
-    proc = subprocess.run([PPROBOT, 'report', str(bag), '--out', str(out), '--warmup', '5'],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([PPROBOT, 'report', str(bag), '--out', str(out), '--warmup', '5',
+                           '--no-pictures'], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert 'steady_state_error_px' in proc.stdout
     assert str(out / 'metrics.json') in proc.stdout
     assert str(out / 'positions.png') in proc.stdout
+    assert 'robot.png' not in proc.stdout and not (out / 'robot.png').exists()
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['steady_state_error_px'] == pytest.approx(
         result.metrics['steady_state_error_px'], abs=1e-6)
