@@ -135,6 +135,15 @@ def module_ros_env() -> dict[str, str]:
     return make_ros_env()
 
 
+_SETPRIV = shutil.which('setpriv')
+_DIE_WITH_THE_TEST = (_SETPRIV, '--pdeathsig', 'KILL', '--') if _SETPRIV else ()
+"""Put before a node's command: the kernel kills it when the test process dies (util-linux's
+``setpriv --pdeathsig``, which then execs the command; nothing where it is missing).  A test
+process that cannot run its teardown leaves no node behind: once pytest died of a segmentation
+fault inside rclpy's ``destroy_node`` in a fixture's teardown, and the rig it had started, two
+SCHED_FIFO loops at 2 kHz, ran on, and three more runs of the test failed beside it."""
+
+
 class NodeProcesses:
     """Starts processes for one test and stops all of them at its end (the ``node_procs`` fixture).
 
@@ -192,7 +201,7 @@ class NodeProcesses:
         stdout_log = self._log_dir / f'{unique}.stdout.log'
         stderr_log = self._log_dir / f'{unique}.stderr.log'
         with open(stdout_log, 'wb') as out, open(stderr_log, 'wb') as err:
-            proc = subprocess.Popen(argv, env=env, stdout=out, stderr=err,
+            proc = subprocess.Popen([*_DIE_WITH_THE_TEST, *argv], env=env, stdout=out, stderr=err,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
         proc.stdout_log = stdout_log
         proc.stderr_log = stderr_log
