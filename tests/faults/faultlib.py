@@ -355,8 +355,10 @@ class Graph:
     def start(self, *nodes: str) -> None:
         """Start ``nodes`` (default: all four, controller first so it waits for the others)."""
         for node in nodes or ('controller', 'plant', 'tracker', 'reference'):
-            self.procs[node] = self.node_procs(self.argv(node), env=self.envs.get(node, self.env),
-                                               name=node)
+            self._launch(node, self.envs.get(node, self.env))
+
+    def _launch(self, node: str, env: Mapping[str, str]) -> None:
+        self.procs[node] = self.node_procs(self.argv(node), env=env, name=node)
 
     def restart(self, node: str) -> None:
         """Start ``node`` again after :meth:`kill`, over UDP only (``FASTDDS_BUILTIN_TRANSPORTS
@@ -373,7 +375,7 @@ class Graph:
         diagnostics reached the monitor.  A participant over UDP only has no shared-memory port.
         """
         env = {**self.envs.get(node, self.env), 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-        self.procs[node] = self.node_procs(self.argv(node), env=env, name=node)
+        self._launch(node, env)
 
     def kill(self, node: str) -> int:
         """SIGKILL ``node``'s process group; returns the wall-clock time of the kill [ns]."""
