@@ -45,8 +45,9 @@ import numpy as np
 
 from .bagfile import open_reader, storage_files
 
-__all__ = ['BagSeries', 'HEADER_TYPES', 'raw_stamp_ns', 'read_series', 'loop_start_ns', 'diagnostics_summary', 'stream_summary',
-           'verify_with_mcap', 'make_report', 'add_arguments', 'cmd_report']
+__all__ = ['BagSeries', 'HEADER_TYPES', 'raw_stamp_ns', 'read_series', 'loop_start_ns',
+           'diagnostics_summary', 'stream_summary', 'verify_with_mcap', 'make_report',
+           'add_arguments', 'cmd_report']
 
 
 class BagSeries:
