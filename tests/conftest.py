@@ -7,16 +7,18 @@ Fixtures
 --------
 ``ros_env`` : dict
     Environment for node processes: a copy of ``os.environ`` with a unique ``ROS_DOMAIN_ID``
-    (1..100) for this test, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, ``PYTHONUNBUFFERED=1``
-    and the virtual environment's ``bin`` first on ``PATH``.  ``int(ros_env['ROS_DOMAIN_ID'])``
-    is the domain.
+    (1..100) for this test, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, ``PYTHONUNBUFFERED=1``,
+    ``PYTHONFAULTHANDLER=1`` and the virtual environment's ``bin`` first on ``PATH``.
+    ``int(ros_env['ROS_DOMAIN_ID'])`` is the domain.
 ``node_procs`` : :class:`NodeProcesses`
     ``node_procs(argv, env=None, name=None) -> subprocess.Popen`` starts a process in its own
     process group (env defaults to ``ros_env``), stdout and stderr to
     ``tmp_path/<name>.stdout.log`` / ``.stderr.log``.  Every process started is stopped at
     teardown, by its process-group id, even when the test failed: SIGINT, 3 s, SIGTERM, 2 s,
-    SIGKILL.  ``node_procs.stop(proc)`` does the same earlier and returns the exit code;
-    ``node_procs.log(proc, 'stderr')`` reads a log.
+    SIGABRT (Python writes every thread's stack to the stderr log), 2 s, SIGKILL.
+    ``node_procs.stop(proc)`` does the same earlier and returns the exit code;
+    ``node_procs.wait(proc, timeout_s)`` waits for an exit and fails with the stacks of a
+    process that hangs; ``node_procs.log(proc, 'stderr')`` reads a log.
 ``ros_probe`` : callable
     ``ros_probe(name='probe', namespace=NAMESPACE, domain_id=None) -> RosProbe``: an rclpy node
     in the test process, in its own ``rclpy.Context`` initialised on the test's domain (or
@@ -111,6 +113,7 @@ def make_ros_env() -> dict[str, str]:
     env['ROS_DOMAIN_ID'] = str(next_domain_id())
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
+    env['PYTHONFAULTHANDLER'] = '1'  # SIGABRT writes every thread's Python stack to stderr
     env['PATH'] = _VENV_BIN + os.pathsep + env.get('PATH', '')
     return env
 
@@ -157,6 +160,7 @@ class NodeProcesses:
 
     SIGINT_WAIT_S = 3.0
     SIGTERM_WAIT_S = 2.0
+    SIGABRT_WAIT_S = 2.0
 
     def __init__(self, log_dir: Path, default_env: Mapping[str, str]):
         self._log_dir = Path(log_dir)
@@ -218,6 +222,52 @@ class NodeProcesses:
             time.sleep(0.05)
         return False
 
+    def wait(self, proc: subprocess.Popen, timeout_s: float) -> int:
+        """Wait ``timeout_s`` [s] for ``proc`` to exit; return its exit code.
+
+        Raises
+        ------
+        AssertionError
+            When it is still running then: it is aborted (:meth:`abort`: its stacks go to its
+            stderr) and the message holds the end of its stderr, so a hang says where it hung.
+        """
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            pass
+        self.abort(proc)
+        name = proc.stderr_log.name.removesuffix('.stderr.log')
+        raise AssertionError(f'{name}: still running after {timeout_s:g} s; aborted, its '
+                             f'stderr ends:\n{self.log(proc)[-6000:]}')
+
+    def abort(self, proc: subprocess.Popen) -> int:
+        """SIGABRT to ``proc`` (with ``PYTHONFAULTHANDLER``, which ``ros_env`` sets, Python first
+        writes every thread's stack to stderr), then, :attr:`SIGABRT_WAIT_S` later, SIGKILL to
+        its group; return the exit code.  For a process that does not stop when asked."""
+        if proc.poll() is not None:
+            return proc.returncode
+        self._signal_leader(proc, signal.SIGABRT)
+        deadline = time.monotonic() + self.SIGABRT_WAIT_S
+        while time.monotonic() < deadline and not self._exited(proc):
+            time.sleep(0.02)
+        self._signal(proc, signal.SIGKILL)  # the leader is not reaped yet: its group id is ours
+        return proc.wait()
+
+    @staticmethod
+    def _exited(proc: subprocess.Popen) -> bool:
+        """True once ``proc`` has exited, without reaping it (its group id stays reserved)."""
+        try:
+            return os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+        except ChildProcessError:
+            return True
+
+    @staticmethod
+    def _signal_leader(proc: subprocess.Popen, sig: int) -> None:
+        try:
+            os.kill(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
     @staticmethod
     def _signal(proc: subprocess.Popen, sig: int) -> None:
         try:
@@ -227,7 +277,7 @@ class NodeProcesses:
 
     def stop(self, proc: subprocess.Popen, sigint_wait_s: float | None = None) -> int:
         """Stop ``proc`` and its group: SIGINT, wait 3 s (or ``sigint_wait_s``), SIGTERM, wait
-        2 s, SIGKILL.
+        2 s, then :meth:`abort` (SIGABRT, its stacks to its log; 2 s; SIGKILL).
 
         The group is signalled only while its leader ``proc`` has not been reaped, so the
         signal never reaches a process that reused the id.
@@ -245,8 +295,7 @@ class NodeProcesses:
                     return proc.wait(timeout=wait_s)
                 except subprocess.TimeoutExpired:
                     continue
-            self._signal(proc, signal.SIGKILL)
-            return proc.wait()
+            return self.abort(proc)
         # once the leader is reaped its id may be reused: never signal that group again
         return proc.returncode
 

@@ -1,9 +1,10 @@
-"""The processes a test starts through ``node_procs`` die with the test process, even when it
-cannot run its teardown (``conftest._DIE_WITH_THE_TEST``)."""
+"""The processes a test starts through ``node_procs``: they die with the test process, even when it
+cannot run its teardown (``conftest._DIE_WITH_THE_TEST``), and one that hangs leaves its stacks."""
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -53,3 +54,42 @@ def test_given_the_test_process_killed_then_the_processes_it_started_die_with_it
             proc.wait()
         if child is not None and not _dead(child):
             os.kill(child, 9)
+
+
+HANGS = textwrap.dedent('''
+    import signal, time
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+    def stuck_in_here():
+        print('started', flush=True)
+        time.sleep(600)
+
+    stuck_in_here()
+''')
+"""A process that ignores the polite signals, hung in a function we can look for."""
+
+
+def test_given_a_process_that_hangs_then_waiting_for_its_exit_fails_with_its_stack(
+        node_procs, tmp_path):
+    script = tmp_path / 'hangs.py'
+    script.write_text(HANGS)
+    proc = node_procs([sys.executable, script], name='hangs')
+    assert node_procs.wait_for_output(proc, 'started', timeout_s=20.0)
+    with pytest.raises(AssertionError) as failed:
+        node_procs.wait(proc, timeout_s=0.5)
+    assert 'hangs: still running after 0.5 s' in str(failed.value)
+    assert 'in stuck_in_here' in str(failed.value), str(failed.value)
+    assert proc.returncode == -signal.SIGABRT
+
+
+def test_given_a_process_that_ignores_sigint_and_sigterm_then_stop_leaves_its_stack_in_its_log(
+        node_procs, tmp_path, monkeypatch):
+    script = tmp_path / 'hangs.py'
+    script.write_text(HANGS)
+    proc = node_procs([sys.executable, script], name='hangs')
+    assert node_procs.wait_for_output(proc, 'started', timeout_s=20.0)
+    monkeypatch.setattr(node_procs, 'SIGINT_WAIT_S', 0.2)
+    monkeypatch.setattr(node_procs, 'SIGTERM_WAIT_S', 0.2)
+    assert node_procs.stop(proc) == -signal.SIGABRT
+    assert 'in stuck_in_here' in node_procs.log(proc, 'stderr')

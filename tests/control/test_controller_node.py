@@ -415,7 +415,7 @@ def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs,
     bad = tmp_path / 'bad.yaml'
     bad.write_text(f'/**/controller:\n  ros__parameters:\n    {content}\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     assert node_procs.log(proc).startswith(f'controller: {name}:'), node_procs.log(proc)
 
 
@@ -425,7 +425,7 @@ def test_given_a_misspelt_name_in_its_section_then_exit_2_naming_file_section_an
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/**/controller:\n  ros__parameters:\n    gains:\n      kpp: [0.22, 0.22]\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     assert node_procs.log(proc).splitlines() == [
         f"controller: {bad}: section /**/controller: unknown parameter 'gains.kpp' (not declared "
         'by the controller); nearest: gains.kp'], node_procs.log(proc)
@@ -435,7 +435,7 @@ def test_given_an_unreadable_parameter_file_then_exit_2(node_procs, tmp_path):
     bad = tmp_path / 'broken.yaml'
     bad.write_text('/**/controller:\n  ros__parameters:\n    gains: [unclosed\n')
     proc = node_procs(controller_argv(bad), name='controller')
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     assert '\ncontroller: cannot start: ' in '\n' + node_procs.log(proc), node_procs.log(proc)
     assert 'broken.yaml' in node_procs.log(proc)
 

@@ -212,5 +212,5 @@ def test_given_a_bad_parameter_file_then_exit_2_naming_the_parameter(node_procs,
     bad = tmp_path / 'bad.yaml'
     bad.write_text(f'/**/reference:\n  ros__parameters:\n    {content}\n')
     proc = node_procs(reference_argv(bad), name='reference')
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     assert node_procs.log(proc).startswith(f'reference: {name}:'), node_procs.log(proc)

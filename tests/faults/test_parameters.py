@@ -58,7 +58,7 @@ def test_given_a_bad_parameter_file_then_the_node_exits_2_naming_the_parameter(
         argv += ['--params-file', bad]
         procs.append((name, node_procs(argv, name=f'{node}-bad{k}')))
     for name, proc in procs:
-        code = proc.wait(timeout=60)
+        code = node_procs.wait(proc, 60)
         stderr = node_procs.log(proc, 'stderr')
         assert code == 2, (name, code, stderr[-2000:])
         assert f'{node}: {name}' in stderr, (name, stderr[-2000:])

@@ -181,7 +181,7 @@ def test_given_a_controller_that_stops_answering_then_the_plant_says_what_it_wai
     assert probe.wait_for_messages(torques, 200, timeout_s=60), node_procs.log(plant, 'stderr')
     assert plant.poll() is None, node_procs.log(plant, 'stderr')
     os.killpg(controller.pid, signal.SIGKILL)
-    assert plant.wait(timeout=30) == 1
+    assert node_procs.wait(plant, 30) == 1
     text = node_procs.log(plant, 'stderr')
     assert 'no answer for 1 s, waiting for motor_torques stamped' in text, text
     assert 'stopping the run' in text

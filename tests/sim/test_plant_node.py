@@ -341,7 +341,7 @@ def test_given_a_bad_parameter_file_then_the_node_exits_2_naming_the_parameter(
         node_procs, tmp_path, name, section):
     bad = _yaml(tmp_path, 'bad.yaml', f'/**/plant:\n  ros__parameters:\n    {section}\n')
     proc = node_procs(['plant_node', '--ros-args', '--params-file', RIG_YAML, '--params-file', bad])
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     stderr = node_procs.log(proc, 'stderr')
     assert f'{PLANT_NODE}: {name}' in stderr, stderr
 
@@ -351,7 +351,7 @@ def test_given_a_misspelt_rig_name_in_the_shared_section_then_exit_2_with_the_ne
     """The graph-wide registry: ROS would ignore the name and simulate the documented L."""
     bad = _yaml(tmp_path, 'bad.yaml', '/**:\n  ros__parameters:\n    geometry:\n      lnk_length_m: 0.2\n')
     proc = node_procs(['plant_node', '--ros-args', '--params-file', RIG_YAML, '--params-file', bad])
-    assert proc.wait(timeout=30) == 2
+    assert node_procs.wait(proc, 30) == 2
     assert node_procs.log(proc, 'stderr').splitlines() == [
         f"{PLANT_NODE}: {bad}: section /**: unknown parameter 'geometry.lnk_length_m' (no node of "
         'the graph declares it); nearest: geometry.link_length_m']

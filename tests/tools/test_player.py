@@ -85,7 +85,7 @@ def test_given_a_bag_when_played_then_a_subscriber_gets_every_message_in_order_a
             got[n] += items
     for n, items in _take_all(probe, subs, time.monotonic() + 0.3).items():
         got[n] += items
-    assert player.wait(timeout=10) == 0, node_procs.log(player)
+    assert node_procs.wait(player, 10) == 0, node_procs.log(player)
     for topic, data in sent.items():
         assert [d for _, d in got[topic]] == data, topic       # all, in order, byte for byte
     recv = np.array([t for t, _ in got[TOPICS[JOINT_STATES].full_name]], dtype=float)
@@ -112,7 +112,7 @@ def test_given_topic_selection_and_offset_when_played_then_only_those_messages_a
             got[n] += items
     for n, items in _take_all(probe, subs, time.monotonic() + 0.3).items():
         got[n] += items
-    assert player.wait(timeout=10) == 0, node_procs.log(player)
+    assert node_procs.wait(player, 10) == 0, node_procs.log(player)
     joint = TOPICS[JOINT_STATES].full_name
     first = int(np.searchsorted(JOINT_TIMES_NS, T0_NS + 900_000_000))
     assert [d for _, d in got[joint]] == sent[joint][first:]
@@ -123,5 +123,5 @@ def test_given_a_topic_not_in_the_bag_when_played_then_exit_2_naming_it(tmp_path
     _write_bag(tmp_path / 'bag')
     player = node_procs(['pprobot', 'play', str(tmp_path / 'bag'), '--topics', 'no_such'],
                         name='player')
-    assert player.wait(timeout=30) == 2
+    assert node_procs.wait(player, 30) == 2
     assert '/pprobot/no_such' in node_procs.log(player)

@@ -198,7 +198,7 @@ def test_given_a_bad_parameter_file_then_exit_code_2_and_the_name_on_stderr(
     params.write_text(f'/**/tracker:\n  ros__parameters:\n    {name}: {value}\n')
     proc = node_procs(['tracker_node', '--ros-args', '--params-file', VISION_YAML,
                        '--params-file', params], name='tracker')
-    assert proc.wait(timeout=30.0) == 2
+    assert node_procs.wait(proc, 30.0) == 2
     stderr = node_procs.log(proc, 'stderr')
     expected = 'weight_floor_fraction' if name == 'threshold_fraction' else name
     assert any(line.startswith(f'tracker: {expected}: ') for line in stderr.splitlines()), stderr
