@@ -15,18 +15,31 @@ from wirelib import ros_env
 
 _CHILD = r'''
 import os, signal, sys, threading, time
+import rclpy
 from rclpy.node import Node
+from std_msgs.msg import String
 from pprobot_interfaces.node_main import run_polled_node
 from pprobot_model.params import ParameterError
 
 mode = sys.argv[1]
+if mode == 'bad-late':
+    rclpy.try_shutdown = lambda shutdown=rclpy.try_shutdown: (print('shutdown', flush=True),
+                                                               shutdown())
 
 class Fake(Node):
     def __init__(self):
         if mode == 'bad':
             raise ParameterError('gains.kp', 'must be > 0')
         super().__init__('fake')
+        self.create_publisher(String, 'out', 1)
+        if mode == 'bad-late':
+            raise ParameterError('gains.ki', 'must be >= 0')
         self._stop = threading.Event()
+
+    def destroy_node(self):
+        if mode == 'bad-late':
+            print('destroyed', len(list(self.publishers)), 'publishers', flush=True)
+        super().destroy_node()
 
     def stop(self):
         self._stop.set()
@@ -71,6 +84,15 @@ def test_run_polled_node_exits_2_with_the_node_name_on_a_bad_parameter():
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2, err
     assert 'fake: gains.kp: must be > 0' in err and 'before' not in out
+
+
+def test_given_a_node_refused_after_its_entities_are_made_then_it_is_destroyed_before_shutdown():
+    proc = _child('bad-late')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert 'fake: gains.ki: must be >= 0' in err
+    # rclpy's own parameter-event publisher and ours; then rclpy shuts down, and only then
+    assert out.split('\n')[:3] == ['destroyed 2 publishers', 'shutdown', 'exit 2'], out
 
 
 def test_run_polled_node_exits_2_when_rclpy_cannot_start():

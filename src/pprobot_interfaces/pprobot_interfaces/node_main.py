@@ -82,11 +82,19 @@ def _finish(node) -> None:
                 f'{LOCKSTEP_FLUSH_TIMEOUT_S:g} s (a recorder may miss the end of the run)')
 
 
-def _build(node_name: str, build_node: Callable[[], Any]):
+def _build(node_name: str, node_class: type):
+    """``node_class()``, or None after printing why a parameter refused it.  A node refused
+    half-way (its DDS entities made, a parameter then found bad) is destroyed here, before
+    rclpy shuts down, as a running node is at its stop, not left to the interpreter's exit."""
+    node = node_class.__new__(node_class)
     try:
-        return build_node()
+        node.__init__()
+        return node
     except _BAD_PARAMETER as exc:
         print(f'{node_name}: {exc}', file=sys.stderr)
+        # set last by rclpy's Node.__init__: absent when the refusal came before or inside it
+        if getattr(node, '_type_description_service', None) is not None:
+            node.destroy_node()
         return None
 
 
@@ -97,11 +105,11 @@ def _spin_services(executor: SingleThreadedExecutor) -> None:
         pass
 
 
-def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
+def run_polled_node(node_name: str, node_class: type, args=None,
                     before_run: Callable[[Any], None] | None = None) -> int:
     """The ``main()`` of a node whose loop runs in the main thread; returns the exit code.
 
-    ``build_node()``; SIGINT and SIGTERM call ``node.stop()``; a single-threaded executor in the
+    ``node_class()``; SIGINT and SIGTERM call ``node.stop()``; a single-threaded executor in the
     daemon thread ``<node_name>-parameters`` serves the node's parameter services;
     ``before_run(node)``, if given, runs with those services up; then ``node.run()``, unless a
     signal came first.  Finally the executor is shut down, its thread joined, the node destroyed
@@ -118,7 +126,7 @@ def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
         node.stop()
 
     try:
-        node = _build(node_name, build_node)
+        node = _build(node_name, node_class)
         if node is None:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -146,12 +154,12 @@ def run_polled_node(node_name: str, build_node: Callable[[], Any], args=None,
     return int(getattr(node, 'exit_code', 0) or 0)
 
 
-def run_spinning_node(node_name: str, build_node: Callable[[], Any], args=None,
+def run_spinning_node(node_name: str, node_class: type, args=None,
                       make_executor: Callable[[Any], Any] | None = None,
                       spin_timeout_s: float = 0.1) -> int:
     """The ``main()`` of a node whose work is callbacks; returns the exit code.
 
-    ``build_node()``, then ``make_executor(node)`` (default a SingleThreadedExecutor) spins it
+    ``node_class()``, then ``make_executor(node)`` (default a SingleThreadedExecutor) spins it
     with ``spin_once(spin_timeout_s)`` until SIGINT, SIGTERM or the context's shutdown (not
     ``spin()``: with the rclpy 7.1.6 wheels ``EventsExecutor.spin()`` busy-loops without running
     any callback, while ``spin_once`` works).  Returns the node's ``exit_code`` (0 after a
@@ -162,7 +170,7 @@ def run_spinning_node(node_name: str, build_node: Callable[[], Any], args=None,
     node = executor = None
     stop = threading.Event()
     try:
-        node = _build(node_name, build_node)
+        node = _build(node_name, node_class)
         if node is None:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
