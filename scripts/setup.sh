@@ -76,10 +76,39 @@ if [[ ! -x $venv/bin/python ]]; then
 fi
 pip=("$venv/bin/python" -m pip --disable-pip-version-check)
 "${pip[@]}" install --quiet --upgrade pip setuptools wheel
-"${pip[@]}" install --quiet -r requirements.lock
+# The packages are installed by uv (from PyPI, pinned here): 9 s where pip took 75 s on the
+# project machine. uv reads none of pip's configuration, so pip's index settings (its files and
+# PIP_* variables) are handed over, and every index counts alike, as in pip.
+"${pip[@]}" install --quiet uv==0.13.15
+uv_install() {
+    "$venv/bin/python" - "$@" <<'PY'
+import ast, os, subprocess, sys
+listed = subprocess.run([sys.executable, '-m', 'pip', 'config', 'list'], capture_output=True,
+                        text=True, check=True).stdout
+rank = {'global': 0, 'install': 1, ':env:': 2}   # pip: the environment over install over global
+settings = {}
+for line in listed.splitlines():
+    key, _, value = line.partition('=')
+    section, _, name = key.rpartition('.')
+    if section in rank and rank[section] >= settings.get(name, (-1, ''))[0]:
+        settings[name] = (rank[section], ast.literal_eval(value))
+setting = lambda name: settings.get(name, (0, ''))[1]
+options = ['--index-strategy', 'unsafe-best-match']
+for name in ('index-url', 'extra-index-url', 'find-links', 'constraint'):
+    for value in setting(name).split():
+        options += [f'--{name}', value]
+if setting('no-index').lower() in ('1', 'true', 'yes', 'on'):
+    options.append('--no-index')
+env = dict(os.environ, **({'SSL_CERT_FILE': setting('cert')} if setting('cert') else {}))
+uv = os.path.join(os.path.dirname(sys.executable), 'uv')
+os.execve(uv, [uv, 'pip', 'install', '--quiet', '--compile-bytecode', '--python', sys.executable,
+               *options, *sys.argv[1:]], env)
+PY
+}
+uv_install -r requirements.lock
 editables=()
 for pkg in src/pprobot_*/; do editables+=(-e "$pkg"); done
-"${pip[@]}" install --quiet --no-deps "${editables[@]}"
+uv_install --no-deps "${editables[@]}"
 # Smoke check: the RMW loads and a node can be created (fails loudly if the fastrtps extra is missing).
 "$venv/bin/python" - <<'PY'
 import rclpy

@@ -35,9 +35,11 @@ Fixtures
 ``scriptlib.py`` beside this file (put on ``sys.path`` here) holds what the tests of the shell
 scripts share.
 
-Tests that use ``node_procs`` or ``ros_probe`` are marked ``node`` automatically
-(``pytest -m "not node"`` skips them); mark the module ``pytestmark = pytest.mark.node`` too
-so the intent is visible.
+Tests that use ``node_procs``, ``ros_probe`` or a ``ros_env`` fixture are marked ``node``
+automatically (``pytest -m "not node"`` skips them); mark the module
+``pytestmark = pytest.mark.node`` too so the intent is visible, and mark any other test that
+puts something on a DDS domain.  ``scripts/test.sh`` runs the other tests in parallel
+(pytest-xdist), then the node tests one at a time, alone on the machine.
 
 Example
 -------
@@ -70,7 +72,8 @@ import pytest
 
 __all__ = ['NodeProcesses', 'RosProbe', 'make_ros_env', 'next_domain_id']
 
-_FIXTURES_OF_NODE_TESTS = {'node_procs', 'ros_probe', 'module_node_procs', 'module_ros_probe'}
+_FIXTURES_OF_NODE_TESTS = {'node_procs', 'ros_probe', 'ros_env', 'ros_env_b', 'module_node_procs',
+                           'module_ros_probe', 'module_ros_env'}
 _DOMAIN_OFFSET = os.getpid() % 100
 _domain_counter = itertools.count()
 _VENV_BIN = str(Path(sys.executable).parent)

@@ -43,6 +43,7 @@ def test_platform_prints_the_floor_of_an_empty_loop():
     assert out['spin']['spin_us'] == 100.0 and out['sleep']['spin_us'] == 0.0
 
 
+@pytest.mark.node  # a graph's middleware, one process per node
 def test_graph_io_runs_every_part_of_the_graphs_middleware_in_its_own_process():
     proc = subprocess.run([sys.executable, str(BENCH / 'floor.py'), '--duration', '1',
                            '--mode', 'sleep', '--priority', '0', '--graph-io'],

@@ -10,6 +10,8 @@ import pytest
 
 from wirelib import ros_env
 
+pytestmark = pytest.mark.node  # its children are nodes on a DDS domain
+
 
 # --- run_polled_node -------------------------------------------------------------------------------
 

@@ -13,6 +13,8 @@ from pprobot_interfaces.realtime import PolledCallbackGroup, PolledNode
 
 from wirelib import ros_env
 
+pytestmark = pytest.mark.node  # in-test nodes on a DDS domain
+
 
 # --- PolledCallbackGroup -------------------------------------------------------------------------
 
