@@ -59,28 +59,35 @@ def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, float, f
     return ok, found['s'], found['mean']
 
 
-def torque_cut_tick_ns(monitor, from_ns: int, to_ns: int) -> tuple[int, float]:
-    """Stamp of the tick at which the torque applied by the plant jumped, and the jump's size
-    relative to the median tick-to-tick change (its prominence).
+def torque_steps(monitor, from_ns: int, to_ns: int) -> tuple[list[tuple[int, float]], list]:
+    """The ticks at which the torque applied by the plant may have jumped, largest first, as
+    ``(stamp [ns], prominence)``: the jump's size relative to the median tick-to-tick change;
+    and the gaps of the ground truth received in the window, ``(from, to)`` stamps [ns].
 
     The ground truth is sampled every tick at the tick's start and the torque is held over the
-    tick, so a torque step at tick k is a step of the end effector's acceleration: the largest
-    change of the second difference ``x[j+1] - 2 x[j] + x[j-1]`` between consecutive ticks,
-    searched in ``[from_ns, to_ns)`` over runs of samples one tick apart.
+    tick, so a torque step at tick k is a step of the end effector's acceleration: a change of
+    the second difference ``x[j+1] - 2 x[j] + x[j-1]`` between consecutive ticks, searched in
+    ``[from_ns, to_ns)`` over four samples each one tick after the other (a sample received
+    twice counts once).
     """
-    gt = sorted((st, xy) for _, st, xy in monitor.data['ground_truth']
-                if from_ns - 4 * T_NS <= st < to_ns + 4 * T_NS)
+    gt = sorted({st: xy for _, st, xy in monitor.data['ground_truth']
+                 if from_ns - 4 * T_NS <= st < to_ns + 4 * T_NS}.items())
     t = np.array([st for st, _ in gt], dtype=np.int64)
     x = np.array([xy for _, xy in gt])
+    gaps = [(int(a), int(b)) for a, b in zip(t[:-1], t[1:]) if b - a != T_NS]
+    if len(t) < 24:
+        return [], gaps
     a = x[2:] - 2 * x[1:-1] + x[:-2]                       # at t[1:-1]
     da = np.linalg.norm(np.diff(a, axis=0), axis=1)        # from x[i..i+3]: a step at t[i+2]
-    consecutive = (t[3:] - t[:-3]) == 3 * T_NS             # those four samples one tick apart
+    step = np.diff(t) == T_NS
+    consecutive = step[:-2] & step[1:-1] & step[2:]        # those four samples one tick apart
     tick = t[2:-1]
     usable = consecutive & (tick >= from_ns) & (tick < to_ns)
     if usable.sum() < 20:
-        return 0, 0.0
-    i = int(np.argmax(np.where(usable, da, -1.0)))
-    return int(tick[i]), float(da[i] / np.median(da[usable]))
+        return [], gaps
+    median = np.median(da[usable])
+    order = np.argsort(np.where(usable, da, -1.0))[::-1]
+    return [(int(tick[i]), float(da[i] / median)) for i in order[:int(usable.sum())]], gaps
 
 
 def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new_controller_takes_over(
@@ -96,21 +103,29 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
 
     t_kill = graph.kill('controller')
     mon.run(0.4)
-    last_command = max(st for _, st, _ in mon.data['torques'])
-    cut, prominence = torque_cut_tick_ns(mon, last_command, last_command + int(100e6))
-    reaction_ms = (cut - last_command) * 1e-6
-    print(f'watchdog: torque cut {reaction_ms:.2f} ms after the last command '
-          f'(prominence {prominence:.0f}x), last command {(t_kill - last_command) * 1e-6:.2f} ms '
-          f'before the kill')
-    assert prominence > 20, prominence
-    # the hold lasts the timeout from the command's arrival and the cut lands on the next tick:
-    # never before the timeout; after it by the command's transit (~0.3 ms on a quiet host,
-    # 3.2 ms once at load average 4), so the upper bound only catches a watchdog that is broken
-    assert timeout_ms - 1.0 <= reaction_ms <= 2.0 * timeout_ms, reaction_ms
-
     tripped = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'tripped', 3.0,
                               after_ns=t_kill)
     assert tripped is not None, graph.logs()
+    # the command the plant held: its own report, against the newest the monitor received
+    held = int(num(tripped.values, 'last_command_stamp_ns'))
+    seen = max(st for _, st, _ in mon.data['torques'])
+    steps, gaps = torque_steps(mon, held, held + int(100e6))
+    assert steps, f'too little ground truth after the held command; gaps {gaps}'
+    cut, prominence = steps[0]
+    reaction_ms = (cut - held) * 1e-6
+    seen_ms = lambda ns: f'{(ns - held) * 1e-6:+.2f}'
+    context = (f'held command {(seen - held) * 1e-6:.2f} ms before the newest the monitor saw, '
+               f'{(t_kill - held) * 1e-6:.2f} ms before the kill; largest steps (ms after the '
+               f'held command, prominence): {[(seen_ms(st), round(p)) for st, p in steps[:4]]}; '
+               f'ground-truth gaps: {[(seen_ms(a), seen_ms(b)) for a, b in gaps[:6]]}')
+    print(f'watchdog: torque cut {reaction_ms:.2f} ms after the held command '
+          f'(prominence {prominence:.0f}x); {context}')
+    assert prominence > 20, context
+    # the hold lasts the timeout from the command's arrival and the cut lands on the next tick:
+    # never before the timeout; after it by the command's transit (~0.3 ms on a quiet host,
+    # 3.2 ms once at load average 4), so the upper bound only catches a watchdog that is broken
+    assert timeout_ms - 1.0 <= reaction_ms <= 2.0 * timeout_ms, (reaction_ms, context)
+
     assert tripped.level == 1 and 'watchdog' in tripped.message, tripped
     assert [num(tripped.values, f'tau{i}_nm') for i in (1, 2, 3)] == [0.0, 0.0, 0.0]
     # this kill tripped it (a host that starves the loop also trips it on late commands)

@@ -28,6 +28,7 @@ def node(waiting_for='', timeouts=0):
     published = []
     return SimpleNamespace(clock=clock, pacer=Pacer(500_000), gate=gate, lockstep=bool(waiting_for),
                            config=PlantConfig(), counts=counts, rejects=RejectCounter(),
+                           last_command_stamp_ns=-1,
                            diag_window=(0, 0.0, dict.fromkeys(counts, 0), 0),
                            pub_diag=SimpleNamespace(publish=published.append), published=published,
                            **{n: LoopStats(10) for n in ('tick_period', 'tick_compute', 'step_compute',
@@ -47,6 +48,7 @@ def test_at_nominal_rates_the_loop_and_streams_are_ok_and_the_torque_waits_for_a
     assert s['loop'][0] == DiagnosticStatus.OK and s['streams'][0] == DiagnosticStatus.OK
     assert s['loop'][1]['ticks'] == '40' and s['loop'][1]['lockstep_timeouts'] == '0'
     assert s['torque'][2].startswith('waiting for the first command')
+    assert s['torque'][1]['last_command_stamp_ns'] == '-1'
     assert s['streams'][1]['camera_image_nominal_hz'] == '200'
 
 

@@ -74,6 +74,7 @@ def plant_diagnostics(node, stamp_ns: int, rates: dict, cpu_percent: float,
             'command_age_s': (-1.0 if wd.last_feed_tick is None
                               else (clock.k - wd.last_feed_tick) * schedule.period_s),
             'commands_hz': rates['commands'], 'commands_total': node.counts['commands'],
+            'last_command_stamp_ns': node.last_command_stamp_ns,
             'tau1_nm': clock.tau[0], 'tau2_nm': clock.tau[1], 'tau3_nm': clock.tau[2],
             **node.rejects.as_diagnostic_values('rejected'),
         }, message={ACTIVE: 'holding the last valid command',

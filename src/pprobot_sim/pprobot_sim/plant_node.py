@@ -130,6 +130,8 @@ class PlantNode(PolledNode):
             LoopStats(_STATS_WINDOW) for _ in range(4))
         self.counts = {'joint_states': 0, 'ground_truth': 0, 'joint_states_absolute': 0,
                        'camera_image': 0, 'commands': 0}
+        self.last_command_stamp_ns = -1
+        """Header stamp of the newest valid ``motor_torques`` taken [ns], -1 before the first."""
         self._wall_start_ns = 0
         self.diag_window = None          # (wall ns, cpu s, counts, tick) at the previous diagnostics
         self._quiet_exists = self.clock.schedule.has_quiet_ticks()
@@ -174,6 +176,7 @@ class PlantNode(PolledNode):
                                               f'({self.rejects.total} so far)')
                 continue
             self.counts['commands'] += 1
+            self.last_command_stamp_ns = stamp
             yield tuple(tau), stamp
 
     def _publish_encoders(self, stamp: int, flags: int) -> None:
