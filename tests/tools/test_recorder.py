@@ -245,3 +245,64 @@ def test_given_no_sequence_numbers_or_several_publishers_then_no_drops_are_count
     rec = _topic_record(single_publisher=False)
     rec.account([10, 20, 30], [1, 7, 3], [b'', b'', b''])
     assert (rec.drops, rec.last_seq) == (0, 3)
+
+
+class _Queue:
+    """A subscription's queue for :meth:`Recorder._drain`: ``take_message`` pops ``(data, info)``;
+    ``on_take`` runs at each take (a message arriving elsewhere meanwhile)."""
+
+    def __init__(self, *stamps, on_take=None):
+        self.items = [(b'', {'received_timestamp': st}) for st in stamps]
+        self.on_take = on_take
+        self.handle = self
+
+    def take_message(self, _msg_type, _raw):
+        if self.on_take is not None:
+            self.on_take()
+        return self.items.pop(0) if self.items else None
+
+
+def test_given_a_message_arriving_during_a_drain_then_the_bag_stays_in_receive_time_order(
+        monkeypatch):
+    import io
+    from types import SimpleNamespace
+
+    from pprobot_tools import recorder as recorder_module
+    from pprobot_tools.recorder import HOLD_BACK_NS, Recorder, TopicRecord
+    t0 = 1_000_000_000_000
+    a = _Queue(t0 - 10**9)
+    # a second message of a arrives while b is taken, stamped before b's: b is newer than the cut
+    b = _Queue(t0 + 2000, on_take=lambda: a.items.append((b'', {'received_timestamp': t0 + 1000}))
+               if not a.items and b.items else None)
+    rec = Recorder.__new__(Recorder)
+    rec.stream, rec._held, rec.records = io.StringIO(), [], {}
+    written = []
+    rec.writer = SimpleNamespace(write_many=written.extend)
+    for name, queue in (('/a', a), ('/b', b)):
+        rec.records[name] = TopicRecord(name, 'std_msgs/msg/String', None, subscription=queue,
+                                        connection=name, canonical=lambda data: data)
+    clock = [t0]                                             # the wall clock of the drains
+    monkeypatch.setattr(recorder_module, 'time', SimpleNamespace(time_ns=lambda: clock[0]))
+    assert rec._drain() == 1                                 # a's first; b's waits for the next
+    clock[0] += HOLD_BACK_NS + 10**6
+    assert rec._drain() == 2
+    assert [(conn, st) for conn, st, _ in written] == [
+        ('/a', t0 - 10**9), ('/a', t0 + 1000), ('/b', t0 + 2000)]
+    assert rec._drain(final=True) == 0 and rec._held == []
+
+
+def test_given_the_last_drain_then_the_messages_held_back_are_written():
+    import io
+    from types import SimpleNamespace
+
+    from pprobot_tools.recorder import Recorder, TopicRecord
+    rec = Recorder.__new__(Recorder)
+    rec.stream, rec._held, written = io.StringIO(), [], []
+    rec.writer = SimpleNamespace(write_many=written.extend)
+    now = __import__('time').time_ns()
+    rec.records = {'/a': TopicRecord('/a', 'std_msgs/msg/String', None,
+                                     subscription=_Queue(now + 2, now + 1), connection='/a',
+                                     canonical=lambda data: data)}
+    assert rec._drain() == 0 and len(rec._held) == 2          # both newer than the cut
+    assert rec._drain(final=True) == 2
+    assert [st for _, st, _ in written] == [now + 1, now + 2]

@@ -10,7 +10,8 @@ are recorded too when the rosbags type store knows their type.
 
 How it keeps up (docs/ARCHITECTURE.md §7: an executor costs far more than the work): no executor.  The loop
 sleeps to absolute 50 ms deadlines and drains every subscription with ``take_message``, sorts the
-batch by the DDS receive time (the bag's timestamps) and writes it in one call
+batch by the DDS receive time (the bag's timestamps; the newest :data:`HOLD_BACK_S` wait for the
+next batch, so the bag is in that order throughout) and writes it in one call
 (:meth:`~pprobot_tools.bagfile.CheckpointWriter.write_many`).  Each subscription keeps
 ``0.5 s`` of messages in its history, so a stall of the loop (disk, CPU contention) loses nothing.
 Drops are counted from gaps in the publisher's sequence numbers (topics with one publisher).
@@ -21,12 +22,13 @@ topic outside the contract with what its publishers offer (reliable / transient-
 every publisher is).  The bag's ``offered_qos_profiles`` are the discovered publishers' profiles.
 
 Durability: a checkpoint every ``--checkpoint`` s (0.5 s) makes the bag readable as it stands (see
-:mod:`pprobot_tools.bagfile`), so a SIGKILL loses at most that much; SIGINT or SIGTERM close a
-complete bag.  ``OUT`` must not exist.  Progress (messages and rates per topic, drops) every
+:mod:`pprobot_tools.bagfile`), so a SIGKILL loses at most that much and the messages held back
+for order (:data:`HOLD_BACK_S`); SIGINT or SIGTERM close a complete bag.  ``OUT`` must not exist.  Progress (messages and rates per topic, drops) every
 ``--progress`` s on stdout, and ``record: first message on <topic>`` when a topic starts.
 """
 from __future__ import annotations
 
+import bisect
 import math
 import operator
 import signal
@@ -50,6 +52,11 @@ BUFFER_S = 0.5
 """Each subscription's history holds this long of messages at the topic's nominal rate, s."""
 GRAPH_POLL_S = 1.0
 """Period of the graph look-up (new publishers and topics), s."""
+HOLD_BACK_S = 0.1
+"""A drain writes the messages received more than this long before it began and keeps the
+newer ones for the next, s (:meth:`Recorder._drain`): far longer than the middleware takes from
+stamping a message at its arrival to queueing it, even on a loaded host."""
+HOLD_BACK_NS = int(HOLD_BACK_S * 1e9)
 
 _first = operator.itemgetter(0)
 _receive_time = operator.itemgetter(1)
@@ -184,6 +191,7 @@ class Recorder:
         self.checkpoint_s = float(checkpoint_s)
         self.progress_s = float(progress_s)
         self.stream = out_stream
+        self._held: list = []                   # taken, newer than the last drain's cut
         self.explicit = topics is not None
         self.wanted = resolve_topics(topics) if topics is not None else \
             [spec.full_name for spec in _contract_by_full_name().values()]
@@ -270,11 +278,23 @@ class Recorder:
         """Ask :meth:`run` to close the bag and return (safe in a signal handler)."""
         self._stop = True
 
-    def _drain(self) -> int:
-        """Take every queued message of every topic and write them in one batch, in the order
-        of their receive times; returns how many."""
-        items = []
+    def _drain(self, final: bool = False) -> int:
+        """Take every queued message of every topic; write, in one batch in the order of their
+        receive times, those received more than :data:`HOLD_BACK_S` before the drain began (all
+        of them when ``final``) and keep the others for the next drain; returns how many were
+        written.
+
+        The topics are taken one after the other, so a message of a topic already taken can
+        arrive, stamped earlier than one taken later, before the drain ends: written at once it
+        would follow that one in the bag.  Held back, every message written is older than the
+        cut and every message of the next batch newer (anything older was queued when the
+        drain began), so the bag is in receive-time order across batches too: a bag cut after
+        its last intact chunk (:func:`~pprobot_tools.bagfile.repair`) has no index, and
+        rosbags reads an unindexed MCAP file only in timestamp order.
+        """
         time_ns = time.time_ns
+        cut_ns = time_ns() - HOLD_BACK_NS
+        items, self._held = self._held, []
         for rec in self.records.values():
             take, msg_type = rec.subscription.handle.take_message, rec.msg_class
             taken = []
@@ -294,6 +314,11 @@ class Recorder:
         if not items:
             return 0
         items.sort(key=_receive_time)          # stable: a topic's messages keep their order
+        if not final:
+            n = bisect.bisect_left(items, cut_ns, key=_receive_time)
+            items, self._held = items[:n], items[n:]
+            if not items:
+                return 0
         self.writer.write_many(items)
         return len(items)
 
@@ -341,7 +366,7 @@ class Recorder:
                     sleep_until(int(next_tick * 1e9))
                 else:
                     next_tick = time.monotonic()   # behind: drain again at once, no catch-up burst
-            self._drain()
+            self._drain(final=True)
         finally:
             self.writer.close()
             self.close_ros()
