@@ -361,8 +361,7 @@ class Graph:
         self.procs[node] = self.node_procs(self.argv(node), env=env, name=node)
 
     def restart(self, node: str) -> None:
-        """Start ``node`` again after :meth:`kill`, over UDP only (``FASTDDS_BUILTIN_TRANSPORTS
-        =UDPv4``); the other nodes keep their transports.
+        """Start ``node`` again after :meth:`kill`, as :meth:`start` started it.
 
         Fast DDS 2.14.5 can leave a node restarted after a SIGKILL deaf on shared memory.  The
         new participant takes the dead one's participant id and so its shared-memory port; it
@@ -370,12 +369,13 @@ class Graph:
         the other nodes' writers keep the removed segment mapped and write into it.  Nothing
         tells them unless the dead reader was caught waiting or mid-message by their port
         watchdog.  The fix (eProsima/Fast-DDS PR 4728) is in no 2.14 release; issue 5469 reports
-        this symptom after ``kill -9`` under load.  Seen once here, in a loaded CI run: the
+        this symptom after ``kill -9`` under load.  Seen twice here, in loaded CI runs: the
         restarted controller stayed ``waiting`` for 60 s with every input age -1, while its own
-        diagnostics reached the monitor.  A participant over UDP only has no shared-memory port.
+        diagnostics reached the monitor.  No way around it was found in this stack: with
+        ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` or a UDP-only default profile the new process still
+        maps its ``/dev/shm/fastrtps_port*`` segment (rmw_fastrtps sets the transports itself).
         """
-        env = {**self.envs.get(node, self.env), 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-        self._launch(node, env)
+        self._launch(node, self.envs.get(node, self.env))
 
     def kill(self, node: str) -> int:
         """SIGKILL ``node``'s process group; returns the wall-clock time of the kill [ns]."""

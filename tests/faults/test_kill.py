@@ -11,12 +11,13 @@
 
 The times are measured on the wire, not taken from the nodes' word: the plant's torque cut is
 found in its ground truth (the end effector's acceleration jumps when the held command drops to
-zero), the damping in the controller's torques (the torque that balances the load under eq. 44
+zero), timed from the command the plant says it held (``last_command_stamp_ns``), the damping in the controller's torques (the torque that balances the load under eq. 44
 collapses to ``-(S^T)^+ K_D Xdot``, which is zero at rest).  Runs use
 ``config/experiments/constant.yaml`` (regulation to (76, 54) px): after a kill the load drives
 the rig onto a mechanical stop (about 43 px away), from where the new process must bring it
-back.  The new process runs over UDP only (``faultlib.Graph.restart``: Fast DDS 2.14.5 can
-leave a process restarted after a SIGKILL deaf on shared memory).
+back.  The new process is started as the first was (``faultlib.Graph.restart``: Fast DDS 2.14.5
+can leave a process restarted after a SIGKILL deaf on shared memory, seen twice in loaded runs;
+no way around it was found in this stack).
 """
 from __future__ import annotations
 

@@ -23,8 +23,9 @@ every publisher is).  The bag's ``offered_qos_profiles`` are the discovered publ
 
 Durability: a checkpoint every ``--checkpoint`` s (0.5 s) makes the bag readable as it stands (see
 :mod:`pprobot_tools.bagfile`), so a SIGKILL loses at most that much and the messages held back
-for order (:data:`HOLD_BACK_S`); SIGINT or SIGTERM close a complete bag.  ``OUT`` must not exist.  Progress (messages and rates per topic, drops) every
-``--progress`` s on stdout, and ``record: first message on <topic>`` when a topic starts.
+for order (:data:`HOLD_BACK_S`); SIGINT or SIGTERM close a complete bag.  ``OUT`` must not
+exist.  Progress (messages and rates per topic, drops) every ``--progress`` s on stdout, and
+``record: first message on <topic>`` when a topic starts.
 """
 from __future__ import annotations
 
