@@ -249,7 +249,7 @@ class NodeProcesses:
         its group; return the exit code.  For a process that does not stop when asked."""
         if proc.poll() is not None:
             return proc.returncode
-        self._signal_leader(proc, signal.SIGABRT)
+        self._signal(proc, signal.SIGABRT, group=False)
         deadline = time.monotonic() + self.SIGABRT_WAIT_S
         while time.monotonic() < deadline and not self._exited(proc):
             time.sleep(0.02)
@@ -265,16 +265,10 @@ class NodeProcesses:
             return True
 
     @staticmethod
-    def _signal_leader(proc: subprocess.Popen, sig: int) -> None:
+    def _signal(proc: subprocess.Popen, sig: int, group: bool = True) -> None:
+        """``sig`` to the group ``proc`` leads (start_new_session), or to ``proc`` alone."""
         try:
-            os.kill(proc.pid, sig)
-        except ProcessLookupError:
-            pass
-
-    @staticmethod
-    def _signal(proc: subprocess.Popen, sig: int) -> None:
-        try:
-            os.killpg(proc.pid, sig)  # the group the process leads (start_new_session)
+            (os.killpg if group else os.kill)(proc.pid, sig)
         except ProcessLookupError:
             pass
 
