@@ -37,6 +37,17 @@ EXECUTABLES = {'plant': 'plant_node', 'tracker': 'tracker_node', 'controller': '
 PARAM_FILES = {'plant': ('rig.yaml', 'plant.yaml'), 'tracker': ('rig.yaml', 'vision.yaml'),
                'controller': ('rig.yaml', 'controller.yaml'), 'reference': ('reference.yaml',)}
 DIAG_PERIOD_S = 0.2
+HEAR_TIMEOUT_S = 15.0
+"""How long :meth:`Graph.restart` waits for a restarted node to hear its peers [s] (a restart
+beside two busy loops heard them 1.1-5.1 s after its start)."""
+HEARING = {
+    'controller': ('control',
+                   lambda v: all(float(v[k]) >= 0.0 for k in v if k.endswith('_age_ms'))),
+    'tracker': ('tracking', lambda v: float(v.get('frames', 0)) > 0),
+}
+"""Per node, the diagnostics part and the predicate on its values that say a restarted node
+hears its peers: every input of the controller received once (an input never received has age
+-1), a frame received by the tracker."""
 FAST_PARAMS = {'plant': {'diagnostics_period_s': DIAG_PERIOD_S},
                'tracker': {'diagnostics_period_s': DIAG_PERIOD_S},
                'controller': {'diagnostics_period_s': DIAG_PERIOD_S, 'check_gains_at_start': False},
@@ -337,6 +348,8 @@ class Graph:
         self.prefix = dict(prefix or {})
         self.envs = dict(envs or {})
         self.procs: dict[str, subprocess.Popen] = {}
+        self.deaf_restarts: list[str] = []
+        """Why :meth:`restart` had to start a node twice, one line each."""
 
     def argv(self, node: str) -> list[str]:
         """The command line of ``node``."""
@@ -360,22 +373,42 @@ class Graph:
     def _launch(self, node: str, env: Mapping[str, str]) -> None:
         self.procs[node] = self.node_procs(self.argv(node), env=env, name=node)
 
-    def restart(self, node: str) -> None:
-        """Start ``node`` again after :meth:`kill`, as :meth:`start` started it.
+    def restart(self, node: str, monitor: 'Monitor | None' = None) -> int:
+        """Start ``node`` again after :meth:`kill`, as :meth:`start` started it; with ``monitor``,
+        start it once more if it does not hear all its peers (see below).  Returns the number of
+        starts (1 or 2); :attr:`deaf_restarts` says why each extra one was needed.
 
         Fast DDS 2.14.5 can leave a node restarted after a SIGKILL deaf on shared memory.  The
-        new participant takes the dead one's participant id and so its shared-memory port; it
-        finds the port abandoned ("zombie"), removes the segment and creates a new one, while
-        the other nodes' writers keep the removed segment mapped and write into it.  Nothing
-        tells them unless the dead reader was caught waiting or mid-message by their port
-        watchdog.  The fix (eProsima/Fast-DDS PR 4728) is in no 2.14 release; issue 5469 reports
-        this symptom after ``kill -9`` under load.  Seen twice here, in loaded CI runs: the
-        restarted controller stayed ``waiting`` for 60 s with every input age -1, while its own
-        diagnostics reached the monitor.  No way around it was found in this stack: with
-        ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` or a UDP-only default profile the new process still
-        maps its ``/dev/shm/fastrtps_port*`` segment (rmw_fastrtps sets the transports itself).
+        new process takes the dead one's shared-memory port (the first free one: the dead one's
+        lock on it is gone), finds it abandoned ("zombie"), removes the segment and makes a new
+        one, while the peers' writers keep the removed segment mapped and write into it.  They
+        reopen the port only once some process's port watchdog has marked it broken, and the
+        watchdog marks a dead reader only if it was killed waiting for data or while handling a
+        message, not between two messages (``SharedMemGlobal.hpp``), which a loaded host makes
+        likely.  Measured in a kill-restart loop of the controller beside two busy loops: 2 of 30
+        restarts deaf to the tracker and the reference.  A restarted node that hears nothing is
+        itself idle, waiting for data, when killed again, so the watchdog marks the port and the
+        peers reopen it: a second start heard them every time (2 of 2).  Other ways around it
+        failed: ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` or a UDP-only default profile still leave
+        the node on shared memory (rmw_fastrtps sets the transports itself), and a participant id
+        of its own (a new port) left 8 of 17 restarts deaf to the plant.  ``HEARING`` says what
+        hearing its peers means for each node; a node not in it is started once.
         """
         self._launch(node, self.envs.get(node, self.env))
+        if monitor is None or node not in HEARING:
+            return 1
+        t_ns = time.time_ns()
+        part, hears = HEARING[node]
+        if monitor.wait_status(node, part, hears, HEAR_TIMEOUT_S, after_ns=t_ns) is not None:
+            return 1
+        heard = monitor.status(node, part, t_ns)
+        why = (f'{node} restarted at {t_ns} ns did not hear all its peers in {HEAR_TIMEOUT_S} s '
+               f'(newest {part} status: {heard}); started once more')
+        self.deaf_restarts.append(why)
+        print(f'Fast DDS shared-memory defect: {why}', flush=True)
+        self.kill(node)
+        self._launch(node, self.envs.get(node, self.env))
+        return 2
 
     def kill(self, node: str) -> int:
         """SIGKILL ``node``'s process group; returns the wall-clock time of the kill [ns]."""

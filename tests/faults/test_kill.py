@@ -11,13 +11,15 @@
 
 The times are measured on the wire, not taken from the nodes' word: the plant's torque cut is
 found in its ground truth (the end effector's acceleration jumps when the held command drops to
-zero), timed from the command the plant says it held (``last_command_stamp_ns``), the damping in the controller's torques (the torque that balances the load under eq. 44
-collapses to ``-(S^T)^+ K_D Xdot``, which is zero at rest).  Runs use
+zero), timed from the command the plant says it held (``last_command_stamp_ns``), the damping
+in the controller's torques (the torque that balances the load under eq. 44 collapses to
+``-(S^T)^+ K_D Xdot``, which is zero at rest).  Runs use
 ``config/experiments/constant.yaml`` (regulation to (76, 54) px): after a kill the load drives
 the rig onto a mechanical stop (about 43 px away), from where the new process must bring it
-back.  The new process is started as the first was (``faultlib.Graph.restart``: Fast DDS 2.14.5
-can leave a process restarted after a SIGKILL deaf on shared memory, seen twice in loaded runs;
-no way around it was found in this stack).
+back.  The new process is started as the first was, and once more if it does not hear all its
+peers within 15 s (``faultlib.Graph.restart``: Fast DDS 2.14.5 can leave a process restarted
+after a SIGKILL deaf on shared memory; a second start hears them).  The test prints each extra
+start.
 """
 from __future__ import annotations
 
@@ -134,7 +136,7 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     assert num(tripped.values, 'command_age_s') > timeout_ms * 1e-3
 
     t_restart = time.time_ns()
-    graph.restart('controller')
+    starts = graph.restart('controller', mon)
     assert graph.wait_running(mon, 60.0, after_ns=t_restart), graph.not_running(mon, t_restart)
     released = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'active'
                                and num(v, 'commands_hz') > 1000, 5.0)
@@ -142,8 +144,8 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     assert num(released.values, 'watchdog_trips') == num(tripped.values, 'watchdog_trips')
     running_s = (time.time_ns() - t_restart) * 1e-9
     ok, took_s, error = _converges(mon, t_restart, 20.0)
-    print(f'controller restarted: running after {running_s:.1f} s, error below '
-          f'{CONVERGED_PX} px after {took_s:.1f} s ({error:.2f} px)')
+    print(f'controller restarted ({starts} start(s) {graph.deaf_restarts}): running after '
+          f'{running_s:.1f} s, error below {CONVERGED_PX} px after {took_s:.1f} s ({error:.2f} px)')
     assert ok, (took_s, error, graph.logs())
     assert all(graph.alive().values()), graph.logs()
 
@@ -193,14 +195,15 @@ def test_given_the_tracker_killed_then_the_controller_damps_and_a_new_tracker_br
     assert held is not None and held.values['watchdog'] == 'active', held
 
     t_restart = time.time_ns()
-    graph.restart('tracker')
+    starts = graph.restart('tracker', mon)
     back = mon.wait_status('controller', 'control', lambda v: v['mode'] == 'running', 60.0,
                            after_ns=t_restart)
     assert back is not None, graph.not_running(mon, t_restart)
     assert num(back.values, 'transitions_damping_to_running') >= 1
     ok, took_s, error = _converges(mon, t_restart, 20.0)
-    print(f'tracker restarted: running after {(back.rx_ns - t_restart) * 1e-9:.1f} s, error '
-          f'below {CONVERGED_PX} px after {took_s:.1f} s ({error:.2f} px)')
+    print(f'tracker restarted ({starts} start(s) {graph.deaf_restarts}): running after '
+          f'{(back.rx_ns - t_restart) * 1e-9:.1f} s, error below {CONVERGED_PX} px after '
+          f'{took_s:.1f} s ({error:.2f} px)')
     assert ok, (took_s, error, graph.logs())
     assert all(graph.alive().values()), graph.logs()
 
