@@ -7,7 +7,8 @@
   tracker brings it back to running and the error converges again;
 - the recorder (``pprobot record``) of the running rig: the bag reads back everything the
   recorder had written by a progress line 0.6 s (a checkpoint) before its last one, ``pprobot
-  report`` accepts it, and the rig did not notice (every node lives, the torques still flow).
+  report`` accepts it, and the rig lives on (every node lives, the torques still flow; the
+  longest gap in them is printed).
 
 The times are measured on the wire, not taken from the nodes' word: the plant's torque cut is
 found in its ground truth (the end effector's acceleration jumps when the held command drops to
@@ -245,13 +246,23 @@ def test_given_the_recorder_of_the_running_rig_killed_then_the_bag_reads_up_to_a
     assert recorder.wait(timeout=10) == -signal.SIGKILL
     t_after = time.time_ns()
     mon.run(1.0)
-    # the rig did not notice: every node lives, the controller still reports and its torques
-    # still flow (its mode is printed, not asserted: in real time a host that starves the
-    # tracker makes it damp, recorder or not; once 172 ms without a pixel on a slow host)
+    # the rig lives on: every node lives, the controller still reports and its torques still
+    # flow (its mode is printed, not asserted: in real time a host that starves the tracker
+    # makes it damp, recorder or not; once 172 ms without a pixel on a slow host).  The kill can
+    # stall a peer's publishing thread in the middleware: beside two busy loops the controller
+    # once sent nothing for over 1 s and then took a joint state 1.000 s old (a loaded CI run;
+    # Fast DDS's shared-memory port check waits up to its 1 s healthy_check_timeout_ms), and a
+    # kill loop saw torque gaps of 5.5-138 ms; so up to 2 s more are allowed, and the gap printed
+    mon.until(lambda: mon.status('controller', 'control', t_after) is not None
+              and mon.count('torques', t_after) > 0, 2.0)
     control = mon.status('controller', 'control', t_after)
     assert control is not None, graph.logs()
+    torques = sorted(rx for rx, _, _ in mon.data['torques'] if rx > t_kill - int(100e6))
+    gap_ms = float(max(np.diff(torques), default=0)) * 1e-6
     torques_after = mon.count('torques', t_after)
-    print(f"recorder killed: {torques_after} torques in the next second, mode {control['mode']}")
+    waited_s = (time.time_ns() - t_after) * 1e-9
+    print(f"recorder killed: {torques_after} torques in the next {waited_s:.1f} s, the longest "
+          f"gap {gap_ms:.1f} ms, mode {control['mode']}")
     assert torques_after > 0
     assert all(graph.alive().values()), graph.logs()
 
