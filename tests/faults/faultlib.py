@@ -394,7 +394,8 @@ class Graph:
         of its own (a new port) left 8 of 17 restarts deaf to the plant.  ``HEARING`` says what
         hearing its peers means for each node; a node not in it is started once.
         """
-        self._launch(node, self.envs.get(node, self.env))
+        env = self.envs.get(node, self.env)
+        self._launch(node, env)
         if monitor is None or node not in HEARING:
             return 1
         t_ns = time.time_ns()
@@ -407,7 +408,7 @@ class Graph:
         self.deaf_restarts.append(why)
         print(f'Fast DDS shared-memory defect: {why}', flush=True)
         self.kill(node)
-        self._launch(node, self.envs.get(node, self.env))
+        self._launch(node, env)
         return 2
 
     def kill(self, node: str) -> int:

@@ -248,11 +248,12 @@ def test_given_the_recorder_of_the_running_rig_killed_then_the_bag_reads_up_to_a
     mon.run(1.0)
     # the rig lives on: every node lives, the controller still reports and its torques still
     # flow (its mode is printed, not asserted: in real time a host that starves the tracker
-    # makes it damp, recorder or not; once 172 ms without a pixel on a slow host).  The kill can
-    # stall a peer's publishing thread in the middleware: beside two busy loops the controller
-    # once sent nothing for over 1 s and then took a joint state 1.000 s old (a loaded CI run;
-    # Fast DDS's shared-memory port check waits up to its 1 s healthy_check_timeout_ms), and a
-    # kill loop saw torque gaps of 5.5-138 ms; so up to 2 s more are allowed, and the gap printed
+    # makes it damp, recorder or not; once 172 ms without a pixel on a slow host).  Beside two
+    # busy loops the controller once sent nothing for over 1 s after the kill and then took a
+    # joint state 1.000 s old (a loaded CI run; not caught in the act: plausibly its loop thread
+    # blocked in Fast DDS's shared-memory port check, which waits up to healthy_check_timeout_ms,
+    # 1 s), and a kill loop saw torque gaps of 5.5-138 ms; so up to 2 s more are allowed, and
+    # the gap is printed
     mon.until(lambda: mon.status('controller', 'control', t_after) is not None
               and mon.count('torques', t_after) > 0, 2.0)
     control = mon.status('controller', 'control', t_after)
