@@ -104,3 +104,32 @@ def test_the_machine_figures_carry_its_speed_before_and_after():
     for key in ('speed_before', 'speed_after'):
         assert set(figures[key]) == {'python_loop_ms', 'clock_read_ns', 'syscall_ns'}
         assert all(v > 0 for v in figures[key].values()), figures[key]
+
+
+def test_given_alternate_windows_then_the_pairs_cancel_a_drift_of_the_host():
+    param_ab = _bench_module('param_ab')
+    # B costs 5 points less than A in the plant, the host slows by 1 point a window throughout
+    windows = [(i % 2, {'plant': 50.0 + i - 5.0 * (i % 2), 'recorder': 20.0}) for i in range(8)]
+    out = param_ab.summarize(windows)
+    # side by side the drift leaks in (A: 50, 52, 54, 56; B: 46, 48, 50, 52) ...
+    assert out['per_value'][0]['plant']['median'] == 53.0
+    assert out['per_value'][1]['plant']['median'] == 49.0
+    # ... each window against its two neighbours cancels it: B - A = -5 in each of the 6
+    assert out['paired']['plant'] == {'median': -5.0, 'q25': -5.0, 'q75': -5.0, 'n': 6}
+    assert out['paired']['total']['median'] == -5.0
+    assert out['paired']['recorder']['median'] == 0.0
+    assert out['paired']['total_share'] == round(-5.0 / 73.0, 4)
+    # a window whose processes differ (one died) is in no comparison: 3 of the 6 are left
+    windows[3] = (1, {'plant': 40.0})
+    assert param_ab.summarize(windows)['paired']['plant']['n'] == 3
+
+
+def test_param_ab_reads_values_as_the_parameter_files_do():
+    param_ab = _bench_module('param_ab')
+    assert [param_ab.parse_value(v) for v in ('0.005', '5', 'true', '0.0', 'zero_torque')] == \
+        [0.005, 5, True, 0.0, 'zero_torque']
+    assert type(param_ab.parse_value('0.0')) is float and type(param_ab.parse_value('0')) is int
+    assert param_ab.parse_target('plant:cpu_affinity') == ('plant', 'cpu_affinity')
+    for bad in ('plant', 'camera:x', 'plant:'):
+        with pytest.raises(ValueError):
+            param_ab.parse_target(bad)
