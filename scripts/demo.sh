@@ -87,7 +87,9 @@ if lockstep:
     from pprobot_tools.report import read_series
     s = read_series(sys.argv[2])
     ticks = int(round(float(os.environ['DEMO_DURATION_S']) / 0.0005))
-    for name, stamps in (('ground_truth', s.gt_ns), ('motor_torques', s.tau_ns)):
+    # the 2 kHz streams (ground_truth comes every ground_truth_period_s, 5 ms by default)
+    for name, stamps in (('joint_states', s.stamp_ns.get('/pprobot/joint_states', [])),
+                         ('motor_torques', s.tau_ns)):
         got = len(set(int(x) for x in stamps))
         print(f'demo: {name}: {got} ticks of {ticks} ({got / (ticks * 0.0005):.1f} per simulated second)')
         if got != ticks:

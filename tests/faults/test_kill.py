@@ -54,7 +54,7 @@ def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, float, f
         if newest - after_ns < 500_000_000:
             return False
         e = image_errors(monitor, newest - 500_000_000, newest + 1)
-        if e.size < 100:
+        if e.size < 90:                  # 0.5 s of ground truth: 100 samples at 200 Hz
             return False
         found.update(mean=float(e.mean()), s=(newest - after_ns) * 1e-9)
         return found['mean'] < CONVERGED_PX
@@ -68,7 +68,7 @@ def torque_steps(monitor, from_ns: int, to_ns: int) -> tuple[list[tuple[int, flo
     ``(stamp [ns], prominence)``: the jump's size relative to the median tick-to-tick change;
     and the gaps of the ground truth received in the window, ``(from, to)`` stamps [ns].
 
-    The ground truth is sampled every tick at the tick's start and the torque is held over the
+    The ground truth (the plant's ``ground_truth_period_s: 0.0``) is sampled every tick at the tick's start and the torque is held over the
     tick, so a torque step at tick k is a step of the end effector's acceleration: a change of
     the second difference ``x[j+1] - 2 x[j] + x[j-1]`` between consecutive ticks, searched in
     ``[from_ns, to_ns)`` over four samples each one tick after the other (a sample received
@@ -96,7 +96,8 @@ def torque_steps(monitor, from_ns: int, to_ns: int) -> tuple[list[tuple[int, flo
 
 def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new_controller_takes_over(
         rig, monitor):
-    graph = rig('constant')
+    # every tick's ground truth: torque_steps finds the tick at which the torque was cut
+    graph = rig('constant', params={'plant': {'ground_truth_period_s': 0.0}})
     mon = monitor()
     graph.start()
     assert graph.wait_running(mon, 30.0), graph.not_running(mon)

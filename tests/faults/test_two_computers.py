@@ -259,7 +259,7 @@ def test_given_the_lockstep_rig_on_two_hosts_and_a_lossy_delayed_link_then_every
           f'{factor.group(0) if factor else "?"}; torques recorded {len(s.tau_ns)} '
           f'(re-sent ticks answered again); forwarder {stats}')
     # every tick of simulated time, each torque and ground-truth sample the offline one
-    assert_bag_ticks_equal_offline(s, offline, n)
+    assert_bag_ticks_equal_offline(s, offline, n, setup)
     if stats is not None:
         # the forwarder did drop samples both ways (the reliable lockstep streams repaired them)
         assert all(d['dropped'] > 0 for d in stats['directions'].values()), stats

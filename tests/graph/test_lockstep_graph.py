@@ -92,7 +92,7 @@ def _compare(tmp_path, exp_file, bag):
         for key, b in sb.items():
             assert (sa[key] == b) if b is None or isinstance(b, str) else abs(sa[key] - b) <= 1e-9
     # every tick of simulated time is in the bag, its torque and its ground truth the offline ones
-    assert_bag_ticks_equal_offline(read_series(bag), offline, int(round(RUN_S / 0.0005)))
+    assert_bag_ticks_equal_offline(read_series(bag), offline, int(round(RUN_S / 0.0005)), setup)
     return report
 
 

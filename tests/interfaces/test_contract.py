@@ -17,7 +17,7 @@ EXPECTED = {
     'end_effector_px': (PointStamped, 'best_effort', 'volatile', 5, 200.0, 'tracker'),
     'reference_px': (PointStamped, 'reliable', 'transient_local', 1, None, 'reference'),
     'motor_torques': (JointState, 'best_effort', 'volatile', 1, 2000.0, 'controller'),
-    'ground_truth': (PointStamped, 'best_effort', 'volatile', 5, 2000.0, 'plant'),
+    'ground_truth': (PointStamped, 'best_effort', 'volatile', 5, 200.0, 'plant'),
     '/diagnostics': (DiagnosticArray, 'reliable', 'volatile', 10, 1.0, '*'),
 }
 

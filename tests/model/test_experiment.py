@@ -154,16 +154,19 @@ def four_second_run(paper_setup):
 
 def test_given_a_result_then_as_dict_carries_the_metrics_computed_here_from_its_arrays(four_second_run):
     """docs/ARCHITECTURE.md §6 on the run's own arrays, warm-up 1 s: changes at 1.25, 2.5 and 3.75 s, so two
-    complete segments scored (the open 0.25 s one is shorter than both); e = ||Xi* - Xi||."""
+    complete segments scored (the open 0.25 s one is shorter than both); e = ||Xi* - Xi|| at the
+    instants the plant publishes as ground truth (every ground_truth_period_s, 5 ms)."""
     r = four_second_run
     d = r.as_dict()
     # Xi_ref_px[k] is the set-point of tick k, Xi_true_px[k] the position at its end, t_s[k]: the
     # set-point in force at t_s[k] is the next tick's
     ref_at = np.vstack([r.Xi_ref_px[1:], r.Xi_ref_px[-1:]])
-    t, e_vec = r.t_s, ref_at - r.Xi_true_px
+    truth = np.nonzero(np.isclose(r.t_s / 0.005, np.round(r.t_s / 0.005), rtol=0, atol=1e-6))[0]
+    assert len(truth) == 800 and r.t_s[truth[0]] == pytest.approx(0.005)
+    t, e_vec, ref_at = r.t_s[truth], (ref_at - r.Xi_true_px)[truth], ref_at[truth]
     e = np.linalg.norm(e_vec, axis=1)
     assert d['segments'] == 2
-    assert d['duration_s'] == pytest.approx(4.0 - 0.0005, abs=1e-9)
+    assert d['duration_s'] == pytest.approx(4.0 - 0.005, abs=1e-9)
     assert d['peak_torque_nm'] == pytest.approx(np.abs(r.tau_nm).max(), rel=1e-12)
     assert d['rms_error_px'] == pytest.approx(math.sqrt(np.mean(e[t >= 1.0] ** 2)), rel=1e-9)
     sse, settle, over = [], [], []

@@ -19,7 +19,8 @@ def test_given_the_defaults_then_every_node_parameter_has_one_and_a_unit():
 
 @pytest.mark.parametrize('name, value', [('watchdog_timeout_s', 0.0), ('camera_latency_s', -0.001),
                                          ('diagnostics_period_s', 0.0), ('busy_wait_s', 0.01),
-                                         ('max_catchup_s', 'soon')])
+                                         ('max_catchup_s', 'soon'), ('ground_truth_period_s', -0.005),
+                                         ('ground_truth_period_s', 2.0)])
 def test_given_a_bad_node_parameter_then_the_error_names_it(name, value):
     with pytest.raises(ParameterError) as info:
         PlantConfig.from_params({name: value})

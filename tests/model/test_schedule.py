@@ -5,8 +5,7 @@ import pytest
 
 from pprobot_model import Rig
 from pprobot_model.plant_config import PlantConfig
-from pprobot_model.schedule import ABSOLUTE, DIAGNOSTICS, EXPOSURE, RELEASE, RENDER, Schedule
-
+from pprobot_model.schedule import ABSOLUTE, DIAGNOSTICS, EXPOSURE, RELEASE, RENDER, TRUTH, Schedule
 
 
 @pytest.fixture(scope='module')
@@ -38,6 +37,33 @@ def test_given_one_second_of_ticks_then_the_streams_have_their_nominal_counts(ri
     flags = [s.events(k) for k in range(2000)]
     assert sum(1 for f in flags if f & EXPOSURE) == 200
     assert sum(1 for f in flags if f & ABSOLUTE) == 67     # 66.7 Hz: ticks 0, 30, ..., 1980
+
+
+@pytest.mark.parametrize('period_s, every', [(0.005, 10), (0.0, 1), (0.0005, 1), (0.0002, 1), (0.0031, 6),
+                                             (0.015, 30)])
+def test_given_a_ground_truth_period_then_truth_is_sampled_at_its_multiples(rig, period_s, every):
+    s = Schedule.from_rig(rig, PlantConfig(ground_truth_period_s=period_s))
+    assert s.truth_every == every
+    flagged = [k for k in range(3 * every) if s.events(k) & TRUTH]
+    # the state at the end of tick k is stamped (k + 1) T: the stamps are multiples of the period
+    assert [(k + 1) * s.period_ns for k in flagged] == [j * every * s.period_ns for j in (1, 2, 3)]
+    assert list(s.truth_ticks(3 * every)) == flagged
+    # beyond the table's start-up ticks the cached flags agree with the rule
+    assert [k for k in range(5000, 5000 + 2 * every) if s.events(k) & TRUTH] == \
+        [k for k in range(5000, 5000 + 2 * every) if (k + 1) % every == 0]
+
+
+def test_given_a_run_shorter_than_one_truth_period_then_its_last_tick_is_scored(rig):
+    s = Schedule.from_rig(rig, PlantConfig())
+    assert list(s.truth_ticks(1)) == [0] and list(s.truth_ticks(9)) == [8]
+    assert list(s.truth_ticks(10)) == [9] and list(s.truth_ticks(25)) == [9, 19]
+    assert len(s.truth_ticks(0)) == 0
+
+
+def test_given_one_second_then_ground_truth_has_its_nominal_count(rig):
+    s = Schedule.from_rig(rig, PlantConfig())
+    assert sum(1 for k in range(2000) if s.events(k) & TRUTH) == 200
+    assert s.is_quiet(9) == Schedule.from_rig(rig, PlantConfig(ground_truth_period_s=0.0)).is_quiet(9)
 
 
 @pytest.mark.parametrize('latency_s, ticks, render_delay', [(0.0, 0, 0), (0.0002, 0, 0),

@@ -11,7 +11,7 @@ from pprobot_model.plant_config import PlantConfig
 from pprobot_model.rig_clock import RigClock
 from pprobot_sim.plant_diagnostics import plant_diagnostics, plant_diagnostics_job
 
-NOMINAL = {'joint_states': 2000.0, 'ground_truth': 2000.0, 'joint_states_absolute': 2000.0 / 30,
+NOMINAL = {'joint_states': 2000.0, 'ground_truth': 200.0, 'joint_states_absolute': 2000.0 / 30,
            'camera_image': 200.0, 'commands': 2000.0, 'real_time_factor': 1.0}
 
 
@@ -20,7 +20,7 @@ def node(waiting_for='', timeouts=0):
     for _ in range(40):
         clock.begin_tick()
         clock.end_tick()
-    counts = {'joint_states': 40, 'ground_truth': 40, 'joint_states_absolute': 2, 'camera_image': 4,
+    counts = {'joint_states': 40, 'ground_truth': 4, 'joint_states_absolute': 2, 'camera_image': 4,
               'commands': 0}
     gate = SimpleNamespace(waiting_for=waiting_for, counts={'resends': 0, 'timeouts': timeouts,
                                                             'zero_torque_ticks': 0, 'stale_commands': 0,

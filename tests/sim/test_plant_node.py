@@ -155,7 +155,7 @@ def test_given_the_node_then_streams_arrive_at_their_rates_with_their_types_name
     # the rates in the plant's own time, whatever the host: each stream's consecutive samples
     # (publication sequence numbers) are exactly its period apart in stamps (the wall-clock
     # rates are bench/plant.py's)
-    for name, period_ns in (('joint_states', T_NS), ('ground_truth', T_NS), ('image', 5_000_000),
+    for name, period_ns in (('joint_states', T_NS), ('ground_truth', 5_000_000), ('image', 5_000_000),
                             ('absolute', 15_000_000)):
         got = plant.messages(name, window)
         assert len(got) >= 2, (name, len(got))
@@ -271,7 +271,9 @@ def test_given_commands_stop_then_the_watchdog_zeroes_the_torque_until_the_next_
     assert float(status['tau1_nm']) == float(status['tau2_nm']) == 0.0
     rest = plant.collect(0.5)
     points = {(m.point.x, m.point.y) for _, _, m in plant.messages('ground_truth', rest)}
-    assert len(points) == 1      # held torque would move it ~2 cm in 0.5 s
+    # at rest (the smoothed Coulomb friction may still creep by 1e-13 m): a held torque would
+    # move it ~2 cm in 0.5 s
+    assert len(points) >= 1 and max(math.dist(p, q) for p in points for q in points) < 1e-9
 
     # the next valid command re-enables the drive
     trips = int(status['watchdog_trips'])

@@ -17,6 +17,7 @@ from pprobot_interfaces.contract import ACTIVE_JOINTS, CONTROLLER_NODE, DIAGNOST
 from pprobot_interfaces import diagnostic_name, make_diagnostic_array, \
     make_diagnostic_status, make_joint_state, pixel_to_point, position_to_point
 from pprobot_model.metrics import reference_changes
+from pprobot_model.schedule import Schedule
 from pprobot_tools.bagfile import CheckpointWriter, msgdef_of, msgtype_of, qos_to_bag
 from pprobot_tools.report import make_report
 
@@ -66,8 +67,9 @@ def write_run_bag(bag, setup, result, first_reference: bool = True, missed_s: fl
     rows = []
     for i in reference_changes(t_tick, result.Xi_ref_px)[0 if first_reference else 1:]:
         rows.append((ns(t_tick[i]), REFERENCE_PX, pixel_to_point(result.Xi_ref_px[i], ns(t_tick[i]))))
-    for t, X in zip(result.t_s, result.X_m):
-        rows.append((ns(t), GROUND_TRUTH, position_to_point(X, ns(t))))
+    for k in Schedule.from_rig(setup.rig, setup.plant).truth_ticks(len(result.t_s)):
+        t = result.t_s[k]                  # the plant's ground truth: every ground_truth_period_s
+        rows.append((ns(t), GROUND_TRUTH, position_to_point(result.X_m[k], ns(t))))
     for t, tau in zip(t_tick, result.tau_nm):
         if t < missed_s:
             continue
@@ -99,7 +101,7 @@ def test_given_a_bag_of_a_known_run_when_reported_then_metrics_equal_the_runs(ru
     written = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
     assert written['steady_state_error_px'] == pytest.approx(expected['steady_state_error_px'])
     streams = written['streams']
-    assert streams['/pprobot/ground_truth']['count'] == len(result.t_s)
+    assert streams['/pprobot/ground_truth']['count'] == len(result.t_s) // 10     # 5 ms
     assert streams['/pprobot/ground_truth']['fraction_of_nominal'] == pytest.approx(1.0, abs=1e-3)
     loop = written['controller_loop']['pprobot/controller: loop']
     assert loop['messages'] == int(DURATION_S) - 1
@@ -183,12 +185,12 @@ def test_given_a_lockstep_bag_then_the_streams_are_scored_on_the_stamps_not_the_
     slow host): every tick is in the bag, but the receive times (wall time) span 13x as long."""
     from pprobot_tools.report import stream_summary
 
-    topic = TOPICS[GROUND_TRUTH].full_name
+    topic = TOPICS['joint_states'].full_name
     rtf = 0.076
     sim_ns = np.arange(4001, dtype=np.int64) * 500_000                  # 2 s at 2 kHz
     sim_ns = np.insert(sim_ns, 1000, sim_ns[1000])                      # one tick sent twice
     receive_ns = T0_NS + (sim_ns / rtf).astype(np.int64) + np.arange(len(sim_ns))
-    types = {topic: 'geometry_msgs/msg/PointStamped'}
+    types = {topic: 'sensor_msgs/msg/JointState'}
 
     by_stamps = stream_summary({topic: receive_ns}, types, {topic: sim_ns})[topic]
     assert by_stamps['clock'] == 'header stamps'

@@ -290,9 +290,9 @@ TOPICS: dict[str, TopicSpec] = {
             'effort = active joint torques tau_a, N·m, names theta1..3, stamped at the '
             'control tick'),
         TopicSpec(
-            GROUND_TRUTH, PointStamped, sensor_qos, 2000.0, PLANT_NODE,
-            'true end-effector position X, m, robot frame (evaluation only; the controller '
-            'never reads it)',
+            GROUND_TRUTH, PointStamped, sensor_qos, 200.0, PLANT_NODE,
+            'true end-effector position X, m, robot frame, every ground_truth_period_s of the '
+            'plant (evaluation only; the controller never reads it)',
             ROBOT_FRAME),
         TopicSpec(
             DIAGNOSTICS, DiagnosticArray, diagnostics_qos, 1.0, EVERY_NODE,

@@ -47,6 +47,7 @@ from .lockstep import SIM_EPOCH_NS
 from .metrics import metrics_from_stamps
 from .plant import Plant
 from .reference import Reference, set_points
+from .schedule import Schedule
 
 __all__ = ['EnsembleOptions', 'EnsembleRun', 'run_ensemble', 'reference_events', 'FLAG_REASONS']
 
@@ -378,8 +379,10 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         in_run = stamps < end_ns
         in_run[0] = True
         exp_ns = all_exp_ns[:me]
-        metrics = metrics_from_stamps(SIM_EPOCH_NS, end_ns, stamps[in_run], values[in_run], tick_ns + T_ns,
-                                      Xi_true, exp_ns, meas, tick_ns[:1], peak[None, :], warmup_s=s.warmup_s)
+        truth = Schedule.from_rig(s.rig, s.plant).truth_ticks(ne)     # the ticks a bag holds
+        metrics = metrics_from_stamps(SIM_EPOCH_NS, end_ns, stamps[in_run], values[in_run],
+                                      tick_ns[truth] + T_ns, Xi_true[truth], exp_ns, meas, tick_ns[:1],
+                                      peak[None, :], warmup_s=s.warmup_s)
         metrics.pop('analysis_end_s', None)
         metrics.update(min_abs_sin_alpha=min_sin, stops=stops, faults=faults)
         series = {}

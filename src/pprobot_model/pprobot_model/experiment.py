@@ -305,9 +305,12 @@ def run_experiment(setup: ExperimentSetup, duration_s: float | None = None,
     exposures = np.array(exposures, dtype=np.int64)
     ref_ns = np.array([r[0] for r in ref_log], dtype=np.int64)
     ref_px = np.array([r[1] for r in ref_log], dtype=float).reshape(-1, 2)
-    # ground truth as the plant publishes it: the state at the end of tick k, stamped k + 1
-    metrics = metrics_from_stamps(SIM_EPOCH_NS, horizon, ref_ns, ref_px, tick_ns + T_ns, Xi_true,
-                                  exposures, meas, tick_ns, tau_log, warmup_s=setup.warmup_s)
+    # ground truth as the plant publishes it: the state at the end of the ticks k the schedule
+    # samples (TRUTH), stamped k + 1
+    truth = schedule.truth_ticks(n)
+    metrics = metrics_from_stamps(SIM_EPOCH_NS, horizon, ref_ns, ref_px, tick_ns[truth] + T_ns,
+                                  Xi_true[truth], exposures, meas, tick_ns, tau_log,
+                                  warmup_s=setup.warmup_s)
     metrics.pop('analysis_end_s', None)
     t_state = (tick_ns + T_ns - SIM_EPOCH_NS) / 1e9
     Xi_ref, Xi_used = _rows(Xi_ref, 2), _rows(Xi_used, 2)

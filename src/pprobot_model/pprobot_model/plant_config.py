@@ -27,6 +27,9 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
        'delay from an exposure (the image stamp) to the image being published, rounded to ticks [s]',
        0.0, 1.0),
     _P('diagnostics_period_s', 'float', 'period of the /diagnostics status [s]', 0.1, 60.0),
+    _P('ground_truth_period_s', 'float',
+       'period of ground_truth, rounded to ticks (0 or one period: every tick); the samples fall '
+       'on its multiples of simulated time [s]', 0.0, 1.0),
     _P('max_catchup_s', 'float',
        'largest lateness made up by running the missed ticks back to back, all published; '
        'beyond it the missed ticks are stepped without publishing [s]', 0.0, 10.0),
@@ -66,6 +69,10 @@ PLANT_DEFAULTS: dict[str, Any] = {
     # controller about timing.vision_delay_s (5 ms) after the exposure (bench/README.md)
     'camera_latency_s': 0.004,
     'diagnostics_period_s': 1.0,
+    # the camera's rate: at 2 kHz ground_truth took 4-8 % of the graph's CPU; at 200 Hz the
+    # paper run's steady-state error moves by 0.2 %, its settling time by up to 5 ms
+    # (bench/README.md, "What runs at 2 kHz: ground truth")
+    'ground_truth_period_s': 0.005,
     'max_catchup_s': 0.02,
     'busy_wait_s': 0.0,
     'reject_warn_throttle_s': 5.0,
@@ -97,6 +104,7 @@ class PlantConfig:
     watchdog_timeout_s: float = PLANT_DEFAULTS['watchdog_timeout_s']
     camera_latency_s: float = PLANT_DEFAULTS['camera_latency_s']
     diagnostics_period_s: float = PLANT_DEFAULTS['diagnostics_period_s']
+    ground_truth_period_s: float = PLANT_DEFAULTS['ground_truth_period_s']
     max_catchup_s: float = PLANT_DEFAULTS['max_catchup_s']
     busy_wait_s: float = PLANT_DEFAULTS['busy_wait_s']
     reject_warn_throttle_s: float = PLANT_DEFAULTS['reject_warn_throttle_s']

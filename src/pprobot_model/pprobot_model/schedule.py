@@ -11,13 +11,15 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from .params import ParameterError
 from .plant_config import PlantConfig
 
 if TYPE_CHECKING:
     from .rig import Rig
 
-__all__ = ['Schedule', 'ABSOLUTE', 'EXPOSURE', 'RENDER', 'RELEASE', 'DIAGNOSTICS', 'DELIVERY']
+__all__ = ['Schedule', 'ABSOLUTE', 'EXPOSURE', 'RENDER', 'RELEASE', 'DIAGNOSTICS', 'DELIVERY', 'TRUTH']
 
 ABSOLUTE = 1      #: the absolute encoders are sampled this tick
 EXPOSURE = 2      #: the camera exposes this tick
@@ -25,6 +27,7 @@ RENDER = 4        #: a frame is rendered at the end of this tick
 RELEASE = 8       #: a frame is released at the end of this tick
 DIAGNOSTICS = 16  #: a diagnostics period starts this tick
 DELIVERY = 32     #: the measurement of an earlier exposure reaches the controller this tick
+TRUTH = 64        #: ground truth is sampled at the end of this tick (stamped ``(k + 1) T``)
 
 
 def _ticks(duration_s: float, period_s: float) -> int:
@@ -52,6 +55,10 @@ class Schedule:
         Exposure to the measurement reaching the controller [ticks] (``timing.vision_delay_s``
         rounded): the controller uses the pixel of the exposure at tick ``k`` from tick
         ``k + delivery_ticks`` on (:data:`DELIVERY`).
+    truth_every : int
+        Period of the ground truth [ticks] (``ground_truth_period_s`` rounded, at least 1): it
+        is sampled at the end of the ticks ``k`` with ``(k + 1) % truth_every == 0``, so its
+        stamps ``(k + 1) T`` are multiples of its period (:data:`TRUTH`).
     """
 
     period_s: float
@@ -63,6 +70,7 @@ class Schedule:
     render_delay_ticks: int
     watchdog_ticks: float
     delivery_ticks: int = 0
+    truth_every: int = 1
     _table: tuple = field(default=(), init=False, repr=False, compare=False)
     _steady: int = field(default=0, init=False, repr=False, compare=False)
 
@@ -71,7 +79,8 @@ class Schedule:
     def __post_init__(self):
         # the flags repeat with the least common multiple of the periods once every delay has
         # passed: a table of one cycle makes events() one lookup in the loops' hot path
-        cycle = math.lcm(self.vision_every, self.absolute_every, self.diagnostics_every)
+        cycle = math.lcm(self.vision_every, self.absolute_every, self.diagnostics_every,
+                         self.truth_every)
         start = max(self.render_delay_ticks, self.latency_ticks, self.delivery_ticks, 0)
         object.__setattr__(self, '_steady', start)
         if cycle <= self._MAX_TABLE:
@@ -103,7 +112,8 @@ class Schedule:
             diagnostics_every=max(1, _ticks(config.diagnostics_period_s, T)),
             latency_ticks=latency, render_delay_ticks=min(1, latency),
             watchdog_ticks=round(config.watchdog_timeout_s / T, 6),
-            delivery_ticks=_ticks(vision_delay_s, T))
+            delivery_ticks=_ticks(vision_delay_s, T),
+            truth_every=max(1, _ticks(config.ground_truth_period_s, T)))
 
     def check_lockstep(self) -> None:
         """Raise :class:`ParameterError` when an image would be published after the controller
@@ -135,7 +145,19 @@ class Schedule:
             flags |= DIAGNOSTICS
         if k >= self.delivery_ticks and (k - self.delivery_ticks) % self.vision_every == 0:
             flags |= DELIVERY
+        if (k + 1) % self.truth_every == 0:
+            flags |= TRUTH
         return flags
+
+    def truth_ticks(self, n: int):
+        """The ticks in ``[0, n)`` whose end state is sampled as ground truth (:data:`TRUTH`),
+        ascending (a numpy int64 array): what the offline runs score, as a bag would hold it.
+        A run of ``n >= 1`` ticks shorter than one period (an ensemble run flagged early) has
+        none: it is scored on its last tick's state."""
+        ticks = np.arange(self.truth_every - 1, n, self.truth_every, dtype=np.int64)
+        if not len(ticks) and n >= 1:
+            ticks = np.array([n - 1], dtype=np.int64)
+        return ticks
 
     def is_quiet(self, k: int) -> bool:
         """True when tick ``k`` samples no absolute encoder and exposes, renders or releases no

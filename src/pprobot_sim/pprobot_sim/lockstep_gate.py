@@ -28,7 +28,7 @@ from pprobot_interfaces.cdr import header_stamp_ns
 from pprobot_interfaces.contract import CAMERA_IMAGE, END_EFFECTOR_PX, JOINT_STATES, MOTOR_TORQUES, \
     SIM_EPOCH_NS
 from pprobot_interfaces.node_main import flush_publishers
-from pprobot_model.schedule import DELIVERY, DIAGNOSTICS
+from pprobot_model.schedule import DELIVERY, DIAGNOSTICS, TRUTH
 
 __all__ = ['LockstepGate', 'OK', 'TIMEOUT', 'LATE', 'STOP']
 
@@ -98,7 +98,8 @@ class LockstepGate:
             else:
                 self.counts['zero_torque_ticks'] += 1
             clock.end_tick(zero_torque=tau is None)
-            node.publish_truth(stamp)
+            if flags & TRUTH:
+                node.publish_truth(stamp)
             released = node.publish_released()
             node.take_config()
             if flags & DIAGNOSTICS and k > 0:

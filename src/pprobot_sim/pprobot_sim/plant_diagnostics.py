@@ -31,7 +31,7 @@ def plant_diagnostics(node, stamp_ns: int, rates: dict, cpu_percent: float,
     waiting_for, lockstep_counts = node.gate.waiting_for, node.gate.counts
     nominal = {
         'joint_states': 1.0 / schedule.period_s,
-        'ground_truth': 1.0 / schedule.period_s,
+        'ground_truth': 1.0 / (schedule.truth_every * schedule.period_s),
         'joint_states_absolute': 1.0 / (schedule.absolute_every * schedule.period_s),
         'camera_image': 1.0 / (schedule.vision_every * schedule.period_s),
     }

@@ -3,8 +3,9 @@
 ``ros2 run pprobot_sim plant_node --ros-args --params-file config/rig.yaml
 [--params-file config/plant.yaml]``
 
-Publishes (namespace ``/pprobot``, docs/ARCHITECTURE.md): ``joint_states`` and ``ground_truth``
-every tick, ``joint_states_absolute`` every ``timing.absolute_period_s``, ``camera/image_raw``
+Publishes (namespace ``/pprobot``, docs/ARCHITECTURE.md): ``joint_states`` every tick,
+``ground_truth`` every ``ground_truth_period_s``, ``joint_states_absolute`` every
+``timing.absolute_period_s``, ``camera/image_raw``
 every ``timing.vision_period_s`` (stamp = exposure, published ``camera_latency_s`` later) and
 ``/diagnostics`` every ``diagnostics_period_s``; subscribes to ``motor_torques`` (zero-order hold
 of the last valid command, torque watchdog).  Every message is stamped with its tick's time
@@ -51,7 +52,7 @@ from pprobot_model.params import ParameterError
 from pprobot_model.rig import RIG_PARAMS, Rig
 from pprobot_model.plant_config import PLANT_DEFAULTS, PLANT_PARAMS, PlantConfig
 from pprobot_model.rig_clock import FrameSlot, RigClock
-from pprobot_model.schedule import ABSOLUTE, DIAGNOSTICS as DIAGNOSTICS_DUE
+from pprobot_model.schedule import ABSOLUTE, DIAGNOSTICS as DIAGNOSTICS_DUE, TRUTH
 
 from .lockstep_gate import LockstepGate
 from .plant_diagnostics import plant_diagnostics_job
@@ -254,7 +255,8 @@ class PlantNode(PolledNode):
         flags = clock.begin_tick()
         self._publish_encoders(stamp_ns, flags)
         clock.end_tick()
-        self.publish_truth(stamp_ns)
+        if flags & TRUTH:
+            self.publish_truth(stamp_ns)
         self.step_compute.add(clock.step_time_s)
         self.publish_released()
         # housekeeping, one chunk per quiet tick

@@ -2,8 +2,8 @@
 recorder and the player without the real nodes.
 
 ``python -m pprobot_tools.synthetic --duration S [--topics ...]`` publishes, from one process and
-with the contract's QoS, ``joint_states``, ``ground_truth`` and ``motor_torques`` every 0.5 ms,
-``camera/image_raw`` (mono8 128 x 128, 16 KiB) and ``end_effector_px`` every 5 ms,
+with the contract's QoS, ``joint_states`` and ``motor_torques`` every 0.5 ms,
+``camera/image_raw`` (mono8 128 x 128, 16 KiB), ``end_effector_px`` and ``ground_truth`` every 5 ms,
 ``joint_states_absolute`` every 15 ms, ``reference_px`` every 2.5 s (transient-local) and
 ``/diagnostics`` every second.  Each message's ``header.stamp`` is its scheduled instant; the
 messages are serialised once and only their stamp bytes are rewritten, so the publisher costs
@@ -50,7 +50,7 @@ def template_messages() -> dict:
 
 
 _PERIOD_TICKS = {  # in 0.5 ms ticks
-    'joint_states': 1, 'ground_truth': 1, 'motor_torques': 1, 'camera/image_raw': 10,
+    'joint_states': 1, 'ground_truth': 10, 'motor_torques': 1, 'camera/image_raw': 10,
     'end_effector_px': 10, 'joint_states_absolute': 30, 'reference_px': 5000,
     '/diagnostics': 2000,
 }
