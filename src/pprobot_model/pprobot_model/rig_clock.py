@@ -9,8 +9,8 @@ The rig runs on one master clock of period ``T = timing.control_period_s`` (0.5 
 covers ``[k T, (k + 1) T)``; at its start
 
 1. the exposure due at the tick is captured (:meth:`RigClock.begin_tick`);
-2. the sensors are sampled on the state at ``t_k = k T``: the incremental encoders and the ground
-   truth every tick, the absolute encoders every ``timing.absolute_period_s``, the camera exposes
+2. the sensors are sampled on the state at ``t_k = k T``: the incremental encoders every tick,
+   the absolute encoders every ``timing.absolute_period_s``, the camera exposes
    every ``timing.vision_period_s`` (ticks ``k`` multiple of the period in ticks, ``k = 0``
    included, as in :func:`pprobot_model.experiment.run_experiment`);
 3. the commands received for the tick are fed (:meth:`RigClock.feed`: in real time those that
@@ -18,7 +18,9 @@ covers ``[k T, (k + 1) T)``; at its start
    torque watchdog decides the torque held during the tick, the plant is stepped to
    ``t_{k+1}`` with it (zero-order hold) and a frame exposed earlier is rendered
    (:meth:`RigClock.end_tick`);
-4. frames whose camera latency has elapsed are released (:meth:`RigClock.pop_released`).
+4. frames whose camera latency has elapsed are released (:meth:`RigClock.pop_released`), and at
+   the ticks the schedule flags ``TRUTH`` (every ``ground_truth_period_s``) the state at
+   ``t_{k+1}`` is the ground truth, stamped ``(k + 1) T``.
 
 A :class:`RigClock` driven tick by tick with a torque sequence therefore follows exactly the
 trajectory of a bare :class:`~pprobot_model.plant.Plant` stepped with the same torques (the
