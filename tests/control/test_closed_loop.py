@@ -48,7 +48,9 @@ def test_given_the_four_nodes_then_the_end_effector_converges_to_the_set_point(r
     rig = Rig.from_file(CONFIG / 'rig.yaml')
     t = (np.asarray(s.gt_ns, dtype=np.int64) - s.gt_ns[0]) * 1e-9
     px = project(rig, s.gt_m)
-    assert len(t) == int(RUN_S / 0.0005)           # every tick of simulated time recorded
+    # every tick of simulated time recorded: its torque, and the ground truth every 5 ms
+    assert len(set(int(x) for x in s.tau_ns)) == int(RUN_S / 0.0005)
+    assert len(t) == int(RUN_S / 0.005) and np.allclose(np.diff(t), 0.005)
     start_error = np.linalg.norm(px[0] - SET_POINT)
     last = t >= t[-1] - 0.5
     final_error = float(np.mean(np.linalg.norm(px[last] - SET_POINT, axis=1)))
