@@ -15,7 +15,7 @@
     # [s] period of /diagnostics
     diagnostics_period_s: 1.0
     # [s] period of ground_truth, rounded to 0.5 ms ticks (0: every tick); its stamps fall on the
-    # multiples of it.  The camera's rate: at 2 kHz the stream took 4-8 % of the graph's CPU; at
+    # multiples of it from tick 0.  The camera's rate: at 2 kHz the stream took 4-8 % of the graph's CPU; at
     # 200 Hz the paper run's steady-state error moves by 0.2 %, its settling time by up to 5 ms
     # (bench/README.md, "What runs at 2 kHz: ground truth")
     ground_truth_period_s: 0.005

@@ -28,8 +28,8 @@ PLANT_PARAMS: tuple[ParamSpec, ...] = (
        0.0, 1.0),
     _P('diagnostics_period_s', 'float', 'period of the /diagnostics status [s]', 0.1, 60.0),
     _P('ground_truth_period_s', 'float',
-       'period of ground_truth, rounded to ticks (0 or one period: every tick); the samples fall '
-       'on its multiples of simulated time [s]', 0.0, 1.0),
+       'period of ground_truth, rounded to ticks (0 or one period: every tick); the samples are '
+       'stamped at its multiples from tick 0 [s]', 0.0, 1.0),
     _P('max_catchup_s', 'float',
        'largest lateness made up by running the missed ticks back to back, all published; '
        'beyond it the missed ticks are stepped without publishing [s]', 0.0, 10.0),
