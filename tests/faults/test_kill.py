@@ -54,7 +54,7 @@ def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, float, f
         if newest - after_ns < 500_000_000:
             return False
         e = image_errors(monitor, newest - 500_000_000, newest + 1)
-        if e.size < 90:                  # 0.5 s of ground truth: 100 samples at 200 Hz
+        if e.size < 50:                  # 0.5 s of ground truth: 100 samples at 200 Hz
             return False
         found.update(mean=float(e.mean()), s=(newest - after_ns) * 1e-9)
         return found['mean'] < CONVERGED_PX

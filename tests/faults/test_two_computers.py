@@ -178,9 +178,10 @@ def test_given_the_rig_on_two_hosts_then_the_loop_converges_and_degradation_show
     print(f'two computers ({method}): {figures}')
     print('error per 0.5 s [px]:', [round(float(e[(t >= a) & (t < a + 500_000_000)].mean()), 2)
                                     for a in range(int(t[0]), end_ns - 250_000_000, 500_000_000)])
-    # enough ground truth for the last 0.5 s's mean (1000 at 2 kHz; a recorder the host starves
-    # drops some: 393 once, beside two more rclpy processes starting and stopping in a loop)
-    assert final.size > 100, figures
+    # enough ground truth for the last 0.5 s's mean (100 at 200 Hz, fewer over the lossy link: 89
+    # at 5 % loss; a recorder the host starves drops more: 393 of 1000 once at 2 kHz, beside two
+    # more rclpy processes starting and stopping in a loop)
+    assert final.size >= 25, figures
     if not impaired:
         assert figures['final_error_px'] < 1.0, figures
     if not impaired:
