@@ -441,6 +441,16 @@ def claim_domain(requested: int | None) -> int:
     return requested
 
 
+def claim_domain_or_report(bench: str, requested: int | None) -> int | None:
+    """:func:`claim_domain`, or ``None`` after printing the bench's JSON error object
+    (``{'bench': bench, 'error': ...}``) when the domain is in use; the caller then exits 2."""
+    try:
+        return claim_domain(requested)
+    except RuntimeError as exc:
+        print(json.dumps({'bench': bench, 'error': str(exc)}, indent=2))
+        return None
+
+
 def node_params(specs) -> dict:
     """``['controller:busy_wait_s:=5e-05', ...]`` -> ``{'controller': ['busy_wait_s:=5e-05']}``."""
     out: dict = {}
@@ -685,10 +695,8 @@ def main(argv=None) -> int:
                              'each this long; 0: not run [s]')
     args = parser.parse_args(argv)
     node_params(args.param)                 # a bad spec stops here
-    try:
-        args.domain_id = claim_domain(args.domain_id)
-    except RuntimeError as exc:
-        print(json.dumps({'bench': 'graph', 'error': str(exc)}, indent=2))
+    args.domain_id = claim_domain_or_report('graph', args.domain_id)
+    if args.domain_id is None:
         return 2
     machine = Machine()
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,

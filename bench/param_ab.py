@@ -213,11 +213,9 @@ def main(argv=None) -> int:
         parser.error(str(exc))
     if not 0.0 <= args.settle < args.window or args.windows < 2:
         parser.error('want 0 <= --settle < --window and --windows >= 2')
-    from graph import claim_domain
-    try:
-        args.domain_id = claim_domain(args.domain_id)
-    except RuntimeError as exc:
-        print(json.dumps({'bench': 'param_ab', 'error': str(exc)}, indent=2))
+    from graph import claim_domain_or_report
+    args.domain_id = claim_domain_or_report('param_ab', args.domain_id)
+    if args.domain_id is None:
         return 2
     machine = Machine()
     result = {'bench': 'param_ab', 'parameter': f'{node}:{name}', 'values': [repr(v) for v in values],

@@ -35,7 +35,7 @@ BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
 from benchproc import Machine  # noqa: E402
-from graph import NODES, GraphRun, claim_domain  # noqa: E402
+from graph import NODES, GraphRun, claim_domain_or_report  # noqa: E402
 
 MIB = 1024.0
 
@@ -170,10 +170,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not (args.duration > 0 and args.every > 0 and args.segment > 0):
         parser.error('--duration, --every and --segment must be > 0')
-    try:
-        args.domain_id = claim_domain(args.domain_id)
-    except RuntimeError as exc:
-        print(json.dumps({'bench': 'soak', 'error': str(exc)}, indent=2))
+    args.domain_id = claim_domain_or_report('soak', args.domain_id)
+    if args.domain_id is None:
         return 2
     work = Path(tempfile.mkdtemp(prefix='bench_soak_'))
     bag = work / 'bag' if args.record else None

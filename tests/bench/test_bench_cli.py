@@ -133,3 +133,15 @@ def test_param_ab_reads_values_as_the_parameter_files_do():
     for bad in ('plant', 'camera:x', 'plant:'):
         with pytest.raises(ValueError):
             param_ab.parse_target(bad)
+
+
+def test_given_a_domain_in_use_then_each_bench_reports_it_as_its_json_error(monkeypatch, capsys):
+    import os
+    graph = _bench_module('graph')
+    monkeypatch.setattr(os, 'environ', os.environ.copy())      # it sets local-host discovery
+    monkeypatch.setattr(graph, 'domain_is_free', lambda domain: domain != 17)
+    assert graph.claim_domain_or_report('soak', 18) == 18
+    assert capsys.readouterr().out == ''
+    assert graph.claim_domain_or_report('soak', 17) is None
+    out = json.loads(capsys.readouterr().out)
+    assert out == {'bench': 'soak', 'error': 'domain 17 is in use: pass another --domain-id'}
