@@ -152,17 +152,18 @@ def four_second_run(paper_setup):
     return run_experiment(paper_setup.replace(warmup_s=1.0), duration_s=4.0)
 
 
-def test_given_a_result_then_as_dict_carries_the_metrics_computed_here_from_its_arrays(four_second_run):
+def test_given_a_result_then_as_dict_carries_the_metrics_computed_here_from_its_arrays(four_second_run, paper_setup):
     """docs/ARCHITECTURE.md §6 on the run's own arrays, warm-up 1 s: changes at 1.25, 2.5 and 3.75 s, so two
     complete segments scored (the open 0.25 s one is shorter than both); e = ||Xi* - Xi|| at the
-    instants the plant publishes as ground truth (every ground_truth_period_s, 5 ms)."""
+    instants the plant publishes as ground truth (every ground_truth_period_s of config/plant.yaml)."""
     r = four_second_run
     d = r.as_dict()
     # Xi_ref_px[k] is the set-point of tick k, Xi_true_px[k] the position at its end, t_s[k]: the
     # set-point in force at t_s[k] is the next tick's
     ref_at = np.vstack([r.Xi_ref_px[1:], r.Xi_ref_px[-1:]])
-    truth = np.nonzero(np.isclose(r.t_s / 0.005, np.round(r.t_s / 0.005), rtol=0, atol=1e-6))[0]
-    assert len(truth) == 800 and r.t_s[truth[0]] == pytest.approx(0.005)
+    period = paper_setup.plant.ground_truth_period_s          # from config/plant.yaml
+    truth = np.nonzero(np.isclose(r.t_s / period, np.round(r.t_s / period), rtol=0, atol=1e-6))[0]
+    assert len(truth) == round(4.0 / period) and r.t_s[truth[0]] == pytest.approx(period)
     t, e_vec, ref_at = r.t_s[truth], (ref_at - r.Xi_true_px)[truth], ref_at[truth]
     e = np.linalg.norm(e_vec, axis=1)
     assert d['segments'] == 2

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
+from pprobot_model import load_experiment
+
 ROOT = Path(__file__).resolve().parents[2]
 PPROBOT = Path(sys.executable).parent / 'pprobot'
 
@@ -35,9 +37,10 @@ def test_experiment_writes_metrics_of_its_trajectory_and_plots_of_it(tmp_path):
     ref_at = np.vstack([traj['Xi_ref_px'][1:], traj['Xi_ref_px'][-1:]])     # set-point in force at t_s
     e = np.linalg.norm(ref_at - traj['Xi_true_px'], axis=1)
     assert metrics['peak_torque_nm'] == pytest.approx(np.abs(tau).max(), rel=1e-12)
-    # scored where the plant publishes ground truth: every ground_truth_period_s (5 ms)
-    truth = np.isclose(t / 0.005, np.round(t / 0.005), rtol=0, atol=1e-6)
-    assert truth.sum() == len(t) // 10
+    # scored where the plant publishes ground truth: every ground_truth_period_s (config/plant.yaml)
+    period = load_experiment(ROOT / 'config/experiments/paper.yaml').plant.ground_truth_period_s
+    truth = np.isclose(t / period, np.round(t / period), rtol=0, atol=1e-6)
+    assert truth.sum() == round(len(t) * (t[1] - t[0]) / period)
     t, e = t[truth], e[truth]
     assert metrics['rms_error_px'] == pytest.approx(np.sqrt(np.mean(e[t >= 5.0] ** 2)), rel=1e-9)
     # the mean error over the last 0.5 s of each scored segment (the last ends with the data)
