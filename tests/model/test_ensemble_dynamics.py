@@ -6,6 +6,7 @@ the same compiled kernel; every run must be its scalar plant exactly, stops incl
 when the kernel steps the runs one by one (fewer than ``kernel.VECTOR_MIN_RUNS``) and when it
 steps them in vectorised passes.
 """
+import math
 import random
 
 import numpy as np
@@ -52,7 +53,10 @@ def test_given_three_rigs_and_random_torques_then_each_run_is_its_scalar_plant(c
         for j, pl in enumerate(plants):
             assert bool(stop[j]) == infos[j].at_stop
             assert pl.state == tuple(Z[kernel.S_X:kernel.S_TH, j])
-            assert pl.theta() == tuple(Z[kernel.S_TH:kernel.S_G, j]) and pl.alpha() == tuple(np.arctan2(G[6:9, j], G[9:12, j]))
+            # the passive angles as the plant's own math.atan2 takes them (numpy's arctan2 of an
+            # array is its own SIMD code on AVX-512 and may differ from the C library's by an ulp)
+            assert pl.theta() == tuple(Z[kernel.S_TH:kernel.S_G, j])
+            assert pl.alpha() == tuple(math.atan2(s, c) for s, c in zip(G[6:9, j], G[9:12, j]))
 
 
 @pytest.mark.parametrize('copies', [1, 4], ids=['run_by_run', 'vectorised'])

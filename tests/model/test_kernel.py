@@ -13,6 +13,7 @@ import json
 import math
 import os
 import random
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -207,10 +208,15 @@ def test_no_fast_math_and_no_fused_multiply_add():
             assert 'vfmadd' not in asm and 'vfmsub' not in asm and 'vfnmadd' not in asm
 
 
+def _vector_registers(asm: str) -> bool:
+    """The machine code works on 256-bit (AVX2) or 512-bit (AVX-512) vector registers."""
+    return 'ymm' in asm or 'zmm' in asm
+
+
 def test_the_passes_over_the_runs_are_vectorised():
-    """Compiled for AVX2 where the CPU has it: eq. 28 divides four runs an instruction.  (A
-    branch in a pass, e.g. a short-circuit ``or``, silently turns this off: the floats stay the
-    same, the ensemble gets twice slower.)"""
+    """Compiled for the CPU's vectors where it has AVX2: eq. 28 divides four runs an instruction
+    (ymm registers), eight on AVX-512 (zmm).  (A branch in a pass, e.g. a short-circuit ``or``,
+    silently turns this off: the floats stay the same, the ensemble gets twice slower.)"""
     from numba import njit
     flags = Path('/proc/cpuinfo').read_text() if Path('/proc/cpuinfo').exists() else ''
     if ' avx2' not in flags:
@@ -224,14 +230,14 @@ def test_the_passes_over_the_runs_are_vectorised():
         fresh = njit(**dict(kernel._JIT, cache=False))(fn)
         fresh(*args)
         asm = fresh.inspect_asm(fresh.signatures[0]).lower()
-        assert 'vdivpd' in asm and 'ymm' in asm, fn.__name__
+        assert re.search(r'vdivpd\s+%[yz]mm', asm), fn.__name__      # a division of 4 or 8 runs
     stop = np.zeros(n, dtype=np.bool_)
     for fn, args in ((kernel._at_stop.py_func, (Cn, X, np.zeros(n, dtype=np.bool_), np.ones((12, n)), np.ones(n), stop)),
                      (kernel._take_where_moving.py_func, (np.zeros((kernel.N_STATE, n)), 7, np.ones((12, n)), 0, stop,
                                                           False))):
         fresh = njit(**dict(kernel._JIT, cache=False))(fn)
         fresh(*args)
-        assert 'ymm' in fresh.inspect_asm(fresh.signatures[0]).lower(), fn.__name__
+        assert _vector_registers(fresh.inspect_asm(fresh.signatures[0]).lower()), fn.__name__
 
 
 def _tanh_inputs():
