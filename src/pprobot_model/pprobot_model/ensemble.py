@@ -32,6 +32,7 @@ it is masked out of further stepping.  It never stops the batch.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -255,9 +256,12 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         raise ValueError(f'duration_s must be finite and > 0 s, got {duration_s!r}')
     N = len(setups)
     n = int(round(duration_s / T))
-    vision_every = max(1, int(round(vision_period / T)))
-    vision_delay = int(round(vision_delay_s / T))
-    abs_every = max(1, int(round(abs_period / T)))
+    # the rig's timing in ticks, rounded once by the Schedule the plant and the controller use;
+    # the ground truth's period is the plant's own (ExperimentSetup.plant), so it is per run
+    schedule_of = functools.lru_cache(maxsize=None)(
+        lambda plant: Schedule.from_timing(T, vision_period, abs_period, vision_delay_s, plant))
+    common = schedule_of(setups[0].plant)
+    vision_every, vision_delay, abs_every = common.vision_every, common.delivery_ticks, common.absolute_every
     n_exp = len(range(0, n, vision_every))
 
     R = _Runs(setups)
@@ -379,7 +383,7 @@ def run_ensemble(setups: Sequence[ExperimentSetup], duration_s: float | None = N
         in_run = stamps < end_ns
         in_run[0] = True
         exp_ns = all_exp_ns[:me]
-        truth = Schedule.from_rig(s.rig, s.plant).truth_ticks(ne)     # the ticks a bag holds
+        truth = schedule_of(s.plant).truth_ticks(ne)     # the ticks a bag holds
         metrics = metrics_from_stamps(SIM_EPOCH_NS, end_ns, stamps[in_run], values[in_run],
                                       tick_ns[truth] + T_ns, Xi_true[truth], exp_ns, meas, tick_ns[:1],
                                       peak[None, :], warmup_s=s.warmup_s)
