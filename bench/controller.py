@@ -18,7 +18,9 @@ A set-up whose domain carries a second publisher of ``joint_states`` or ``end_ef
 - ``loop``: from the controller's own ``/diagnostics`` (one status per second, each over its
   second): ``mean_rate_hz`` (ticks counted / time), the period deviation ``|period - 0.5 ms|``
   [µs] (``p50``, ``p99``, ``p99_9``: medians over the 1 s windows; ``max``: the largest;
-  ``worst_window_p99_9``), ``overruns`` (periods > 1 ms) and ``skipped_ticks`` in the window,
+  ``worst_window_p99_9``), ``overruns`` (periods > 1 ms; ``overruns_after_long_tick``: those
+  that followed a tick whose own work took longer than 0.5 ms, the rest woke up late) and
+  ``skipped_ticks`` in the window,
   the compute time per tick [µs] (tick start to torque published: median p50 and p99, max),
   the wake-up lateness [µs], the modes of the 1 s statuses and the mode transitions and
   rejected messages counted in the window;
@@ -187,6 +189,7 @@ def loop_figures(statuses: list[dict]) -> dict:
             'worst_window_p99_9': _round(max(f(s, 'period_dev_p99_9_us') for s in body)),
         },
         'overruns_period_gt_1ms': int(f(last, 'overruns_total') - f(first, 'overruns_total')),
+        'overruns_after_long_tick': int(f(last, 'overruns_long_tick_total') - f(first, 'overruns_long_tick_total')),
         'skipped_ticks': int(f(last, 'skipped_ticks_total') - f(first, 'skipped_ticks_total')),
         'compute_us': {
             'p50': _round(_median(f(s, 'compute_p50_us') for s in body)),

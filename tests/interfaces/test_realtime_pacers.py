@@ -128,6 +128,30 @@ def test_given_a_busy_wait_then_it_sleeps_until_that_much_before_the_deadline_an
     assert fc.readings > 90                   # the last 100 us spun on the clock, 1 us a reading
 
 
+def test_given_long_periods_then_each_overrun_is_a_long_tick_or_a_late_wake_up():
+    fc = FakeClock(0)
+    dc = DeadlineClock(T, clock=fc, sleep=fc.sleep)
+    dc.start()
+    dc.wait()
+    fc.now += 100_000                         # a tick of 0.1 ms: the next one is on time
+    dc.wait()
+    fc.now += 1_200_000                       # a tick of 1.2 ms: a period of 1.2 ms, its own
+    dc.wait()
+    assert (dc.overruns, dc.overruns_long_tick) == (1, 1)
+    fc.now += 100_000
+    fc.oversleep_ns = 800_000                 # a short tick, then the wake-up 0.8 ms late
+    dc.wait()
+    assert (dc.overruns, dc.overruns_long_tick) == (2, 1)
+    fc.oversleep_ns = 0
+    fc.now += 100_000
+    dc.wait()                                 # 0.2 ms after the late one: back on the grid
+    fc.now += 400_000
+    dc.wait()
+    assert (dc.overruns, dc.overruns_long_tick, dc.skipped) == (2, 1, 2)
+    dc.start()
+    assert (dc.overruns, dc.overruns_long_tick) == (0, 0)
+
+
 @pytest.mark.parametrize('period, busy', [(0, 0), (-1, 0), (T, -1), (T, T), (T, T + 1)])
 def test_given_a_bad_period_or_busy_wait_then_value_error(period, busy):
     with pytest.raises(ValueError):

@@ -1,7 +1,7 @@
 """The controller's ``/diagnostics``: the loop's timing and the control state.
 
-``pprobot/controller: loop`` (rate, period deviation, lateness, compute time, overruns, skipped
-ticks, CPU) and ``pprobot/controller: control`` (mode, input ages, S conditioning, integral,
+``pprobot/controller: loop`` (rate, period deviation, lateness, compute time, overruns and how
+many of them followed a tick longer than a period, skipped ticks, CPU) and ``pprobot/controller: control`` (mode, input ages, S conditioning, integral,
 torque, gains, counters, rejected samples per stream, the Proposition 2 verdict).
 """
 from __future__ import annotations
@@ -61,8 +61,9 @@ def control_values(node, now_ns: int) -> dict[str, object]:
 
 def controller_diagnostics(node, now_ns: int, window: dict, s: dict) -> DiagnosticArray:
     """The DiagnosticArray of ``node`` stamped ``now_ns`` [ns]: ``window`` holds the rate [Hz],
-    overruns, skipped ticks and CPU [%] since the last one, ``s`` the summaries [s] of
-    ``period_dev``, ``lateness`` and ``compute``."""
+    overruns (of which ``overruns_long_tick`` followed a tick whose own work took longer than a
+    period; the others woke up late), skipped ticks and CPU [%] since the last one, ``s`` the
+    summaries [s] of ``period_dev``, ``lateness`` and ``compute``."""
     dev, late, comp = s['period_dev'], s['lateness'], s['compute']
     nominal_hz = 1e9 / node.period_ns
     slow = window['rate_hz'] < 0.99 * nominal_hz
@@ -74,7 +75,9 @@ def controller_diagnostics(node, now_ns: int, window: dict, s: dict) -> Diagnost
             'lateness_p50_us': late['p50_s'] * _US, 'lateness_p99_us': late['p99_s'] * _US,
             'compute_p50_us': comp['p50_s'] * _US, 'compute_p99_us': comp['p99_s'] * _US,
             'compute_max_us': comp['max_s'] * _US,
-            'overruns': window['overruns'], 'overruns_total': node.overruns,
+            'overruns': window['overruns'], 'overruns_total': node.pacer.overruns,
+            'overruns_long_tick': window['overruns_long_tick'],
+            'overruns_long_tick_total': node.pacer.overruns_long_tick,
             'skipped_ticks': window['skipped'], 'skipped_ticks_total': node.pacer.skipped,
             'ticks_total': node.ticks, 'torques_published_total': node.published,
             'loop_start_stamp_ns': node.loop_start_stamp_ns,

@@ -122,7 +122,7 @@ class ControllerNode(PolledNode):
         self.period_dev = LoopStats(window)   # |tick start - previous tick start - T| [s]
         self.lateness = LoopStats(window)     # tick start - its deadline [s]
         self.compute = LoopStats(window)      # tick start to torque published [s]
-        self.ticks = self.overruns = self.published = 0   # overruns: periods longer than 2 T
+        self.ticks = self.published = 0          # overruns: the pacer's (periods longer than 2 T)
         self.loop_start_stamp_ns = 0
         """Stamp of the first ``motor_torques`` published [ns on the node clock], 0 before it."""
         self.gain_check: str = 'not evaluated yet'
@@ -191,7 +191,7 @@ class ControllerNode(PolledNode):
     def run(self) -> None:
         """Run the loop until :meth:`stop` or the context's shutdown."""
         self.prepare_loop(1000, *self.config[3], cpu=self.config[4])
-        self._diag_window = (time.monotonic_ns(), time.process_time(), 0, 0, 0)
+        self._diag_window = (time.monotonic_ns(), time.process_time(), 0, 0, 0, 0)
         if self.lockstep:
             return self._run_lockstep()
         core, pacer, inputs = self.core, self.pacer, self.inputs
@@ -222,10 +222,7 @@ class ControllerNode(PolledNode):
                 compute.add((time.monotonic_ns() - t_start) * 1e-9)
                 lateness.add(pacer.lateness_ns * 1e-9)
                 if last_start is not None:
-                    period = t_start - last_start
-                    period_dev.add(abs(period - period_ns) * 1e-9)
-                    if period > 2 * period_ns:
-                        self.overruns += 1
+                    period_dev.add(abs(t_start - last_start - period_ns) * 1e-9)
                 last_start = t_start
                 self.ticks += 1
                 # housekeeping after the torque is out: one diagnostics chunk per tick
@@ -267,12 +264,15 @@ class ControllerNode(PolledNode):
         """Generator publishing one /diagnostics message, one summary per tick (the ages and the
         stamp are those of the tick that builds the message)."""
         cpu_s = time.process_time()
-        then_ns, then_cpu, then_ticks, then_overruns, then_skipped = self._diag_window
-        self._diag_window = (mono_ns, cpu_s, self.ticks, self.overruns, self.pacer.skipped)
+        pacer = self.pacer
+        then_ns, then_cpu, then_ticks, then_overruns, then_long, then_skipped = self._diag_window
+        self._diag_window = (mono_ns, cpu_s, self.ticks, pacer.overruns, pacer.overruns_long_tick,
+                             pacer.skipped)
         elapsed_s = max((mono_ns - then_ns) * 1e-9, 1e-9)
         window = {'rate_hz': (self.ticks - then_ticks) / elapsed_s,
-                  'overruns': self.overruns - then_overruns,
-                  'skipped': self.pacer.skipped - then_skipped,
+                  'overruns': pacer.overruns - then_overruns,
+                  'overruns_long_tick': pacer.overruns_long_tick - then_long,
+                  'skipped': pacer.skipped - then_skipped,
                   'cpu_percent': 100.0 * (cpu_s - then_cpu) / elapsed_s}
         summaries = {}
         for name in ('period_dev', 'lateness', 'compute'):

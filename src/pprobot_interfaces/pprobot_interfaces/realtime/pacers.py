@@ -139,6 +139,11 @@ class DeadlineClock:
         Ticks skipped in total because the loop woke up a period or more late.
     late_ticks : int
         Ticks that skipped at least one predecessor.
+    overruns : int
+        Wake-ups more than two periods after the previous one (a period of the loop over 2 T).
+    overruns_long_tick : int
+        Of those, the ones where the tick before took longer than a period itself (from its
+        wake-up to the next :meth:`wait`: its work); the others are wake-ups that came late.
     """
 
     def __init__(self, period_ns: int, busy_wait_ns: int = 0,
@@ -158,6 +163,9 @@ class DeadlineClock:
         self.lateness_ns = 0
         self.skipped = 0
         self.late_ticks = 0
+        self.overruns = 0
+        self.overruns_long_tick = 0
+        self._woke_ns: int | None = None
 
     def start(self, now_ns: int | None = None) -> int:
         """Make tick 0 due now (or at ``now_ns`` [ns]); returns its deadline [ns]."""
@@ -167,6 +175,9 @@ class DeadlineClock:
         self.lateness_ns = 0
         self.skipped = 0
         self.late_ticks = 0
+        self.overruns = 0
+        self.overruns_long_tick = 0
+        self._woke_ns = None
         return self.start_ns
 
     def wait(self) -> int:
@@ -178,7 +189,12 @@ class DeadlineClock:
         """
         period = self.period_ns
         deadline = self.deadline_ns + period
-        now = sleep_until(deadline, self.busy_wait_ns, self._clock, self._sleep)
+        work_end = self._clock()
+        now = sleep_until(deadline, self.busy_wait_ns, self._clock, self._sleep, now_ns=work_end)
+        woke, self._woke_ns = self._woke_ns, now
+        if woke is not None and now - woke > 2 * period:
+            self.overruns += 1
+            self.overruns_long_tick += work_end - woke > period
         late = now - deadline
         advance = 1
         if late >= period:

@@ -118,8 +118,10 @@ def apply_cpu_affinity(logger, cpu: int) -> str | None:
 def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
                 clock: Callable[[], int] = time.monotonic_ns,
                 sleep: Callable[[float], None] = time.sleep,
-                stopped: Callable[[], bool] | None = None, max_sleep_s: float = math.inf) -> int:
+                stopped: Callable[[], bool] | None = None, max_sleep_s: float = math.inf,
+                now_ns: int | None = None) -> int:
     """Wait for ``deadline_ns`` on ``clock`` [ns]; returns the clock's reading at wake-up.
+    ``now_ns``: a reading of ``clock`` the caller has just made, used instead of a first one.
 
     Sleeps until ``busy_wait_ns`` before the deadline (in sleeps of at most ``max_sleep_s``
     [s], checking ``stopped()`` between two, for long waits that a stop must cut short), then
@@ -127,7 +129,7 @@ def sleep_until(deadline_ns: int, busy_wait_ns: int = 0,
     A deadline already passed returns at once (one clock reading): what to do about the
     lateness is the caller's policy.
     """
-    now = clock()
+    now = clock() if now_ns is None else now_ns
     while now < deadline_ns - busy_wait_ns:
         if stopped is not None and stopped():
             return now
