@@ -263,6 +263,27 @@ def test_given_batches_then_write_many_writes_the_bag_write_would_byte_for_byte(
     assert read[0] == read[1] and len(read[0]) == sum(map(len, batches))
 
 
+def test_given_megabytes_between_checkpoints_then_each_system_call_writes_at_most_64_kib(tmp_path, monkeypatch):
+    """On a kernel without preemption (the project's VM: ``preempt=none``) one write of
+    megabytes holds its CPU for milliseconds, and a real-time loop woken meanwhile waits for it:
+    the checkpoint writes in slices (bench/README.md, "Where the controller's overruns come
+    from")."""
+    image = serialize_message(Image(height=128, width=128, encoding='mono8', step=128,
+                                    data=bytes(128 * 128)))
+    sizes, real = [], os.pwrite
+
+    def pwrite(fd, data, offset):
+        sizes.append(len(data))
+        return real(fd, data, offset)
+    monkeypatch.setattr(os, 'pwrite', pwrite)
+    batches = [[(1, 10**18 + 10**6 * (10 * b + j), image) for j in range(10)] for b in range(30)]
+    data, _ = _bag_written(tmp_path / 'bag', 'mcap', batches, True, checkpoint_every=15)
+    assert sum(sizes) >= len(data) > 4_900_000 and max(sizes) == 1 << 16
+    reader = open_reader(tmp_path / 'bag')
+    assert sum(1 for _ in reader.messages()) == 300
+    reader.close()
+
+
 def _snapshots(path, storage, data):
     """Storage bytes and metadata.yaml after open, after each checkpoint and after close, of a
     bag of messages ``data`` whose connections (three QoS kinds) and custom data change between

@@ -80,10 +80,19 @@ class _OffsetBuffer(io.BytesIO):
         super().close()
 
 
+_WRITE_SLICE = 1 << 16
+"""The most one system call writes [bytes].  On a kernel built without preemption (this
+project's VM: ``preempt=none``) a write of megabytes holds its CPU for milliseconds in the page
+cache, and a SCHED_FIFO loop woken on that CPU meanwhile waits for it to return: an empty 2 kHz
+loop beside a writer of 1 MiB blocks had 233 periods over 1 ms in 20 000, beside 64 KiB blocks 8
+(bench/README.md, "Where the controller's overruns come from").  A checkpoint writes everything
+since the last one, about 2 MB of the rig's bag every 0.5 s."""
+
+
 def _pwrite_all(fd: int, data: bytes, offset: int) -> None:
     view = memoryview(data)
     while view:
-        n = os.pwrite(fd, view, offset)
+        n = os.pwrite(fd, view[:_WRITE_SLICE], offset)
         view, offset = view[n:], offset + n
 
 
