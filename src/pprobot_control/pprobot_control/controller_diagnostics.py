@@ -1,8 +1,9 @@
 """The controller's ``/diagnostics``: the loop's timing and the control state.
 
 ``pprobot/controller: loop`` (rate, period deviation, lateness, compute time, overruns and how
-many of them followed a tick longer than a period, skipped ticks, CPU) and ``pprobot/controller: control`` (mode, input ages, S conditioning, integral,
-torque, gains, counters, rejected samples per stream, the Proposition 2 verdict).
+many of them followed a tick longer than a period, skipped ticks, CPU) and
+``pprobot/controller: control`` (mode, input ages, S conditioning, integral, torque, gains,
+counters, rejected samples per stream, the Proposition 2 verdict).
 """
 from __future__ import annotations
 

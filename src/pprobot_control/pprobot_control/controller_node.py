@@ -122,7 +122,7 @@ class ControllerNode(PolledNode):
         self.period_dev = LoopStats(window)   # |tick start - previous tick start - T| [s]
         self.lateness = LoopStats(window)     # tick start - its deadline [s]
         self.compute = LoopStats(window)      # tick start to torque published [s]
-        self.ticks = self.published = 0          # overruns: the pacer's (periods longer than 2 T)
+        self.ticks = self.published = 0   # overruns and skipped ticks: the pacer's counts
         self.loop_start_stamp_ns = 0
         """Stamp of the first ``motor_torques`` published [ns on the node clock], 0 before it."""
         self.gain_check: str = 'not evaluated yet'

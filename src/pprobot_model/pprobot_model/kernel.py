@@ -10,9 +10,9 @@ actuator limits; then :func:`plant_runs` for all of them; :func:`tick_runs`: the
 its sensor inputs held; :func:`step_runs`: the plant alone).  Eq. 28 is written
 once, per leg (``_leg_frame``, ``_leg_rate``, ``_leg_terms``, ``_sum_legs``, inlined where they
 are used): from :data:`VECTOR_MIN_RUNS` runs on, :func:`plant_runs` evaluates it in passes over
-the runs that the compiler vectorises (AVX2: four runs an instruction, AVX-512 eight; :func:`accel_runs`,
-:func:`rk4_runs`), below that run by run in one pass each (``_accel_one``, ``_rk4_one``); the
-floats are the same.  :func:`marker_cover` is the camera's marker patch and :func:`compose_image`
+the runs that the compiler vectorises (AVX2: four runs an instruction, AVX-512 eight;
+:func:`accel_runs`, :func:`rk4_runs`), below that run by run in one pass each (``_accel_one``,
+``_rk4_one``); the floats are the same.  :func:`marker_cover` is the camera's marker patch and :func:`compose_image`
 its image, composed in one pass.
 
 Compiled by numba (``njit``) without ``fastmath``: no reassociation and no fused multiply-add
@@ -110,8 +110,8 @@ def constants(rig, mode=None) -> np.ndarray:
 # --- the plant, every run at once ------------------------------------------------------------
 # Runs are columns: C (N_CONSTANTS, n), the state Z (N_STATE, n), torques (3, n).  Each pass is a
 # loop over the runs whose body is straight-line arithmetic with selects instead of branches, so
-# the compiler vectorises it (AVX2: four runs an instruction, AVX-512 eight) without changing a bit: IEEE
-# division and square root are exact in every lane, nothing is reassociated.  The C library's
+# the compiler vectorises it (AVX2: four runs an instruction, AVX-512 eight) without changing a
+# bit: IEEE division and square root are exact in every lane, nothing is reassociated.  The C library's
 # atan2 is called run by run in a pass of its own (the tanh is _tanh, vectorised with the rest).  No short-circuit ``and``/``or`` in
 # a pass or in what it inlines (``&``/``|`` instead): the branch it makes stops the vectoriser
 # (the floats stay the same, the ensemble gets twice slower; tests/model/test_kernel.py checks).
