@@ -21,7 +21,8 @@ def node(mode_ticks=0):
     streams = {n: InputStream(n, t, None, m, 0.0) for n, (t, m) in INPUTS.items()}
     streams['vision'].rejects.record(MessageRejected('non_finite', 'x'))
     return SimpleNamespace(core=core, streams=streams, period_ns=500_000, ticks=100,
-                           published=90, loop_start_stamp_ns=7, pacer=SimpleNamespace(skipped=2, overruns=3, overruns_long_tick=1),
+                           published=90, loop_start_stamp_ns=7,
+                           pacer=SimpleNamespace(skipped=2, overruns=3, overruns_long_tick=1),
                            lockstep=False, lockstep_inputs=None, refused_changes=1,
                            gain_check='not evaluated')
 

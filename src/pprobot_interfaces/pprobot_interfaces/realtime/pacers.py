@@ -165,7 +165,6 @@ class DeadlineClock:
         self.late_ticks = 0
         self.overruns = 0
         self.overruns_long_tick = 0
-        self._woke_ns: int | None = None
 
     def start(self, now_ns: int | None = None) -> int:
         """Make tick 0 due now (or at ``now_ns`` [ns]); returns its deadline [ns]."""
@@ -177,7 +176,6 @@ class DeadlineClock:
         self.late_ticks = 0
         self.overruns = 0
         self.overruns_long_tick = 0
-        self._woke_ns = None
         return self.start_ns
 
     def wait(self) -> int:
@@ -189,10 +187,10 @@ class DeadlineClock:
         """
         period = self.period_ns
         deadline = self.deadline_ns + period
+        woke = self.deadline_ns + self.lateness_ns      # the current tick's wake-up
         work_end = self._clock()
         now = sleep_until(deadline, self.busy_wait_ns, self._clock, self._sleep, now_ns=work_end)
-        woke, self._woke_ns = self._woke_ns, now
-        if woke is not None and now - woke > 2 * period:
+        if self.tick >= 0 and now - woke > 2 * period:
             self.overruns += 1
             self.overruns_long_tick += work_end - woke > period
         late = now - deadline
