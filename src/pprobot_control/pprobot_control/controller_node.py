@@ -73,7 +73,7 @@ NODE_DEFAULTS: dict[str, Any] = {
        if n in _RIG_REST},
     **{k: list(v) if isinstance(v, tuple) else v for k, v in CONTROLLER_DEFAULTS.items()},
     **CORE_DEFAULTS, 'diagnostics_period_s': 1.0, 'reject_warn_throttle_s': 5.0, 'busy_wait_s': 0.0,
-    'realtime_priority': 50, 'middleware_priority': 0, 'cpu_affinity': 1, 'check_gains_at_start': True,
+    'realtime_priority': 50, 'middleware_priority': 45, 'cpu_affinity': 1, 'check_gains_at_start': True,
     'lockstep': False}
 """Defaults of the parameters the files may omit (the law's have none: config/controller.yaml;
 the rest of the rig's are the packaged rig.yaml's)."""

@@ -78,9 +78,10 @@ PLANT_DEFAULTS: dict[str, Any] = {
     'reject_warn_throttle_s': 5.0,
     # as ros2_control's controller_manager does: try SCHED_FIFO 50, warn when it is refused
     'realtime_priority': 50,
-    # off: at SCHED_FIFO they keep the loop on time, but the recorder beside them dropped more
-    # samples (bench/README.md, "Middleware threads")
-    'middleware_priority': 0,
+    # just under the loop: the loop's take or send waits for a lock one of them holds, and at
+    # normal scheduling the recorder or the tracker ran first (bench/README.md, "Middleware
+    # threads")
+    'middleware_priority': 45,
     # the controller on CPU 1: the two SCHED_FIFO loops never share a core (bench/README.md,
     # "CPU affinity")
     'cpu_affinity': 0,

@@ -147,14 +147,16 @@ def apply_realtime_priority(logger, priority: int, middleware_priority: int = 0)
     logged as a warning.
 
     The loop's samples come in and go out through those threads (reception, acknowledgements,
-    heartbeats).  At SCHED_FIFO 45 beside loops at 50, on two cores with the recorder and the
-    tracker, the controller overran four times less often (median 42 against 167 per 10^5
-    ticks), but the recorder, at normal scheduling, dropped samples in 4 runs of 9 against 2
-    (up to 19 000 against 690; bench/README.md, "Middleware threads"): off by default.
-    Call this once the node's publishers and subscriptions exist (their threads start with its
-    participant).  ``logger`` is a node's ``get_logger()``.  Returns None on success, else the
-    reason of the loop's refusal (the loop and the middleware threads then keep their
-    scheduling).
+    heartbeats), and the loop's own sends and takes wait for the locks they hold: Fast DDS
+    sends every message of a participant under one mutex, which its event thread holds while
+    it sends heartbeats and announcements.  At normal scheduling, such a thread preempted by the
+    loop while it held one was left behind the recorder and the tracker once the loop blocked on
+    it, for up to 3 ms (a scheduler trace, bench/README.md, "Middleware threads"); the plant and
+    the controller therefore ask for 45, just under their loops' 50.  The function's own default
+    is 0 (normal scheduling).  Call this once the node's publishers and subscriptions exist
+    (their threads start with its participant).  ``logger`` is a node's ``get_logger()``.
+    Returns None on success, else the reason of the loop's refusal (the loop and the middleware
+    threads then keep their scheduling).
     """
     error = set_realtime_priority(priority)
     if error is not None:
