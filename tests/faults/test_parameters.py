@@ -31,7 +31,9 @@ START_REFUSED = {
     'controller': [('gains.ki', 'gains:\n      ki: [0.1]'),
                    ('limits.torque_limit_nm', 'limits:\n      torque_limit_nm: -1.0'),
                    ('busy_wait_s', 'busy_wait_s: 0.01'),
-                   ('joint_state_timeout_s', 'joint_state_timeout_s: 0.0')],
+                   ('joint_state_timeout_s', 'joint_state_timeout_s: 0.0'),
+                   # the loop lowered under its middleware threads' 45: they would preempt it
+                   ('middleware_priority', 'realtime_priority: 40')],
     'reference': [('kind', 'kind: sawtooth'),
                   ('frequency_hz', 'frequency_hz: [0.2]'),
                   ('amplitude_px', 'amplitude_px: 16.0')],
@@ -70,6 +72,7 @@ RUNTIME_REFUSED = [
     ('plant', 'geometry.link_length_m', 0.16),
     ('plant', 'realtime_priority', 150),
     ('controller', 'middleware_priority', 100),
+    ('plant', 'middleware_priority', 60),                 # above its loop's 50
     ('tracker', 'threshold_fraction', 1.5),
     ('tracker', 'executor', 'single_threaded'),
     ('tracker', 'min_area_px', 'four'),
@@ -83,7 +86,8 @@ RUNTIME_REFUSED = [
     ('reference', 'centre_px', [math.nan, 64.0]),
     ('reference', 'diagnostics_period_s', 0.5),
 ]
-"""(node, parameter, bad value): out of range, wrong type, wrong length, not finite, read-only."""
+"""(node, parameter, bad value): out of range, wrong type, wrong length, not finite, read-only,
+above the loop it serves."""
 
 
 class ParameterClient:

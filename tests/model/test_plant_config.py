@@ -27,6 +27,21 @@ def test_given_a_bad_node_parameter_then_the_error_names_it(name, value):
     assert str(info.value).startswith(name)
 
 
+@pytest.mark.parametrize('realtime, middleware, ok', [(50, 45, True), (50, 50, True), (0, 45, True),
+                                                     (40, 45, False), (1, 99, False)])
+def test_middleware_threads_above_their_loop_are_refused_naming_middleware_priority(
+        realtime, middleware, ok):
+    # the default 45 under a loop lowered to 40 would preempt the loop at every sample
+    params = {'realtime_priority': realtime, 'middleware_priority': middleware}
+    if ok:
+        assert PlantConfig.from_params(params).middleware_priority == middleware
+        return
+    with pytest.raises(ParameterError) as info:
+        PlantConfig.from_params(params)
+    assert str(info.value).startswith('middleware_priority')
+    assert f'above realtime_priority {realtime}' in str(info.value)
+
+
 def test_given_config_plant_yaml_then_it_holds_exactly_the_node_defaults_and_no_rig_value():
     from pprobot_model.params import load_params_file
     from pprobot_model.rig import RIG_PARAMS

@@ -53,7 +53,7 @@ from pprobot_model.lockstep import LockstepInputs
 from pprobot_model.belief import belief_rig
 from pprobot_model.control_law import CONTROLLER_DEFAULTS
 from pprobot_model.params import ParameterError, ParamSpec
-from pprobot_model.registry import controller_rig_rest, node_params
+from pprobot_model.registry import check_loop_priorities, controller_rig_rest, node_params
 from pprobot_model.rig import RIG_PARAMS, Rig
 
 from .controller_diagnostics import controller_diagnostics
@@ -138,6 +138,7 @@ class ControllerNode(PolledNode):
     # --- parameters -----------------------------------------------------------------------------
     @staticmethod
     def _build(values: dict) -> tuple[CoreConfig, float, int, tuple[int, int], int]:
+        check_loop_priorities(values['realtime_priority'], values['middleware_priority'])
         return (CoreConfig.from_params(values), values['reject_warn_throttle_s'],
                 int(round(values['busy_wait_s'] * 1e9)),
                 (values['realtime_priority'], values['middleware_priority']), values['cpu_affinity'])

@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .params import ParamSpec, validate_params
-from .registry import LOOP_PRIORITY_PARAMS
+from .registry import LOOP_PRIORITY_PARAMS, check_loop_priorities
 
 __all__ = ['PLANT_PARAMS', 'PLANT_DEFAULTS', 'PlantConfig', 'LOCKSTEP_ON_TIMEOUT']
 
@@ -145,6 +145,7 @@ class PlantConfig:
         """Check every field against its spec; raises :class:`ParameterError`."""
         for spec in PLANT_PARAMS:
             spec.validate(getattr(self, spec.name))
+        check_loop_priorities(self.realtime_priority, self.middleware_priority)
 
     def last_tick(self, period_s: float) -> float:
         """The tick count after which ``stop_after_s`` ends a run of period ``period_s`` [s]

@@ -71,7 +71,7 @@ LOOP_PRIORITY_PARAMS: tuple[ParamSpec, ...] = (
        0, 99),
     _P('middleware_priority', 'int',
        'SCHED_FIFO priority of the node\'s Fast DDS threads (dds.*) while the loop runs at '
-       'realtime_priority, 0 = normal scheduling [-]', 0, 99),
+       'realtime_priority, at most realtime_priority, 0 = normal scheduling [-]', 0, 99),
     _P('cpu_affinity', 'int',
        'the CPU every thread of the node runs on while its loop runs in real time (plant and '
        'controller on different ones: their SCHED_FIFO loops never share a core), -1 = any [-]',
@@ -79,6 +79,18 @@ LOOP_PRIORITY_PARAMS: tuple[ParamSpec, ...] = (
 )
 """The scheduling of a 2 kHz loop node (plant, controller): its loop thread and its middleware
 threads, and the CPU they run on."""
+
+
+def check_loop_priorities(realtime_priority: int, middleware_priority: int) -> None:
+    """Raise :class:`ParameterError` (naming ``middleware_priority``) when the middleware threads
+    would run above their SCHED_FIFO loop: they would then preempt it at every sample.  At the
+    loop's priority or under it they run only while the loop waits, which is what they are for
+    (a loop at 0 leaves them at normal scheduling whatever the value)."""
+    if 0 < realtime_priority < middleware_priority:
+        raise ParameterError(
+            'middleware_priority', f'{middleware_priority} is above realtime_priority '
+            f'{realtime_priority}: the Fast DDS threads would preempt their loop; use at most '
+            f'{realtime_priority} (0 = normal scheduling)')
 
 CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _DIAGNOSTICS,
