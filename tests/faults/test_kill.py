@@ -115,7 +115,11 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     held = int(num(tripped.values, 'last_command_stamp_ns'))
     seen = max(st for _, st, _ in mon.data['torques'])
     steps, gaps = torque_steps(mon, held, held + int(100e6))
-    assert steps, f'too little ground truth after the held command; gaps {gaps}'
+    if not steps:       # a plant that stopped publishing after the kill (a middleware stall)?
+        later = sorted(st for _, st, _ in mon.data['ground_truth'] if st > held)
+        first = f'{(later[0] - held) * 1e-6:+.1f} ms' if later else 'none'
+        pytest.fail(f'too little ground truth after the held command; gaps {gaps}; the first '
+                    f'after it: {first}, {len(later)} in all; {graph.logs()}')
     cut, prominence = steps[0]
     reaction_ms = (cut - held) * 1e-6
     seen_ms = lambda ns: f'{(ns - held) * 1e-6:+.2f}'
