@@ -74,9 +74,8 @@ def parse_line(line: str) -> Event | None:
     rest = m['rest']
     if m['event'] == 'sched_switch':
         prev, _, nxt = rest.partition('==>')
-        fields = {f'prev_{k}' if not k.startswith('prev_') else k: v
-                  for k, v in _KV.findall(prev)}
-        fields.update(_KV.findall(nxt))
+        fields = dict(_KV.findall(prev))           # prev_comm=... prev_state=...
+        fields.update(_KV.findall(nxt))            # next_comm=... next_prio=...
     else:
         fields = dict(_KV.findall(rest))
     tgid = int(m['tgid']) if m['tgid'].isdigit() else -1
@@ -127,7 +126,7 @@ class Thread:
     due: float | None = None         # the tick sleep's timer [s]
     timer: str | None = None         # its hrtimer, to find its expiry
     fired: float | None = None       # when that timer's interrupt ran
-    woken: tuple[float, str] | None = None
+    woken: str | None = None         # who woke it from its last wait (comm, '(own)')
     sleeps: list[float] = field(default_factory=list)     # times of the tick sleeps' switch-ins
     records: list[tuple] = field(default_factory=list)    # (t, kind, key, seconds)
 
@@ -148,8 +147,7 @@ def follow(events: Iterable[Event | None], max_sleep_s: float = 1.5e-3) -> dict[
             cause = 'timer delivered late' if fired_late >= late / 2 else f'behind {before}'
             th.records.append((t, 'late', cause, late))
         elif th.state == 'blocked' and th.woken is not None:
-            waker = th.woken[1]
-            th.records.append((t, 'block', waker, t - th.since))
+            th.records.append((t, 'block', th.woken, t - th.since))
         elif th.state == 'preempted':
             th.records.append((t, 'preempted', before, t - th.since))
         th.state, th.since, th.due, th.timer, th.fired, th.woken = 'run', t, None, None, None, None
@@ -201,7 +199,7 @@ def follow(events: Iterable[Event | None], max_sleep_s: float = 1.5e-3) -> dict[
             th = threads.get(int(ev.fields.get('pid', -1)))
             if th is not None and th.state in ('blocked', 'sleep'):
                 own = ev.tgid == th.tgid and ev.tgid > 0
-                th.woken = (ev.t, ev.comm + (' (own)' if own else ''))
+                th.woken = ev.comm + (' (own)' if own else '')
     for th in threads.values():
         th.tgid = tgids.get(th.tid, th.tgid)
     return threads

@@ -47,9 +47,9 @@
     # CAP_SYS_NICE): measured 1998.7 Hz with it against 1938 Hz without, the graph on 2 cores
     realtime_priority: 50
     # [-] SCHED_FIFO priority of this node's Fast DDS threads (dds.*) while the loop runs at
-    # realtime_priority (at most it), 0 = normal scheduling.  Just under the loop: a send or a take of
-    # the loop waits for a lock one of them holds, and at normal scheduling the recorder or the
-    # tracker ran first (up to 3 ms; bench/README.md, "Middleware threads")
+    # realtime_priority (at most it), 0 = normal scheduling.  Just under the loop:
+    # a send or a take of the loop waits for a lock one of them holds, and at normal scheduling
+    # the recorder or the tracker ran first (up to 3 ms; bench/README.md, "Middleware threads")
     middleware_priority: 45
     # [-] the CPU every thread of the node runs on while its loop runs in real time, -1 = any
     # (the plant's is 0: the two SCHED_FIFO loops never share a core; bench/README.md, "CPU

@@ -34,9 +34,9 @@
     # load average of ~3, node tick period p99 ~550 us with it against 2-4 ms without
     realtime_priority: 50
     # [-] SCHED_FIFO priority of this node's Fast DDS threads (dds.*) while the loop runs at
-    # realtime_priority (at most it), 0 = normal scheduling.  Just under the loop: a take or a send of
-    # the loop waits for a lock one of them holds, and at normal scheduling the recorder or the
-    # tracker ran first (up to 3 ms; bench/README.md, "Middleware threads")
+    # realtime_priority (at most it), 0 = normal scheduling.  Just under the loop:
+    # a take or a send of the loop waits for a lock one of them holds, and at normal scheduling
+    # the recorder or the tracker ran first (up to 3 ms; bench/README.md, "Middleware threads")
     middleware_priority: 45
     # [-] the CPU every thread of the node runs on while its loop runs in real time, -1 = any.
     # The controller's is 1: the two SCHED_FIFO loops never share a core.  Pinned so on the

@@ -92,6 +92,7 @@ def check_loop_priorities(realtime_priority: int, middleware_priority: int) -> N
             f'{realtime_priority}: the Fast DDS threads would preempt their loop; use at most '
             f'{realtime_priority} (0 = normal scheduling)')
 
+
 CONTROLLER_NODE_OWN: tuple[ParamSpec, ...] = (
     _DIAGNOSTICS,
     _P('reject_warn_throttle_s', 'float',
