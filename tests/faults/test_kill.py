@@ -21,6 +21,13 @@ back.  The new process is started as the first was, and once more if it does not
 peers within 15 s (``faultlib.Graph.restart``: Fast DDS 2.14.5 can leave a process restarted
 after a SIGKILL deaf on shared memory; a second start hears them).  The test prints each extra
 start.
+
+A SIGKILL can also stall a peer for up to a second (Fast DDS's shared-memory transport: in kill
+loops beside two busy loops, the plant's loop stopped for 0.1-1.1 s at 12 of 420 kills of the
+controller; README.md).  The plant then steps the ticks it missed without publishing them
+(``max_catchup_s``), and the watchdog's cut may fall among them, unseen.  When the plant's own
+diagnostics count such ticks (``skipped_ticks``) between the kill and the trip, the watchdog test
+restarts the controller and kills the new one (:data:`KILLS`), and prints it.
 """
 from __future__ import annotations
 
@@ -42,6 +49,9 @@ pytestmark = pytest.mark.node
 CONVERGED_PX = 1.0
 """Mean error over 0.5 s that counts as converged again [px] (offline: 0.003 px; on the graph
 ~0.2 px after 5 s)."""
+KILLS = 2
+"""Controllers the watchdog test may kill: one more when the plant stalled at the first kill
+(see the module doc)."""
 
 
 def _converges(monitor, after_ns: int, timeout_s: float) -> tuple[bool, float, float]:
@@ -94,6 +104,13 @@ def torque_steps(monitor, from_ns: int, to_ns: int) -> tuple[list[tuple[int, flo
     return [(int(tick[i]), float(da[i] / median)) for i in order[:int(usable.sum())]], gaps
 
 
+def _first_after(monitor, held_ns: int) -> str:
+    """When the first ground truth after ``held_ns`` came, and how many came in all."""
+    later = sorted(st for _, st, _ in monitor.data['ground_truth'] if st > held_ns)
+    first = f'{(later[0] - held_ns) * 1e-6:+.1f} ms' if later else 'none'
+    return f'{first}, {len(later)} in all'
+
+
 def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new_controller_takes_over(
         rig, monitor):
     # every tick's ground truth: torque_steps finds the tick at which the torque was cut
@@ -102,31 +119,49 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
     graph.start()
     assert graph.wait_running(mon, 30.0), graph.not_running(mon)
     mon.run(3.0)
-    before = mon.status('plant', 'torque')
-    assert before['watchdog'] == 'active', before
-    timeout_ms = num(before, 'watchdog_timeout_s') * 1e3
+    for kill in range(1, KILLS + 1):
+        before = mon.status('plant', 'torque')
+        assert before['watchdog'] == 'active', before
+        skipped_before = num(mon.status('plant', 'loop'), 'skipped_ticks')
+        timeout_ms = num(before, 'watchdog_timeout_s') * 1e3
 
-    t_kill = graph.kill('controller')
-    mon.run(0.4)
-    tripped = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'tripped', 3.0,
-                              after_ns=t_kill)
-    assert tripped is not None, graph.logs()
-    # the command the plant held: its own report, against the newest the monitor received
-    held = int(num(tripped.values, 'last_command_stamp_ns'))
-    seen = max(st for _, st, _ in mon.data['torques'])
-    steps, gaps = torque_steps(mon, held, held + int(100e6))
+        t_kill = graph.kill('controller')
+        mon.run(0.4)
+        # 6 s: after a plant stall at the kill the trip's status came up to 3.1 s after it
+        tripped = mon.wait_status('plant', 'torque', lambda v: v['watchdog'] == 'tripped', 6.0,
+                                  after_ns=t_kill)
+        assert tripped is not None, graph.logs()
+        # the command the plant held: its own report, against the newest the monitor received
+        held = int(num(tripped.values, 'last_command_stamp_ns'))
+        seen = max(st for _, st, _ in mon.data['torques'])
+        steps, gaps = torque_steps(mon, held, held + int(100e6))
+        after = mon.wait_status('plant', 'loop', timeout_s=3.0, after_ns=tripped.rx_ns - 1)
+        skipped = num(after.values if after else None, 'skipped_ticks') - skipped_before
+        if skipped > 0 and kill < KILLS:
+            # the plant stepped ticks without publishing (a stall over max_catchup_s) around
+            # the kill: the cut may have happened unseen; the next controller is killed instead
+            print(f'the plant stalled at the kill (see the module doc): {skipped:.0f} ticks '
+                  f'stepped without publishing, the first ground truth after the held command '
+                  f'{_first_after(mon, held)}; killing the next controller', flush=True)
+            t_restart = time.time_ns()
+            graph.restart('controller', mon)
+            assert graph.wait_running(mon, 60.0, after_ns=t_restart), \
+                graph.not_running(mon, t_restart)
+            mon.run(3.0)
+            continue
+        break
     if not steps:       # a plant that stopped publishing after the kill (a middleware stall)?
-        later = sorted(st for _, st, _ in mon.data['ground_truth'] if st > held)
-        first = f'{(later[0] - held) * 1e-6:+.1f} ms' if later else 'none'
         pytest.fail(f'too little ground truth after the held command; gaps {gaps}; the first '
-                    f'after it: {first}, {len(later)} in all; {graph.logs()}')
+                    f'after it: {_first_after(mon, held)}; the plant skipped {skipped:.0f} '
+                    f'ticks; {graph.logs()}')
     cut, prominence = steps[0]
     reaction_ms = (cut - held) * 1e-6
     seen_ms = lambda ns: f'{(ns - held) * 1e-6:+.2f}'
     context = (f'held command {(seen - held) * 1e-6:.2f} ms before the newest the monitor saw, '
                f'{(t_kill - held) * 1e-6:.2f} ms before the kill; largest steps (ms after the '
                f'held command, prominence): {[(seen_ms(st), round(p)) for st, p in steps[:4]]}; '
-               f'ground-truth gaps: {[(seen_ms(a), seen_ms(b)) for a, b in gaps[:6]]}')
+               f'ground-truth gaps: {[(seen_ms(a), seen_ms(b)) for a, b in gaps[:6]]}; '
+               f'kill {kill} of at most {KILLS}')
     print(f'watchdog: torque cut {reaction_ms:.2f} ms after the held command '
           f'(prominence {prominence:.0f}x); {context}')
     assert prominence > 20, context
