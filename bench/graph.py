@@ -53,6 +53,10 @@ stay against the loop run alone.
 every channel (``bench/view_client.py``); ``cpu_percent`` then has ``robot_markers``,
 ``viewer`` and ``view_client`` (not counted in ``graph_total``) and ``view`` what the client got.
 Compare the controller loop with and without it in alternate runs.
+
+``--udp`` runs the bench, the recorder and the nodes over UDP on the loopback alone, without
+shared memory (``config/fastdds-udp.xml``, as ``scripts/run_graph.sh --udp``); ``transport``
+in the JSON says which.
 """
 from __future__ import annotations
 
@@ -184,10 +188,12 @@ class GraphRun:
         Record into this bag (``pprobot record``), or no recorder.
     node_params : dict of str to list of str
         Extra ``name:=value`` per node (``-p``; a value the node's own file sets needs a file).
+    overlays : sequence of Path
+        Parameter files applied to every node after the experiment's (``/**/<node>:`` sections).
     """
 
     def __init__(self, experiment: str, domain_id: int, log_dir: Path, bag: Path | None,
-                 node_params=None):
+                 node_params=None, overlays=()):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -197,8 +203,9 @@ class GraphRun:
         self.experiment = CONFIG / 'experiments' / f'{experiment}.yaml'
         self.bag = bag
         self.node_params = dict(node_params or {})
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        self.overlays = list(overlays)
+        # discovery range and profile: claim_domain's
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED='1')
         env.pop('ROS_LOCALHOST_ONLY', None)
         self.procs = Processes(env, log_dir)
         self.log_dir = log_dir
@@ -221,13 +228,18 @@ class GraphRun:
             if not self._wait(lambda: 'topics subscribed' in self.procs.log('recorder'), 30.0):
                 raise RuntimeError(f'recorder did not start: {self.procs.log("recorder")[-2000:]}')
         for name in NODES:
-            files = [CONFIG / f for f in PARAM_FILES[name]]
-            if name != 'tracker':
-                files.append(self.experiment)
-            params = list(self.node_params.get(name, ()))
-            if name == 'controller':
-                params.append('check_gains_at_start:=false')
-            self.procs.start(name, _node(f'{name}_node', *files, params=params))
+            self.start_node(name)
+
+    def start_node(self, name: str):
+        """Start node ``name`` (again, after it died) with its files; returns its Popen."""
+        files = [CONFIG / f for f in PARAM_FILES[name]]
+        if name != 'tracker':
+            files.append(self.experiment)
+        files += self.overlays
+        params = list(self.node_params.get(name, ()))
+        if name == 'controller':
+            params.append('check_gains_at_start:=false')
+        return self.procs.start(name, _node(f'{name}_node', *files, params=params))
 
     def _wait(self, predicate, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
@@ -429,11 +441,20 @@ def _check(value, op: str, target: float) -> dict:
     return {'value': value, 'target': f'{op} {target:g}', 'holds': holds}
 
 
-def claim_domain(requested: int | None) -> int:
-    """Discovery on the local host for this probe (as for the nodes) and a domain nobody uses:
+UDP_PROFILE = CONFIG / 'fastdds-udp.xml'
+"""The Fast DDS profile of ``--udp``: UDP on 127.0.0.1 alone, no shared memory."""
+
+
+def claim_domain(requested: int | None, udp: bool = False) -> int:
+    """Discovery on the local host for this probe and every process it starts (with ``udp``
+    over UDP on the loopback alone: :data:`UDP_PROFILE`) and a domain nobody uses:
     ``requested``, or one picked by :func:`pick_domain`.  Raises RuntimeError if it is in use."""
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if udp:     # LOCALHOST would add shared memory to any profile (see the profile)
+        os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
+                          FASTRTPS_DEFAULT_PROFILES_FILE=str(UDP_PROFILE))
+    else:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if requested is None:
         return pick_domain()
     if not domain_is_free(requested):
@@ -441,11 +462,11 @@ def claim_domain(requested: int | None) -> int:
     return requested
 
 
-def claim_domain_or_report(bench: str, requested: int | None) -> int | None:
+def claim_domain_or_report(bench: str, requested: int | None, udp: bool = False) -> int | None:
     """:func:`claim_domain`, or ``None`` after printing the bench's JSON error object
     (``{'bench': bench, 'error': ...}``) when the domain is in use; the caller then exits 2."""
     try:
-        return claim_domain(requested)
+        return claim_domain(requested, udp)
     except RuntimeError as exc:
         print(json.dumps({'bench': bench, 'error': str(exc)}, indent=2))
         return None
@@ -690,17 +711,21 @@ def main(argv=None) -> int:
                         help='also the empty loop on CPU during the window, at SCHED_FIFO '
                              f'{DURING_PRIORITY} (below the loops): the platform as loaded by '
                              'the graph (a figure beside the targets, not one of them)')
+    parser.add_argument('--udp', action='store_true',
+                        help='every process over UDP on the loopback alone, without shared '
+                             'memory (config/fastdds-udp.xml)')
     parser.add_argument('--platform-duration', type=float, default=10.0,
                         help='the empty 2 kHz loop (bench/floor.py) before and after the graph, '
                              'each this long; 0: not run [s]')
     args = parser.parse_args(argv)
     node_params(args.param)                 # a bad spec stops here
-    args.domain_id = claim_domain_or_report('graph', args.domain_id)
+    args.domain_id = claim_domain_or_report('graph', args.domain_id, args.udp)
     if args.domain_id is None:
         return 2
     machine = Machine()
     result = {'bench': 'graph', 'duration_s': args.duration, 'experiment': args.experiment,
-              'domain_id': args.domain_id, 'machine': machine.figures}
+              'domain_id': args.domain_id, 'machine': machine.figures,
+              'transport': 'udp loopback' if args.udp else 'shared memory and udp loopback'}
     try:
         before = empty_loop(args.platform_duration) if args.platform_duration > 0 else None
         result.update(measure(args))

@@ -39,6 +39,10 @@
 #                          do not start that node (a real rig or `pprobot play` provides its topics)
 #   --domain-id N|auto     ROS_DOMAIN_ID of the run (default 42; auto: derived from the process id)
 #   --network              discover over the network (default: this host only)
+#   --udp                  this host only, over UDP on the loopback without shared memory
+#                          (config/fastdds-udp.xml: a process killed with SIGKILL cannot stall
+#                          its peers; see README.md); not with --network (there, export
+#                          FASTDDS_BUILTIN_TRANSPORTS=UDPv4)
 #   --health-timeout S     seconds for every node to publish (default 10)
 #   --venv DIR             virtual environment whose executables to use (default .venv)
 #   --ros-arg ARG          extra argument for every node after --ros-args (repeatable)
@@ -55,6 +59,7 @@ storage=mcap
 log_dir=
 domain_id=42
 network=0
+udp=0
 health_timeout=10
 venv=$root/.venv
 extra_ros_args=()
@@ -77,6 +82,7 @@ while [[ $# -gt 0 ]]; do
         --no-plant|--no-tracker|--no-controller|--no-reference) enabled[${1#--no-}]=0; shift ;;
         --domain-id) need_value "$@"; domain_id=$2; shift 2 ;;
         --network) network=1; shift ;;
+        --udp) udp=1; shift ;;
         --health-timeout) need_value "$@"; health_timeout=$2; shift 2 ;;
         --venv) need_value "$@"; venv=$2; shift 2 ;;
         --ros-arg) need_value "$@"; extra_ros_args+=("$2"); shift 2 ;;
@@ -90,6 +96,8 @@ is_number() { [[ $1 =~ ^[0-9]+([.][0-9]+)?$ ]]; }
 [[ -z $duration ]] || is_number "$duration" || die_usage "--duration must be a number of seconds"
 is_number "$health_timeout" || die_usage "--health-timeout must be a number of seconds"
 [[ $storage == mcap || $storage == sqlite3 ]] || die_usage "--storage must be mcap or sqlite3"
+[[ $udp == 0 || $network == 0 ]] || \
+    die_usage "--udp is this host only: with --network, export FASTDDS_BUILTIN_TRANSPORTS=UDPv4"
 [[ -d $config_dir ]] || die_usage "no configuration directory $config_dir"
 config_dir=$(cd "$config_dir" && pwd)
 if [[ $domain_id == auto ]]; then domain_id=$(( 1 + $$ % 100 )); fi
@@ -129,8 +137,14 @@ unset ROS_LOCALHOST_ONLY
 if [[ $network == 1 ]]; then export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
 else export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; fi
 export PYTHONUNBUFFERED=1
-# the rig's Fast DDS profile (fast re-discovery: see config/fastdds.xml) unless one is set
-export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$root/config/fastdds.xml}
+if [[ $udp == 1 ]]; then
+    # the profile keeps every participant on 127.0.0.1; LOCALHOST would add shared memory
+    export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
+    export FASTRTPS_DEFAULT_PROFILES_FILE=$root/config/fastdds-udp.xml
+else
+    # the rig's Fast DDS profile (fast re-discovery: see config/fastdds.xml) unless one is set
+    export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$root/config/fastdds.xml}
+fi
 printf 'export ROS_DOMAIN_ID=%s\nexport ROS_AUTOMATIC_DISCOVERY_RANGE=%s\nexport FASTRTPS_DEFAULT_PROFILES_FILE=%s\n' \
     "$ROS_DOMAIN_ID" "$ROS_AUTOMATIC_DISCOVERY_RANGE" "$FASTRTPS_DEFAULT_PROFILES_FILE" > "$log_dir/env.sh"
 
@@ -253,7 +267,8 @@ fail() {  # fail MESSAGE...: stop everything, print, exit 1
 }
 
 # --- start ------------------------------------------------------------------------------------
-echo "run_graph: ROS_DOMAIN_ID=$ROS_DOMAIN_ID discovery=$ROS_AUTOMATIC_DISCOVERY_RANGE logs=$log_dir"
+echo "run_graph: ROS_DOMAIN_ID=$ROS_DOMAIN_ID discovery=$ROS_AUTOMATIC_DISCOVERY_RANGE" \
+    "profile=$FASTRTPS_DEFAULT_PROFILES_FILE logs=$log_dir"
 if [[ -n $record ]]; then
     pprobot_cmd
     start recorder "${cmd[@]}" record "$record" --storage "$storage" "${record_args[@]}"

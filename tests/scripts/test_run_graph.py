@@ -118,6 +118,24 @@ def test_given_a_subset_and_a_duration_then_healthy_recorded_and_stopped_cleanly
     assert counts['/pprobot/end_effector_px'] > 100
 
 
+def test_given_udp_then_healthy_without_shared_memory_and_env_sh_says_how(graph):
+    proc = graph(*SUBSET, '--udp', '--duration', '4')
+    assert _wait_for(lambda: 'all up' in proc.output() or proc.poll() is not None, 60), \
+        proc.output()
+    pids = _pids(proc.log_dir)
+    # Fast DDS maps a /dev/shm/fastrtps_* segment per participant over shared memory
+    mapped = {name: [line.split()[-1] for line in Path(f'/proc/{pid}/maps').read_text()
+                     .splitlines() if '/dev/shm/fastrtps_' in line]
+              for name, pid in pids.items()}
+    assert proc.wait(timeout=90) == 0, proc.output()
+    assert mapped == {'plant': [], 'tracker': []}, mapped
+    out = proc.output()
+    assert 'healthy: plant' in out and 'healthy: tracker' in out
+    env_sh = (proc.log_dir / 'env.sh').read_text()
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET' in env_sh
+    assert 'config/fastdds-udp.xml' in env_sh
+
+
 def test_given_a_node_with_a_bad_parameter_then_everything_stops_and_it_is_named(graph,
                                                                                  tmp_path):
     overlay = tmp_path / 'bad.yaml'
@@ -163,3 +181,6 @@ def test_given_bad_usage_then_exit_2(graph, tmp_path):
     proc = graph('--record', str(existing))
     assert proc.wait(timeout=30) == 2
     assert 'not overwriting' in proc.output()
+    proc = graph('--udp', '--network')
+    assert proc.wait(timeout=30) == 2
+    assert 'FASTDDS_BUILTIN_TRANSPORTS=UDPv4' in proc.output()
