@@ -145,3 +145,31 @@ def test_given_a_domain_in_use_then_each_bench_reports_it_as_its_json_error(monk
     assert graph.claim_domain_or_report('soak', 17) is None
     out = json.loads(capsys.readouterr().out)
     assert out == {'bench': 'soak', 'error': 'domain 17 is in use: pass another --domain-id'}
+
+
+def test_given_udp_then_the_graph_bench_and_all_it_starts_use_the_udp_profile(monkeypatch):
+    import os
+    graph = _bench_module('graph')
+    monkeypatch.setattr(os, 'environ', os.environ.copy())      # it sets the discovery
+    monkeypatch.setattr(graph, 'domain_is_free', lambda domain: True)
+    graph.claim_domain(18, udp=True)
+    # LOCALHOST would make rmw_fastrtps add shared memory to the profile's one transport
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(graph.UDP_PROFILE)
+    assert graph.UDP_PROFILE.is_file()
+    graph.claim_domain(18)
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+def test_the_kill_loop_counts_the_kills_after_which_the_plant_skipped_ticks():
+    kill_loop = _bench_module('kill_loop')
+    rows = [{'trip_ms': 140.0, 'skipped_ticks': 0, 'stall_ms': 0.0, 'starts': 1},
+            {'trip_ms': 3083.2, 'skipped_ticks': 2000, 'stall_ms': 1000.0, 'starts': 1},
+            {'trip_ms': None, 'skipped_ticks': None, 'stall_ms': None, 'starts': 2},
+            {'trip_ms': 220.0, 'skipped_ticks': 46, 'stall_ms': 23.0, 'starts': 1}]
+    assert kill_loop.summarize(rows) == {
+        'kills': 4, 'kills_with_skipped_ticks': 2, 'stall_ms': [23.0, 1000.0],
+        'trip_not_seen': 1, 'trip_ms': {'p50': 220.0, 'max': 3083.2}, 'second_starts': 1}
+    with pytest.raises(SystemExit) as exit_:
+        kill_loop.main(['--kills', '0'])
+    assert exit_.value.code == 2

@@ -22,9 +22,9 @@ peers within 15 s (``faultlib.Graph.restart``: Fast DDS 2.14.5 can leave a proce
 after a SIGKILL deaf on shared memory; a second start hears them).  The test prints each extra
 start.
 
-A SIGKILL can also stall a peer for up to a second (Fast DDS's shared-memory transport: in kill
-loops beside two busy loops, the plant's loop stopped for 0.1-1.1 s at 12 of 420 kills of the
-controller; README.md).  The plant then steps the ticks it missed without publishing them
+A SIGKILL can also stall a peer for seconds (Fast DDS's shared-memory transport: beside two busy
+loops the plant's loop stopped for 0.1-3.0 s at 2-4 % of the controller's kills; README.md and
+``bench/kill_loop.py``).  The plant then steps the ticks it missed without publishing them
 (``max_catchup_s``), and the watchdog's cut may fall among them, unseen.  When the plant's own
 diagnostics count such ticks (``skipped_ticks``) between the kill and the trip, the watchdog test
 restarts the controller and kills the new one (:data:`KILLS`), and prints it.
