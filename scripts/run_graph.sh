@@ -40,9 +40,9 @@
 #   --domain-id N|auto     ROS_DOMAIN_ID of the run (default 42; auto: derived from the process id)
 #   --network              discover over the network (default: this host only)
 #   --udp                  this host only, over UDP on the loopback without shared memory
-#                          (config/fastdds-udp.xml: a process killed with SIGKILL cannot stall
-#                          its peers; see README.md); not with --network (there, export
-#                          FASTDDS_BUILTIN_TRANSPORTS=UDPv4)
+#                          (config/fastdds-udp.xml: a SIGKILLed process stalled its peers at 0 of
+#                          120 kills, against 2 of 120 over shared memory; README.md); not with
+#                          --network (there, export FASTDDS_BUILTIN_TRANSPORTS=UDPv4)
 #   --health-timeout S     seconds for every node to publish (default 10)
 #   --venv DIR             virtual environment whose executables to use (default .venv)
 #   --ros-arg ARG          extra argument for every node after --ros-args (repeatable)

@@ -119,6 +119,7 @@ def test_given_a_subset_and_a_duration_then_healthy_recorded_and_stopped_cleanly
 
 
 def test_given_udp_then_healthy_without_shared_memory_and_env_sh_says_how(graph):
+    # still this host only: SUBNET discovery, but the profile keeps every participant on 127.0.0.1
     proc = graph(*SUBSET, '--udp', '--duration', '4')
     assert _wait_for(lambda: 'all up' in proc.output() or proc.poll() is not None, 60), \
         proc.output()
