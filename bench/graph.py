@@ -225,7 +225,7 @@ class GraphRun:
         if self.bag is not None:
             self.procs.start('recorder', [VENV_BIN / 'pprobot', 'record', self.bag,
                                           '--progress', '0'])
-            if not self._wait(lambda: 'topics subscribed' in self.procs.log('recorder'), 30.0):
+            if not self.wait(lambda: 'topics subscribed' in self.procs.log('recorder'), 30.0):
                 raise RuntimeError(f'recorder did not start: {self.procs.log("recorder")[-2000:]}')
         for name in NODES:
             self.start_node(name)
@@ -241,7 +241,9 @@ class GraphRun:
             params.append('check_gains_at_start:=false')
         return self.procs.start(name, _node(f'{name}_node', *files, params=params))
 
-    def _wait(self, predicate, timeout_s: float) -> bool:
+    def wait(self, predicate, timeout_s: float) -> bool:
+        """Poll ``/diagnostics`` until ``predicate()``; False after ``timeout_s``; RuntimeError
+        naming a process that exited."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             self.poll()
@@ -276,11 +278,13 @@ class GraphRun:
                                       'level': st.level[0],
                                       'values': {kv.key: kv.value for kv in st.values}})
 
-    def wait_running(self, timeout_s: float = 60.0) -> bool:
-        """Until the controller reports ``running``."""
-        return self._wait(lambda: any(s['name'] == 'pprobot/controller: control' and
+    def wait_running(self, timeout_s: float = 60.0) -> None:
+        """Until the controller reports ``running``; RuntimeError when it did not in
+        ``timeout_s``."""
+        if not self.wait(lambda: any(s['name'] == 'pprobot/controller: control' and
                                       s['values'].get('mode') == 'running'
-                                      for s in self.statuses[-20:]), timeout_s)
+                                      for s in self.statuses[-20:]), timeout_s):
+            raise RuntimeError('the controller never reached running')
 
     def run_for(self, duration_s: float, every_s: float = 0.0, sample=None) -> None:
         """Poll for ``duration_s``; call ``sample()`` every ``every_s`` s (when given)."""
@@ -600,8 +604,7 @@ def measure(args) -> dict:
         run.start()
         if args.view:
             start_view(run)
-        if not run.wait_running(60.0):
-            raise RuntimeError('the controller never reached running')
+        run.wait_running(60.0)
         run.run_for(args.warmup)
         run.check_alone()
         if args.platform_during is not None:    # the empty loop beside the graph, in the window
@@ -675,7 +678,7 @@ def start_view(run: GraphRun) -> None:
     """``--view``: robot_markers_node, ``pprobot view --port 0`` and a client of every channel."""
     run.procs.start('robot_markers', _node('robot_markers_node', CONFIG / 'rig.yaml'))
     run.procs.start('viewer', [VENV_BIN / 'pprobot', 'view', '--port', '0'])
-    if not run._wait(lambda: 'view: serving' in run.procs.log('viewer'), 90.0):
+    if not run.wait(lambda: 'view: serving' in run.procs.log('viewer'), 90.0):
         raise RuntimeError(f'pprobot view did not start: {run.procs.log("viewer")[-2000:]}')
     port = re.search(r'ws://127\.0\.0\.1:(\d+)', run.procs.log('viewer')).group(1)
     run.procs.start('view_client', [VENV_BIN / 'python', BENCH / 'view_client.py', port])

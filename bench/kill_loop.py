@@ -70,19 +70,9 @@ class KillLoop:
         return next((s for s in reversed(self.run.statuses)
                      if s['name'] == name and s['rx_ns'] > after_ns and where(s['values'])), None)
 
-    def wait(self, predicate, timeout_s: float) -> bool:
-        """Poll until ``predicate()``; RuntimeError when a process other than a killed
-        controller exited."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.run.poll()
-            if predicate():
-                return True
-            self.run.check_alive()
-            time.sleep(0.005)
-        return False
-
     def kill_controller(self) -> int:
+        """SIGKILL the controller's process group; it leaves ``run``'s processes, so that
+        ``run.wait`` fails only on another one's exit.  Returns the kill's time [ns]."""
         proc = self.run.procs.procs.pop('controller')
         t_ns = time.time_ns()
         os.killpg(proc.pid, signal.SIGKILL)
@@ -92,13 +82,13 @@ class KillLoop:
     def start_controller(self) -> int:
         """Start a controller; once more if it does not run within RUNNING_TIMEOUT_S.  Returns
         the number of starts; RuntimeError when the second one does not run either."""
+        heard = lambda v: v.get('mode') == 'running' and all(
+            _num(v, k) >= 0.0 for k in v if k.endswith('_age_ms'))
         for start in (1, 2):
             t_ns = time.time_ns()
             self.run.start_node('controller')
-            heard = lambda v: v.get('mode') == 'running' and all(
-                _num(v, k) >= 0.0 for k in v if k.endswith('_age_ms'))
-            if self.wait(lambda: self.newest('controller: control', t_ns, heard) is not None,
-                         RUNNING_TIMEOUT_S):
+            if self.run.wait(lambda: self.newest('controller: control', t_ns, heard) is not None,
+                             RUNNING_TIMEOUT_S):
                 return start
             if start == 1:
                 self.kill_controller()
@@ -108,17 +98,15 @@ class KillLoop:
         before = self.newest('plant: loop')
         t_kill = self.kill_controller()
         tripped = lambda v: v.get('watchdog') == 'tripped'
-        self.wait(lambda: self.newest('plant: torque', t_kill, tripped) is not None,
-                  TRIP_TIMEOUT_S)
+        self.run.wait(lambda: self.newest('plant: torque', t_kill, tripped) is not None,
+                       TRIP_TIMEOUT_S)
         trip = self.newest('plant: torque', t_kill, tripped)
         row: dict = {'trip_ms': None if trip is None else round((trip['rx_ns'] - t_kill) * 1e-6, 1)}
         after_ns = trip['rx_ns'] - 1 if trip is not None else t_kill
-        self.wait(lambda: self.newest('plant: loop', after_ns) is not None, 3.0)
-        after = self.newest('plant: loop', after_ns)
-        skipped = _num(after and after['values'], 'skipped_ticks') - _num(
-            before and before['values'], 'skipped_ticks')
-        period_s = _num(after and after['values'], 'sim_time_s') / _num(
-            after and after['values'], 'ticks')
+        self.run.wait(lambda: self.newest('plant: loop', after_ns) is not None, 3.0)
+        after = (self.newest('plant: loop', after_ns) or {}).get('values')
+        skipped = _num(after, 'skipped_ticks') - _num(before and before['values'], 'skipped_ticks')
+        period_s = _num(after, 'sim_time_s') / _num(after, 'ticks')
         row['skipped_ticks'] = None if skipped != skipped else int(skipped)
         row['stall_ms'] = None if skipped != skipped else round(skipped * period_s * 1e3, 1)
         return row
@@ -143,7 +131,8 @@ def main(argv=None) -> int:
                         help='after a new controller runs, before the next kill [s]')
     parser.add_argument('--experiment', default='constant', help='config/experiments/<name>.yaml')
     parser.add_argument('--udp', action='store_true',
-                        help='every process over UDP on the loopback alone (config/fastdds-udp.xml)')
+                        help='every process over UDP on the loopback alone '
+                             '(config/fastdds-udp.xml)')
     parser.add_argument('--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
                         help='a node parameter (-p), as graph.py\'s (repeatable)')
     parser.add_argument('--domain-id', type=int, default=None,
@@ -170,8 +159,7 @@ def main(argv=None) -> int:
     code = 0
     try:
         run.start()
-        if not run.wait_running(60.0):
-            raise RuntimeError('the controller never reached running')
+        run.wait_running(60.0)
         run.run_for(3.0)
         run.check_alone()
         for _ in range(args.kills):

@@ -164,8 +164,7 @@ def measure(args, node: str, name: str, values: tuple) -> dict:
     out: dict = {'log_dir': str(work)}
     try:
         run.start()
-        if not run.wait_running(60.0):
-            raise RuntimeError('the controller never reached running')
+        run.wait_running(60.0)
         run.run_for(args.warmup)
         run.check_alone()
         setter = Setter(run, node, name)

@@ -183,8 +183,7 @@ def main(argv=None) -> int:
     code = 0
     try:
         run.start()
-        if not run.wait_running(60.0):
-            raise RuntimeError('the controller never reached running')
+        run.wait_running(60.0)
         run.run_for(args.warmup)
         run.check_alone()
         run.statuses.clear()

@@ -133,8 +133,6 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
         assert tripped is not None, graph.logs()
         # the command the plant held: its own report, against the newest the monitor received
         held = int(num(tripped.values, 'last_command_stamp_ns'))
-        seen = max(st for _, st, _ in mon.data['torques'])
-        steps, gaps = torque_steps(mon, held, held + int(100e6))
         after = mon.wait_status('plant', 'loop', timeout_s=3.0, after_ns=tripped.rx_ns - 1)
         skipped = num(after.values if after else None, 'skipped_ticks') - skipped_before
         if skipped > 0 and kill < KILLS:
@@ -150,6 +148,8 @@ def test_given_the_controller_killed_then_the_watchdog_cuts_the_torque_and_a_new
             mon.run(3.0)
             continue
         break
+    seen = max(st for _, st, _ in mon.data['torques'])
+    steps, gaps = torque_steps(mon, held, held + int(100e6))
     if not steps:       # a plant that stopped publishing after the kill (a middleware stall)?
         pytest.fail(f'too little ground truth after the held command; gaps {gaps}; the first '
                     f'after it: {_first_after(mon, held)}; the plant skipped {skipped:.0f} '
